@@ -1,0 +1,105 @@
+//! The error type of `gr-core`: every failure a user can cause says what was wrong and where.
+
+use std::path::PathBuf;
+
+/// Errors of `gr-core` operations.
+#[derive(Debug, thiserror::Error)]
+pub enum GrError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A GRTL box file's size does not fit the expected layout.
+    #[error("{path}: {size} bytes is not a multiple of one box of {n}^3 points x {vars} variables x 8 bytes = {box_bytes} bytes (is --box-size right?)")]
+    BadFileSize {
+        /// The file.
+        path: PathBuf,
+        /// Its size in bytes.
+        size: u64,
+        /// Points per box edge.
+        n: usize,
+        /// Variables per point.
+        vars: usize,
+        /// Bytes per box.
+        box_bytes: u64,
+    },
+    /// A value is NaN or infinite.
+    #[error("{origin}: non-finite value {value} of '{var}' in box {boxi} at point (x, y, z) = ({x}, {y}, {z})")]
+    NonFinite {
+        /// Where the data came from (a file name or a description).
+        origin: String,
+        /// The variable.
+        var: String,
+        /// Box index.
+        boxi: usize,
+        /// Point index along x.
+        x: usize,
+        /// Point index along y.
+        y: usize,
+        /// Point index along z.
+        z: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// The data cannot be used for the constraints at some point (χ ≤ 0, metric not positive
+    /// definite, ...).
+    #[error("{origin}: {what} in box {boxi} at point (x, y, z) = ({x}, {y}, {z})")]
+    BadState {
+        /// Where the data came from.
+        origin: String,
+        /// What is wrong, with the values.
+        what: String,
+        /// Box index.
+        boxi: usize,
+        /// Point index along x.
+        x: usize,
+        /// Point index along y.
+        y: usize,
+        /// Point index along z.
+        z: usize,
+    },
+    /// A kernel needs a field the data does not have.
+    #[error("kernel {kernel} needs the field '{field}', which the data does not have (it has: {available})")]
+    MissingField {
+        /// The kernel.
+        kernel: String,
+        /// The missing field component.
+        field: String,
+        /// The fields the data has, comma separated.
+        available: String,
+    },
+    /// An array has the wrong shape.
+    #[error("{what}: expected shape {expected}, got {got}")]
+    Shape {
+        /// Which array.
+        what: String,
+        /// The expected shape, e.g. `(boxes, 25, 16, 16, 16)`.
+        expected: String,
+        /// The actual shape.
+        got: String,
+    },
+    /// A parameter value is out of its range.
+    #[error("invalid {name}: {why}")]
+    InvalidParameter {
+        /// The parameter.
+        name: String,
+        /// Why it is invalid.
+        why: String,
+    },
+    /// A `.npy` file could not be written or read.
+    #[error("{path}: {message}")]
+    Npy {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// Result with [`GrError`].
+pub type Result<T, E = GrError> = std::result::Result<T, E>;

@@ -1,0 +1,13 @@
+//! `gr-core`: grid data, I/O, stencils, executors and the CCZ4 constraints of the `gr`
+//! toolkit.
+
+// The `constraint!` macro refers to this crate as `::gr_core`, also from inside it.
+extern crate self as gr_core;
+
+pub mod kernel;
+pub mod real;
+
+pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder};
+pub use real::{Lanes, Real, LANES};
+pub mod error;
+pub use error::{GrError, Result};
