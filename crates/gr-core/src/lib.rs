@@ -11,3 +11,5 @@ pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder};
 pub use real::{Lanes, Real, LANES};
 pub mod error;
 pub use error::{GrError, Result};
+pub mod boxes;
+pub use boxes::{Boxes, CCZ4_VARS};

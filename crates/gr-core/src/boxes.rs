@@ -1,0 +1,86 @@
+//! Boxes of grid data.
+//!
+//! A [`Boxes`] holds a batch of cubic boxes of `N³` points with several variables per point,
+//! in one `ndarray::Array5<f64>` with axes **(box, variable, x, y, z)** in standard (C) layout,
+//! so `z` is the fastest index: a row along `z` is contiguous, which is the direction the CPU
+//! executor puts into SIMD lanes. Point `(a, b, c)` of a box lies at `origin + dx·(a, b, c)`;
+//! the outer `ghost` layers on each face are ghost points, the rest is the interior.
+
+use ndarray::{Array5, ArrayView3};
+
+use crate::error::{GrError, Result};
+
+/// The 25 CCZ4 variables of a GRTL box file, in file order (GRChombo `CCZ4UserVariables`).
+pub const CCZ4_VARS: [&str; 25] = [
+    "chi", "h11", "h12", "h13", "h22", "h23", "h33", "K", "A11", "A12", "A13", "A22", "A23", "A33",
+    "Theta", "Gamma1", "Gamma2", "Gamma3", "lapse", "shift1", "shift2", "shift3", "B1", "B2", "B3",
+];
+
+/// A batch of cubic boxes of grid data with named variables.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Boxes {
+    /// Values, axes (box, variable, x, y, z), standard layout.
+    pub data: Array5<f64>,
+    /// Name of each entry of the variable axis.
+    pub vars: Vec<String>,
+}
+
+impl Boxes {
+    /// Wraps an array with axes (box, variable, x, y, z); the box must be cubic and `vars`
+    /// must name every entry of the variable axis.
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if the box is not cubic or the names do not match the variable axis.
+    pub fn new(data: Array5<f64>, vars: Vec<String>) -> Result<Self> {
+        let s = data.shape();
+        if s[2] != s[3] || s[3] != s[4] || s[1] != vars.len() {
+            return Err(GrError::Shape {
+                what: "box data (box, variable, x, y, z)".into(),
+                expected: format!("(boxes, {}, N, N, N)", vars.len()),
+                got: format!("{s:?}"),
+            });
+        }
+        let data = if data.is_standard_layout() {
+            data
+        } else {
+            data.as_standard_layout().into_owned()
+        };
+        Ok(Boxes { data, vars })
+    }
+
+    /// All-zero boxes of the 25 CCZ4 variables.
+    #[must_use]
+    pub fn zeros_ccz4(n_boxes: usize, n: usize) -> Self {
+        Boxes {
+            data: Array5::zeros((n_boxes, CCZ4_VARS.len(), n, n, n)),
+            vars: CCZ4_VARS.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+
+    /// Number of boxes.
+    #[must_use]
+    pub fn n_boxes(&self) -> usize {
+        self.data.shape()[0]
+    }
+
+    /// Points per box edge, `N`.
+    #[must_use]
+    pub fn n(&self) -> usize {
+        self.data.shape()[2]
+    }
+
+    /// Index of a variable on the variable axis.
+    #[must_use]
+    pub fn var_index(&self, name: &str) -> Option<usize> {
+        self.vars.iter().position(|v| v == name)
+    }
+
+    /// The values of variable `var` in box `b`, axes (x, y, z).
+    ///
+    /// # Panics
+    /// If `b` or `var` is out of range.
+    #[must_use]
+    pub fn field(&self, b: usize, var: usize) -> ArrayView3<'_, f64> {
+        self.data.slice(ndarray::s![b, var, .., .., ..])
+    }
+}
