@@ -1,0 +1,110 @@
+//! Reverse-mode source transformation of the forward DAG: the adjoint is built as more nodes
+//! of the same hash-consed DAG, so it is CSE'd together with the forward values it reuses.
+//!
+//! Subgradients: `abs(x)` has derivative `sign(x)` (0 at 0); `max(a, b)` passes the cotangent
+//! to `a` where `a ≥ b` and to `b` elsewhere. Parameters are constants of the kernel and get
+//! no cotangent.
+
+use crate::dag::{Dag, Op, N};
+
+/// Cotangents of the kernel's inputs, as DAG nodes (`None`: structurally zero).
+pub struct AdjointRoots {
+    /// Cotangent of each input value.
+    pub u: Vec<Option<N>>,
+    /// Cotangent of each first-derivative slot.
+    pub d1: Vec<Option<N>>,
+    /// Cotangent of each second-derivative slot.
+    pub d2: Vec<Option<N>>,
+}
+
+/// Builds the adjoint of `outputs` (seeded with `OutBar(k)` for output `k`).
+pub fn adjoint(dag: &mut Dag, outputs: &[N], n_u: usize, n_d1: usize, n_d2: usize) -> AdjointRoots {
+    let n_fwd = dag.ops.len();
+    let mut contrib: Vec<Vec<N>> = vec![Vec::new(); n_fwd];
+    for (k, &o) in outputs.iter().enumerate() {
+        let seed = dag.leaf(Op::OutBar(k as u16));
+        contrib[o as usize].push(seed);
+    }
+    let mut roots = AdjointRoots { u: vec![None; n_u], d1: vec![None; n_d1], d2: vec![None; n_d2] };
+    for n in (0..n_fwd).rev() {
+        if contrib[n].is_empty() {
+            continue;
+        }
+        let terms = std::mem::take(&mut contrib[n]);
+        let bar = dag.sum(&terms);
+        if dag.konst(bar) == Some(0.0) {
+            continue;
+        }
+        let node = n as N;
+        let mut push = |dag: &mut Dag, to: N, v: N| {
+            if dag.konst(v) != Some(0.0) {
+                contrib[to as usize].push(v);
+            }
+            let _ = dag;
+        };
+        match dag.ops[n] {
+            Op::Const(_) | Op::Param(_) | Op::OutBar(_) => {}
+            Op::Input(i) => roots.u[i as usize] = Some(bar),
+            Op::D1(s) => roots.d1[s as usize] = Some(bar),
+            Op::D2(s) => roots.d2[s as usize] = Some(bar),
+            Op::Add(a, b) => {
+                push(dag, a, bar);
+                push(dag, b, bar);
+            }
+            Op::Sub(a, b) => {
+                push(dag, a, bar);
+                let nb = dag.neg(bar);
+                push(dag, b, nb);
+            }
+            Op::Mul(a, b) => {
+                let va = dag.mul(bar, b);
+                push(dag, a, va);
+                let vb = dag.mul(bar, a);
+                push(dag, b, vb);
+            }
+            Op::Recip(a) => {
+                // d(1/a) = −(1/a)² da
+                let r2 = dag.mul(node, node);
+                let t = dag.mul(bar, r2);
+                let v = dag.neg(t);
+                push(dag, a, v);
+            }
+            Op::Neg(a) => {
+                let v = dag.neg(bar);
+                push(dag, a, v);
+            }
+            Op::Sqrt(a) => {
+                // d√a = da / (2√a)
+                let two = dag.add(node, node);
+                let v = dag.div(bar, two);
+                push(dag, a, v);
+            }
+            Op::Abs(a) => {
+                let s = dag.unary(Op::Sign, a);
+                let v = dag.mul(bar, s);
+                push(dag, a, v);
+            }
+            Op::Max(a, b) => {
+                let ga = dag.ge01(a, b);
+                let va = dag.mul(bar, ga);
+                push(dag, a, va);
+                let one = dag.c(1.0);
+                let gb = dag.sub(one, ga);
+                let vb = dag.mul(bar, gb);
+                push(dag, b, vb);
+            }
+            Op::Exp(a) => {
+                let v = dag.mul(bar, node);
+                push(dag, a, v);
+            }
+            Op::Ln(a) => {
+                let v = dag.div(bar, a);
+                push(dag, a, v);
+            }
+            Op::Sign(_) | Op::Ge01(..) => {
+                // Piecewise constant: zero derivative almost everywhere.
+            }
+        }
+    }
+    roots
+}

@@ -1,0 +1,272 @@
+//! Index checking: free and dummy indices, ranks, positions, metrics. Runs before any
+//! expansion, so that every error points at the place in the source where it was made.
+
+use std::collections::HashMap;
+
+use proc_macro2::Span;
+use syn::{Error, Result};
+
+use crate::ast::{show_indices, Expr, Idx, Pos};
+
+/// What a name in an expression refers to, as far as index checking is concerned.
+#[derive(Clone, Debug)]
+pub enum SymKind {
+    /// A declared field (`differentiable`: derivatives of it may be taken).
+    Field { decl: Vec<Pos> },
+    /// A scalar parameter or constant.
+    Scalar,
+    /// An intermediate or built-in tensor with declared positions.
+    Tensor { decl: Vec<Pos> },
+}
+
+/// Answers which names exist and whether a metric is declared.
+pub trait Scope {
+    /// The kind of a name, or an error explaining why it is not available.
+    fn lookup(&self, name: &str, span: Span) -> Result<SymKind>;
+    /// Whether a metric to raise and lower indices exists.
+    fn has_metric(&self) -> bool;
+    /// Declared positions of the result of a call (`ricci(..)_ij`), checking its arguments.
+    fn call(&self, func: &str, args: &[Expr], span: Span) -> Result<Vec<Pos>>;
+}
+
+/// Free indices of each checked expression node, keyed by its address.
+pub type FreeMap = HashMap<usize, Vec<Idx>>;
+
+/// Key of an expression node in a [`FreeMap`].
+pub fn key(e: &Expr) -> usize {
+    e as *const Expr as usize
+}
+
+fn pos_name(p: Pos) -> &'static str {
+    match p {
+        Pos::Up => "upper",
+        Pos::Lo => "lower",
+    }
+}
+
+/// Combines the index lists of the factors of one product (or of one tensor reference):
+/// letters written once are free, letters written twice are summed, a third use is an error.
+fn combine(lists: &[&[Idx]], scope: &dyn Scope) -> Result<Vec<Idx>> {
+    let mut seen: Vec<(Idx, usize)> = Vec::new();
+    for l in lists {
+        for i in l.iter() {
+            if let Some(e) = seen.iter_mut().find(|(s, _)| s.letter == i.letter) {
+                e.1 += 1;
+                if e.1 == 2 && e.0.pos == i.pos && !scope.has_metric() {
+                    return Err(Error::new(
+                        i.span,
+                        format!(
+                            "index `{}` is summed over two {} positions, which needs a metric: declare one field with `(metric)`, or write one index up and one down",
+                            i.letter,
+                            pos_name(i.pos)
+                        ),
+                    ));
+                }
+                if e.1 == 3 {
+                    return Err(Error::new(
+                        i.span,
+                        format!("index `{}` is used three times in one product: rename one pair of summed indices", i.letter),
+                    ));
+                }
+            } else {
+                seen.push((*i, 1));
+            }
+        }
+    }
+    Ok(seen.into_iter().filter(|(_, n)| *n == 1).map(|(i, _)| i).collect())
+}
+
+fn same_set(a: &[Idx], b: &[Idx]) -> bool {
+    a.len() == b.len() && a.iter().all(|x| b.iter().any(|y| y.letter == x.letter && y.pos == x.pos))
+}
+
+fn rank_error(name: &str, decl: &[Pos], written: &[Idx], span: Span) -> Error {
+    let decl_idx: Vec<Idx> = decl
+        .iter()
+        .zip("ijklmn".chars())
+        .map(|(p, l)| Idx { letter: l, pos: *p, span })
+        .collect();
+    Error::new(
+        span,
+        format!(
+            "wrong rank: `{name}` has {} index(es) (declared `{name}{}`), but is written with {} (`{name}{}`)",
+            decl.len(),
+            if decl.is_empty() { String::new() } else { show_indices(&decl_idx) },
+            written.len(),
+            if written.is_empty() { String::new() } else { show_indices(written) },
+        ),
+    )
+}
+
+/// Checks an expression and records the free indices of every node in `free`.
+pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>> {
+    let f = match e {
+        Expr::Num { .. } => Vec::new(),
+        Expr::Ref { name, idx } => {
+            let decl = match scope.lookup(&name.to_string(), name.span())? {
+                SymKind::Scalar => Vec::new(),
+                SymKind::Field { decl } | SymKind::Tensor { decl } => decl,
+            };
+            if decl.len() != idx.len() {
+                return Err(rank_error(&name.to_string(), &decl, idx, name.span()));
+            }
+            if !scope.has_metric() {
+                if let Some((i, _)) = idx.iter().zip(&decl).find(|(i, d)| i.pos != **d) {
+                    return Err(Error::new(
+                        i.span,
+                        format!("index `{}` of `{name}` is written {} but declared {}: moving it needs a metric (declare one field with `(metric)`)", i.letter, pos_name(i.pos), pos_name(if i.pos == Pos::Up { Pos::Lo } else { Pos::Up })),
+                    ));
+                }
+            }
+            combine(&[idx], scope)?
+        }
+        Expr::Deriv { axes, target, span } => {
+            let Expr::Ref { name, idx } = target.as_ref() else {
+                return Err(Error::new(
+                    *span,
+                    "derivative of an expression that is not a field: `d_i` applies only to a field declared in `fields { ... }` (take derivatives of the fields and combine them)",
+                ));
+            };
+            let decl = match scope.lookup(&name.to_string(), name.span())? {
+                SymKind::Field { decl } => decl,
+                _ => {
+                    return Err(Error::new(
+                        name.span(),
+                        format!("derivative of an expression that is not a field: `{name}` is not declared in `fields {{ ... }}`, and only fields can be differentiated (write the derivative out in terms of derivatives of fields)"),
+                    ))
+                }
+            };
+            if decl.len() != idx.len() {
+                return Err(rank_error(&name.to_string(), &decl, idx, name.span()));
+            }
+            if let Some((i, _)) = idx.iter().zip(&decl).find(|(i, d)| i.pos != **d) {
+                return Err(Error::new(
+                    i.span,
+                    format!("inside a derivative, `{name}` must be written with its declared index positions (index `{}` is declared {}): raise or lower outside the derivative", i.letter, pos_name(if i.pos == Pos::Up { Pos::Lo } else { Pos::Up })),
+                ));
+            }
+            let inner = combine(&[idx], scope)?;
+            if inner.len() != idx.len() {
+                return Err(Error::new(name.span(), "a trace inside a derivative is not supported: contract outside the derivative"));
+            }
+            free.insert(key(target), inner);
+            let mut all = idx.clone();
+            all.extend(axes.iter().copied());
+            combine(&[&all], scope)?
+        }
+        Expr::Call { func, args, idx } => {
+            let decl = scope.call(&func.to_string(), args, func.span())?;
+            for a in args {
+                // Built-ins that take a field name check their argument themselves.
+                if matches!(func.to_string().as_str(), "ricci" | "ricci_scalar") {
+                    continue;
+                }
+                let fa = check(a, scope, free)?;
+                if !fa.is_empty() {
+                    return Err(Error::new(
+                        a.span(),
+                        format!("the argument of `{func}` must be a scalar, but it has free indices `{}`", show_indices(&fa)),
+                    ));
+                }
+            }
+            if decl.len() != idx.len() {
+                return Err(rank_error(&func.to_string(), &decl, idx, func.span()));
+            }
+            combine(&[idx], scope)?
+        }
+        Expr::Neg(a, _) => check(a, scope, free)?,
+        Expr::Add(a, b, _) => {
+            let fa = check(a, scope, free)?;
+            let fb = check(b, scope, free)?;
+            if !same_set(&fa, &fb) {
+                return Err(Error::new(
+                    b.span(),
+                    format!(
+                        "unbalanced free indices: this term has free indices `{}`, but the terms before it have `{}`",
+                        show_indices(&fb),
+                        show_indices(&fa)
+                    ),
+                ));
+            }
+            fa
+        }
+        Expr::Mul(..) => {
+            let mut factors = Vec::new();
+            flatten_mul(e, &mut factors);
+            let mut lists = Vec::new();
+            for f in &factors {
+                lists.push(check(f, scope, free)?);
+            }
+            // Record the free indices of the nested binary products too.
+            let refs: Vec<&[Idx]> = lists.iter().map(|l| l.as_slice()).collect();
+            let result = combine(&refs, scope)?;
+            record_products(e, scope, free)?;
+            result
+        }
+        Expr::Div(a, b, span) => {
+            let fa = check(a, scope, free)?;
+            let fb = check(b, scope, free)?;
+            if !fb.is_empty() {
+                return Err(Error::new(
+                    *span,
+                    format!("division by a tensor: the divisor has free indices `{}`; only scalars can divide", show_indices(&fb)),
+                ));
+            }
+            fa
+        }
+        Expr::Pow(a, _, span) => {
+            let fa = check(a, scope, free)?;
+            if !fa.is_empty() {
+                return Err(Error::new(
+                    *span,
+                    format!("power of a tensor: the base has free indices `{}`; write the contraction out, e.g. `A_ij A^ij`", show_indices(&fa)),
+                ));
+            }
+            fa
+        }
+    };
+    free.insert(key(e), f.clone());
+    Ok(f)
+}
+
+/// The factors of a chain of products `a b c ...` (divisions and other nodes end a chain).
+pub fn flatten_mul<'a>(e: &'a Expr, out: &mut Vec<&'a Expr>) {
+    if let Expr::Mul(a, b) = e {
+        flatten_mul(a, out);
+        flatten_mul(b, out);
+    } else {
+        out.push(e);
+    }
+}
+
+fn record_products(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>> {
+    if let Expr::Mul(a, b) = e {
+        let fa = record_products(a, scope, free)?;
+        let fb = record_products(b, scope, free)?;
+        let r = combine(&[&fa, &fb], scope)?;
+        free.insert(key(e), r.clone());
+        Ok(r)
+    } else {
+        Ok(free[&key(e)].clone())
+    }
+}
+
+/// Checks that the free indices of a right-hand side match its left-hand side.
+pub fn check_lhs(lhs_name: &str, lhs: &[Idx], rhs_free: &[Idx], rhs_span: Span) -> Result<()> {
+    for (n, i) in lhs.iter().enumerate() {
+        if lhs[..n].iter().any(|j| j.letter == i.letter) {
+            return Err(Error::new(i.span, format!("index `{}` appears twice on the left-hand side of `{lhs_name}`", i.letter)));
+        }
+    }
+    if !same_set(lhs, rhs_free) {
+        return Err(Error::new(
+            rhs_span,
+            format!(
+                "unbalanced free indices: the right-hand side has free indices `{}`, but the left-hand side `{lhs_name}` has `{}`",
+                show_indices(rhs_free),
+                show_indices(lhs)
+            ),
+        ));
+    }
+    Ok(())
+}

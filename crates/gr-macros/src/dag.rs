@@ -1,0 +1,314 @@
+//! The scalar DAG: every component of every equation, expanded, hash-consed (so common
+//! subexpressions across all outputs are shared) and constant-folded.
+
+use std::collections::HashMap;
+
+/// Index of a node in the [`Dag`].
+pub type N = u32;
+
+/// One scalar operation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Op {
+    /// A constant (stored as its bit pattern so that it can be hashed).
+    Const(u64),
+    /// Value of input component `i` at the point.
+    Input(u16),
+    /// First-derivative slot `s`.
+    D1(u16),
+    /// Second-derivative slot `s`.
+    D2(u16),
+    /// Run-time parameter `p`.
+    Param(u16),
+    /// Cotangent of output `o` (only in adjoint DAGs).
+    OutBar(u16),
+    /// `a + b`.
+    Add(N, N),
+    /// `a − b`.
+    Sub(N, N),
+    /// `a · b`.
+    Mul(N, N),
+    /// `1 / a`.
+    Recip(N),
+    /// `−a`.
+    Neg(N),
+    /// `√a`.
+    Sqrt(N),
+    /// `|a|`.
+    Abs(N),
+    /// `max(a, b)`.
+    Max(N, N),
+    /// `exp(a)`.
+    Exp(N),
+    /// `ln(a)`.
+    Ln(N),
+    /// Sign of `a` (0 at 0): the subgradient of `|a|`; adjoint DAGs only.
+    Sign(N),
+    /// 1 where `a ≥ b`, else 0: the subgradient of `max`; adjoint DAGs only.
+    Ge01(N, N),
+}
+
+impl Op {
+    /// The operands of the operation.
+    pub fn args(&self) -> Vec<N> {
+        match *self {
+            Op::Const(_) | Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => vec![],
+            Op::Recip(a) | Op::Neg(a) | Op::Sqrt(a) | Op::Abs(a) | Op::Exp(a) | Op::Ln(a) | Op::Sign(a) => {
+                vec![a]
+            }
+            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Max(a, b) | Op::Ge01(a, b) => vec![a, b],
+        }
+    }
+}
+
+/// A hash-consed DAG of scalar operations. Nodes are created after their operands, so the
+/// node order is a topological order.
+#[derive(Default)]
+pub struct Dag {
+    /// The operations, indexed by node.
+    pub ops: Vec<Op>,
+    map: HashMap<Op, N>,
+}
+
+impl Dag {
+    fn intern(&mut self, op: Op) -> N {
+        if let Some(&n) = self.map.get(&op) {
+            return n;
+        }
+        let n = self.ops.len() as N;
+        self.ops.push(op);
+        self.map.insert(op, n);
+        n
+    }
+
+    /// The constant value of a node, if it is one.
+    pub fn konst(&self, n: N) -> Option<f64> {
+        match self.ops[n as usize] {
+            Op::Const(b) => Some(f64::from_bits(b)),
+            _ => None,
+        }
+    }
+
+    /// A constant node.
+    pub fn c(&mut self, v: f64) -> N {
+        // One zero: -0.0 and 0.0 behave the same in every sum and product formed here.
+        let v = if v == 0.0 { 0.0 } else { v };
+        self.intern(Op::Const(v.to_bits()))
+    }
+
+    /// A leaf node (input, derivative slot, parameter, output cotangent).
+    pub fn leaf(&mut self, op: Op) -> N {
+        self.intern(op)
+    }
+
+    fn is(&self, n: N, v: f64) -> bool {
+        self.konst(n) == Some(v)
+    }
+
+    /// `a + b`, simplified.
+    pub fn add(&mut self, a: N, b: N) -> N {
+        match (self.konst(a), self.konst(b)) {
+            (Some(x), Some(y)) => return self.c(x + y),
+            (Some(x), _) if x == 0.0 => return b,
+            (_, Some(y)) if y == 0.0 => return a,
+            _ => {}
+        }
+        if let Op::Neg(nb) = self.ops[b as usize] {
+            return self.sub(a, nb);
+        }
+        if let Op::Neg(na) = self.ops[a as usize] {
+            return self.sub(b, na);
+        }
+        let (a, b) = if a <= b { (a, b) } else { (b, a) };
+        self.intern(Op::Add(a, b))
+    }
+
+    /// `a − b`, simplified.
+    pub fn sub(&mut self, a: N, b: N) -> N {
+        if a == b {
+            return self.c(0.0);
+        }
+        match (self.konst(a), self.konst(b)) {
+            (Some(x), Some(y)) => return self.c(x - y),
+            (_, Some(y)) if y == 0.0 => return a,
+            (Some(x), _) if x == 0.0 => return self.neg(b),
+            _ => {}
+        }
+        if let Op::Neg(nb) = self.ops[b as usize] {
+            return self.add(a, nb);
+        }
+        if let Op::Neg(na) = self.ops[a as usize] {
+            let s = self.add(na, b);
+            return self.neg(s);
+        }
+        self.intern(Op::Sub(a, b))
+    }
+
+    /// `−a`, simplified.
+    pub fn neg(&mut self, a: N) -> N {
+        if let Some(x) = self.konst(a) {
+            return self.c(-x);
+        }
+        match self.ops[a as usize] {
+            Op::Neg(x) => x,
+            Op::Sub(x, y) => self.sub(y, x),
+            _ => self.intern(Op::Neg(a)),
+        }
+    }
+
+    /// `a · b`, simplified (constants are moved to the left and folded).
+    pub fn mul(&mut self, a: N, b: N) -> N {
+        match (self.konst(a), self.konst(b)) {
+            (Some(x), Some(y)) => return self.c(x * y),
+            (Some(x), _) => return self.scale(x, b),
+            (_, Some(y)) => return self.scale(y, a),
+            _ => {}
+        }
+        match (self.ops[a as usize], self.ops[b as usize]) {
+            (Op::Neg(x), Op::Neg(y)) => return self.mul(x, y),
+            (Op::Neg(x), _) => {
+                let m = self.mul(x, b);
+                return self.neg(m);
+            }
+            (_, Op::Neg(y)) => {
+                let m = self.mul(a, y);
+                return self.neg(m);
+            }
+            _ => {}
+        }
+        let (a, b) = if a <= b { (a, b) } else { (b, a) };
+        self.intern(Op::Mul(a, b))
+    }
+
+    fn scale(&mut self, x: f64, b: N) -> N {
+        if x == 0.0 {
+            return self.c(0.0);
+        }
+        if x == 1.0 {
+            return b;
+        }
+        if x == -1.0 {
+            return self.neg(b);
+        }
+        if x < 0.0 {
+            let m = self.scale(-x, b);
+            return self.neg(m);
+        }
+        // Fold nested constant factors: 2·(3·y) = 6·y.
+        if let Op::Mul(p, q) = self.ops[b as usize] {
+            if let Some(y) = self.konst(p) {
+                let k = self.c(x * y);
+                return self.intern(Op::Mul(k, q));
+            }
+        }
+        if let Op::Neg(y) = self.ops[b as usize] {
+            let m = self.scale(x, y);
+            return self.neg(m);
+        }
+        let k = self.c(x);
+        self.intern(Op::Mul(k, b))
+    }
+
+    /// `a / b` (as `a · (1/b)`, so that `1/b` is computed once however often `b` divides).
+    pub fn div(&mut self, a: N, b: N) -> N {
+        if let Some(y) = self.konst(b) {
+            return self.scale(1.0 / y, a);
+        }
+        if self.is(a, 0.0) {
+            return a;
+        }
+        let r = self.recip(b);
+        self.mul(a, r)
+    }
+
+    /// `1 / a`.
+    pub fn recip(&mut self, a: N) -> N {
+        if let Some(x) = self.konst(a) {
+            return self.c(1.0 / x);
+        }
+        match self.ops[a as usize] {
+            Op::Recip(x) => x,
+            Op::Neg(x) => {
+                let r = self.recip(x);
+                self.neg(r)
+            }
+            _ => self.intern(Op::Recip(a)),
+        }
+    }
+
+    /// A unary function node (`Sqrt`, `Abs`, `Exp`, `Ln`, `Sign`), folded on constants.
+    pub fn unary(&mut self, f: fn(N) -> Op, a: N) -> N {
+        let op = f(a);
+        if let Some(x) = self.konst(a) {
+            let v = match op {
+                Op::Sqrt(_) => x.sqrt(),
+                Op::Abs(_) => x.abs(),
+                Op::Exp(_) => x.exp(),
+                Op::Ln(_) => x.ln(),
+                Op::Sign(_) => {
+                    if x > 0.0 {
+                        1.0
+                    } else if x < 0.0 {
+                        -1.0
+                    } else {
+                        0.0
+                    }
+                }
+                _ => unreachable!("not a unary function"),
+            };
+            return self.c(v);
+        }
+        self.intern(op)
+    }
+
+    /// `max(a, b)`.
+    pub fn max(&mut self, a: N, b: N) -> N {
+        if let (Some(x), Some(y)) = (self.konst(a), self.konst(b)) {
+            return self.c(x.max(y));
+        }
+        self.intern(Op::Max(a, b))
+    }
+
+    /// `1` where `a ≥ b`, else `0`.
+    pub fn ge01(&mut self, a: N, b: N) -> N {
+        if let (Some(x), Some(y)) = (self.konst(a), self.konst(b)) {
+            return self.c(if x >= y { 1.0 } else { 0.0 });
+        }
+        self.intern(Op::Ge01(a, b))
+    }
+
+    /// Integer power by repeated multiplication (negative: of the reciprocal).
+    pub fn powi(&mut self, a: N, n: i32) -> N {
+        if n < 0 {
+            let p = self.powi(a, -n);
+            return self.recip(p);
+        }
+        match n {
+            0 => self.c(1.0),
+            1 => a,
+            _ => {
+                let h = self.powi(a, n / 2);
+                let sq = self.mul(h, h);
+                if n % 2 == 1 {
+                    self.mul(sq, a)
+                } else {
+                    sq
+                }
+            }
+        }
+    }
+
+    /// Sum of many nodes, as a balanced tree (shorter dependency chains than a left fold).
+    pub fn sum(&mut self, terms: &[N]) -> N {
+        let terms: Vec<N> = terms.iter().copied().filter(|&t| !self.is(t, 0.0)).collect();
+        match terms.len() {
+            0 => self.c(0.0),
+            1 => terms[0],
+            n => {
+                let (l, r) = terms.split_at(n / 2);
+                let a = self.sum(l);
+                let b = self.sum(r);
+                self.add(a, b)
+            }
+        }
+    }
+}

@@ -1,0 +1,122 @@
+//! Emission of a DAG as straight-line Rust, generic over `gr_core::Real`: one `let` per
+//! operation, in topological order, with products that feed a single sum fused into
+//! `mul_add`.
+
+use std::fmt::Write;
+
+use crate::dag::{Dag, Op, N};
+
+/// Where a root value goes: `target = value` or `target += value`.
+pub struct Sink {
+    /// The place, e.g. `out[3]`.
+    pub target: String,
+    /// The value.
+    pub node: N,
+    /// Add into the target instead of assigning.
+    pub accumulate: bool,
+}
+
+/// Straight-line code and its floating-point operation count (an FMA counts 2).
+pub struct Body {
+    /// The statements.
+    pub code: String,
+    /// Floating-point operations per evaluation.
+    pub flops: usize,
+}
+
+/// Writes an `f64` as a Rust expression that reproduces it exactly.
+pub fn lit(v: f64) -> String {
+    let s = format!("{:?}f64", v.abs());
+    if v.is_sign_negative() {
+        format!("(-{s})")
+    } else {
+        s
+    }
+}
+
+/// Emits the statements computing every sink.
+pub fn emit(dag: &Dag, sinks: &[Sink]) -> Body {
+    let n = dag.ops.len();
+    let mut live = vec![false; n];
+    let mut stack: Vec<N> = sinks.iter().map(|s| s.node).collect();
+    while let Some(x) = stack.pop() {
+        if !live[x as usize] {
+            live[x as usize] = true;
+            stack.extend(dag.ops[x as usize].args());
+        }
+    }
+    let mut uses = vec![0u32; n];
+    for (i, op) in dag.ops.iter().enumerate() {
+        if live[i] {
+            for a in op.args() {
+                uses[a as usize] += 1;
+            }
+        }
+    }
+    for s in sinks {
+        uses[s.node as usize] += 1;
+    }
+    let single_mul = |x: N| uses[x as usize] == 1 && matches!(dag.ops[x as usize], Op::Mul(..));
+    // Decide the fusions first: a product used only by one sum becomes part of a `mul_add`.
+    // fused[i] = (product, negate the product, other operand, negate the other operand).
+    let mut fused: Vec<Option<(N, bool, N, bool)>> = vec![None; n];
+    let mut inlined = vec![false; n];
+    for i in 0..n {
+        if !live[i] {
+            continue;
+        }
+        let f = match dag.ops[i] {
+            Op::Add(a, b) if single_mul(a) => Some((a, false, b, false)),
+            Op::Add(a, b) if single_mul(b) => Some((b, false, a, false)),
+            Op::Sub(a, b) if single_mul(b) => Some((b, true, a, false)),
+            Op::Sub(a, b) if single_mul(a) => Some((a, false, b, true)),
+            _ => None,
+        };
+        if let Some((m, ..)) = f {
+            inlined[m as usize] = true;
+        }
+        fused[i] = f;
+    }
+    let mut code = String::new();
+    let mut flops = 0;
+    let v = |x: N| format!("v{x}");
+    for (i, op) in dag.ops.iter().enumerate() {
+        if !live[i] || inlined[i] {
+            continue;
+        }
+        let (expr, f) = if let Some((m, neg_m, c, neg_c)) = fused[i] {
+            let Op::Mul(p, q) = dag.ops[m as usize] else { unreachable!("fused a product") };
+            let p = if neg_m { format!("-{}", v(p)) } else { v(p) };
+            let c = if neg_c { format!("-{}", v(c)) } else { v(c) };
+            (format!("::gr_core::Real::mul_add({p}, {}, {c})", v(q)), 2)
+        } else {
+            match *op {
+                Op::Const(b) => (format!("<S as ::gr_core::Real>::from_f64({})", lit(f64::from_bits(b))), 0),
+                Op::Input(k) => (format!("u[{k}]"), 0),
+                Op::D1(k) => (format!("d1[{k}]"), 0),
+                Op::D2(k) => (format!("d2[{k}]"), 0),
+                Op::Param(k) => (format!("<S as ::gr_core::Real>::from_f64(params[{k}])"), 0),
+                Op::OutBar(k) => (format!("out_bar[{k}]"), 0),
+                Op::Add(a, b) => (format!("{} + {}", v(a), v(b)), 1),
+                Op::Sub(a, b) => (format!("{} - {}", v(a), v(b)), 1),
+                Op::Mul(a, b) => (format!("{} * {}", v(a), v(b)), 1),
+                Op::Recip(a) => (format!("<S as ::gr_core::Real>::from_f64(1.0) / {}", v(a)), 1),
+                Op::Neg(a) => (format!("-{}", v(a)), 0),
+                Op::Sqrt(a) => (format!("::gr_core::Real::sqrt({})", v(a)), 1),
+                Op::Abs(a) => (format!("::gr_core::Real::abs({})", v(a)), 0),
+                Op::Max(a, b) => (format!("::gr_core::Real::max({}, {})", v(a), v(b)), 1),
+                Op::Exp(a) => (format!("::gr_core::Real::exp({})", v(a)), 1),
+                Op::Ln(a) => (format!("::gr_core::Real::ln({})", v(a)), 1),
+                Op::Sign(a) => (format!("::gr_core::Real::signum0({})", v(a)), 0),
+                Op::Ge01(a, b) => (format!("::gr_core::Real::ge01({}, {})", v(a), v(b)), 0),
+            }
+        };
+        flops += f;
+        let _ = writeln!(code, "let v{i} = {expr};");
+    }
+    for s in sinks {
+        let _ = writeln!(code, "{} {} v{};", s.target, if s.accumulate { "+=" } else { "=" }, s.node);
+    }
+    Body { code, flops }
+}
+

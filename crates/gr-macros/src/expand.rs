@@ -1,0 +1,718 @@
+//! Expansion of checked tensor equations into the scalar DAG: every component of every
+//! intermediate and output, with Einstein sums unrolled, symmetric storage respected and
+//! indices moved with the declared metric.
+
+use std::collections::HashMap;
+
+use proc_macro2::Span;
+use syn::{Error, Result};
+
+use crate::ast::{Expr, FieldDecl, Idx, KernelDef, Pos};
+use crate::check::{self, key, FreeMap, Scope, SymKind};
+use crate::dag::{Dag, Op, N};
+use crate::geometry;
+
+/// A declared field, with where its components sit in the input vector.
+pub struct Field {
+    /// The declaration.
+    pub decl: FieldDecl,
+    /// Index positions.
+    pub pos: Vec<Pos>,
+    /// Index of its first component in the input vector.
+    pub first: u16,
+}
+
+impl Field {
+    /// Number of stored components.
+    pub fn n_comps(&self) -> usize {
+        if self.decl.attrs.symmetric {
+            6
+        } else {
+            3usize.pow(self.pos.len() as u32)
+        }
+    }
+
+    /// Offset of component `vals` (index values 0..3) from the first component.
+    pub fn comp(&self, vals: &[u8]) -> u16 {
+        if self.decl.attrs.symmetric {
+            let (a, b) = (vals[0].min(vals[1]), vals[0].max(vals[1]));
+            // GRChombo order 11, 12, 13, 22, 23, 33.
+            [[0, 1, 2], [1, 3, 4], [2, 4, 5]][a as usize][b as usize]
+        } else {
+            vals.iter().fold(0u16, |acc, &v| acc * 3 + v as u16)
+        }
+    }
+
+    /// Names of the stored components: `chi`, `Gamma1`, `h11`, `h12`, ...
+    pub fn comp_names(&self) -> Vec<String> {
+        let name = self.decl.name.to_string();
+        match (self.pos.len(), self.decl.attrs.symmetric) {
+            (0, _) => vec![name],
+            (2, true) => ["11", "12", "13", "22", "23", "33"].iter().map(|s| format!("{name}{s}")).collect(),
+            (r, false) => (0..3usize.pow(r as u32))
+                .map(|mut k| {
+                    let mut digits = vec![0; r];
+                    for d in digits.iter_mut().rev() {
+                        *d = k % 3 + 1;
+                        k /= 3;
+                    }
+                    format!("{name}{}", digits.iter().map(|d| d.to_string()).collect::<String>())
+                })
+                .collect(),
+            _ => unreachable!("symmetric fields are rank 2"),
+        }
+    }
+}
+
+/// A tensor whose components are DAG nodes (intermediates and built-ins).
+#[derive(Clone)]
+pub struct Table {
+    /// Declared positions.
+    pub pos: Vec<Pos>,
+    /// Components, row-major over the index values.
+    pub comps: Vec<N>,
+}
+
+impl Table {
+    /// Component at index values `vals`.
+    pub fn at(&self, vals: &[u8]) -> N {
+        self.comps[vals.iter().fold(0usize, |acc, &v| acc * 3 + v as usize)]
+    }
+}
+
+enum Sym {
+    Field(usize),
+    Param(u16),
+    Const(f64),
+    Let(Table),
+}
+
+/// Built-in names (only with a metric declared).
+const BUILTIN_CHRIS: &str = "chris";
+const BUILTIN_CHRIS_CONTRACTED: &str = "chris_contracted";
+
+/// Where the Γ^i of a Ricci tensor comes from.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
+pub enum GammaSource {
+    /// An evolved vector field and its finite-difference derivative.
+    Field(usize),
+    /// Computed from the metric and its derivatives.
+    Metric,
+}
+
+/// The state of one kernel's expansion.
+pub struct Expander {
+    /// The DAG all components are built in.
+    pub dag: Dag,
+    /// Declared fields.
+    pub fields: Vec<Field>,
+    /// First-derivative slots: (input component, axis).
+    pub d1_slots: Vec<(u16, u8)>,
+    /// Second-derivative slots: (input component, a, b) with a <= b.
+    pub d2_slots: Vec<(u16, u8, u8)>,
+    /// The Γ sources the kernel's Ricci tensors use, described for the metadata.
+    pub gamma_sources: Vec<String>,
+    syms: HashMap<String, Sym>,
+    metric: Option<usize>,
+    chi: Option<usize>,
+    ginv: Option<[[N; 3]; 3]>,
+    cache: HashMap<String, Table>,
+    free: FreeMap,
+}
+
+impl Expander {
+    /// Prepares the symbol table of a kernel.
+    pub fn new(def: &KernelDef) -> Result<Self> {
+        let mut e = Expander {
+            dag: Dag::default(),
+            fields: Vec::new(),
+            d1_slots: Vec::new(),
+            d2_slots: Vec::new(),
+            gamma_sources: Vec::new(),
+            syms: HashMap::new(),
+            metric: None,
+            chi: None,
+            ginv: None,
+            cache: HashMap::new(),
+            free: FreeMap::new(),
+        };
+        let mut first = 0u16;
+        for f in &def.fields {
+            let name = f.name.to_string();
+            e.declare(&name, f.name.span())?;
+            let pos: Vec<Pos> = f.idx.iter().map(|i| i.pos).collect();
+            if pos.len() > 3 {
+                return Err(Error::new(f.name.span(), "fields of rank above 3 are not supported"));
+            }
+            if f.attrs.symmetric && (pos.len() != 2 || pos[0] != pos[1]) {
+                return Err(Error::new(f.name.span(), "`symmetric` applies to a rank-2 field with both indices down (`h_ij`) or both up"));
+            }
+            if f.attrs.metric {
+                if !(f.attrs.symmetric && pos == [Pos::Lo, Pos::Lo]) {
+                    return Err(Error::new(f.name.span(), "the metric must be a symmetric field with two lower indices, e.g. `h_ij (symmetric, metric)`"));
+                }
+                if e.metric.is_some() {
+                    return Err(Error::new(f.name.span(), "only one field can be the metric"));
+                }
+                e.metric = Some(e.fields.len());
+            }
+            if f.attrs.conformal_factor {
+                if !pos.is_empty() {
+                    return Err(Error::new(f.name.span(), "the conformal factor must be a scalar field"));
+                }
+                e.chi = Some(e.fields.len());
+            }
+            let field = Field { decl: f.clone(), pos, first };
+            first += field.n_comps() as u16;
+            e.syms.insert(name, Sym::Field(e.fields.len()));
+            e.fields.push(field);
+        }
+        for (k, p) in def.params.iter().enumerate() {
+            e.declare(&p.to_string(), p.span())?;
+            e.syms.insert(p.to_string(), Sym::Param(k as u16));
+        }
+        e.syms.entry("pi".into()).or_insert(Sym::Const(std::f64::consts::PI));
+        Ok(e)
+    }
+
+    fn declare(&self, name: &str, span: Span) -> Result<()> {
+        if self.syms.contains_key(name) {
+            return Err(Error::new(span, format!("`{name}` is declared twice")));
+        }
+        if (self.metric.is_some() || name == BUILTIN_CHRIS) && [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED].contains(&name) {
+            return Err(Error::new(span, format!("`{name}` is a built-in name")));
+        }
+        if name == "d" {
+            return Err(Error::new(span, "`d` is the derivative operator and cannot be a name"));
+        }
+        Ok(())
+    }
+
+    /// Checks and expands one `let` or output statement, returning its components.
+    pub fn statement(&mut self, name: &proc_macro2::Ident, lhs: &[Idx], rhs: &Expr, is_let: bool) -> Result<Table> {
+        let mut free = FreeMap::new();
+        let rf = check::check(rhs, self, &mut free)?;
+        check::check_lhs(&name.to_string(), lhs, &rf, rhs.span())?;
+        self.free = free;
+        let pos: Vec<Pos> = lhs.iter().map(|i| i.pos).collect();
+        let rank = lhs.len();
+        let mut comps = Vec::with_capacity(3usize.pow(rank as u32));
+        for k in 0..3usize.pow(rank as u32) {
+            let mut env = [0u8; 128];
+            let mut kk = k;
+            for i in lhs.iter().rev() {
+                env[i.letter as usize] = (kk % 3) as u8;
+                kk /= 3;
+            }
+            comps.push(self.eval(rhs, &env)?);
+        }
+        let t = Table { pos, comps };
+        if is_let {
+            self.declare(&name.to_string(), name.span())?;
+            self.syms.insert(name.to_string(), Sym::Let(t.clone()));
+        }
+        Ok(t)
+    }
+
+    fn free_of(&self, e: &Expr) -> &[Idx] {
+        &self.free[&key(e)]
+    }
+
+    /// The metric component g_ab (a field input).
+    fn g(&mut self, a: u8, b: u8) -> N {
+        let f = &self.fields[self.metric.expect("checked: metric declared")];
+        let i = f.first + f.comp(&[a, b]);
+        self.dag.leaf(Op::Input(i))
+    }
+
+    /// The inverse metric g^ab, computed once per point by the cofactor formula (as
+    /// GRChombo's `compute_inverse_sym`).
+    pub fn ginv(&mut self, a: u8, b: u8) -> N {
+        if self.ginv.is_none() {
+            let mut h = [[0; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    h[i][j] = self.g(i as u8, j as u8);
+                }
+            }
+            let d = &mut self.dag;
+            let cof = |d: &mut Dag, a: usize, b: usize, c: usize, e: usize| {
+                let p = d.mul(h[a][b], h[c][e]);
+                let q = d.mul(h[a][e], h[c][b]);
+                d.sub(p, q)
+            };
+            let c00 = cof(d, 1, 1, 2, 2);
+            let c01 = {
+                let p = d.mul(h[0][2], h[1][2]);
+                let q = d.mul(h[0][1], h[2][2]);
+                d.sub(p, q)
+            };
+            let c02 = {
+                let p = d.mul(h[0][1], h[1][2]);
+                let q = d.mul(h[0][2], h[1][1]);
+                d.sub(p, q)
+            };
+            let c11 = cof(d, 0, 0, 2, 2);
+            let c12 = {
+                let p = d.mul(h[0][1], h[0][2]);
+                let q = d.mul(h[0][0], h[1][2]);
+                d.sub(p, q)
+            };
+            let c22 = cof(d, 0, 0, 1, 1);
+            // det = h00 c00 + h01 c01 + h02 c02
+            let t0 = d.mul(h[0][0], c00);
+            let t1 = d.mul(h[0][1], c01);
+            let t2 = d.mul(h[0][2], c02);
+            let s = d.add(t0, t1);
+            let det = d.add(s, t2);
+            let inv = d.recip(det);
+            let m = |d: &mut Dag, c: N| d.mul(c, inv);
+            let (i00, i01, i02, i11, i12, i22) = (m(d, c00), m(d, c01), m(d, c02), m(d, c11), m(d, c12), m(d, c22));
+            self.ginv = Some([[i00, i01, i02], [i01, i11, i12], [i02, i12, i22]]);
+        }
+        self.ginv.unwrap()[a as usize][b as usize]
+    }
+
+    /// The matrix that turns an index of declared position `decl` into position `used`.
+    fn mover(&mut self, decl: Pos, a: u8, b: u8) -> N {
+        match decl {
+            Pos::Lo => self.ginv(a, b),
+            Pos::Up => self.g(a, b),
+        }
+    }
+
+    /// A first-derivative slot node.
+    pub fn d1(&mut self, input: u16, axis: u8) -> N {
+        let s = match self.d1_slots.iter().position(|&x| x == (input, axis)) {
+            Some(s) => s,
+            None => {
+                self.d1_slots.push((input, axis));
+                self.d1_slots.len() - 1
+            }
+        };
+        self.dag.leaf(Op::D1(s as u16))
+    }
+
+    /// A second-derivative slot node (the order of the axes does not matter).
+    pub fn d2(&mut self, input: u16, a: u8, b: u8) -> N {
+        let key = (input, a.min(b), a.max(b));
+        let s = match self.d2_slots.iter().position(|&x| x == key) {
+            Some(s) => s,
+            None => {
+                self.d2_slots.push(key);
+                self.d2_slots.len() - 1
+            }
+        };
+        self.dag.leaf(Op::D2(s as u16))
+    }
+
+    /// Field component node.
+    pub fn field_comp(&mut self, fi: usize, vals: &[u8]) -> N {
+        let f = &self.fields[fi];
+        let i = f.first + f.comp(vals);
+        self.dag.leaf(Op::Input(i))
+    }
+
+    /// Derivative of a field component: `vals` = field index values, `axes` = derivative axes.
+    pub fn field_deriv(&mut self, fi: usize, vals: &[u8], axes: &[u8]) -> N {
+        let f = &self.fields[fi];
+        let i = f.first + f.comp(vals);
+        match axes {
+            [a] => self.d1(i, *a),
+            [a, b] => self.d2(i, *a, *b),
+            _ => unreachable!("checked: at most second derivatives"),
+        }
+    }
+
+    /// Looks up a field by the role it plays.
+    pub fn role(&self, metric: bool) -> Option<usize> {
+        if metric {
+            self.metric
+        } else {
+            self.chi
+        }
+    }
+
+    fn builtin_table(&mut self, name: &str, span: Span) -> Result<Table> {
+        if let Some(t) = self.cache.get(name) {
+            return Ok(t.clone());
+        }
+        let t = match name {
+            BUILTIN_CHRIS => geometry::chris_lll(self),
+            BUILTIN_CHRIS_CONTRACTED => geometry::chris_contracted(self),
+            _ => return Err(Error::new(span, format!("unknown built-in `{name}`"))),
+        };
+        self.cache.insert(name.to_string(), t.clone());
+        Ok(t)
+    }
+
+    fn gamma_source(&self, args: &[Expr], span: Span) -> Result<GammaSource> {
+        let bad = || {
+            Error::new(
+                span,
+                "the argument says which Γ^i the Ricci tensor uses: the name of an evolved vector field with an upper index (e.g. `ricci(Gamma)_ij`), or `metric` for the Γ^i computed from the metric (`ricci(metric)_ij`)",
+            )
+        };
+        let [Expr::Ref { name, idx }] = args else { return Err(bad()) };
+        if !idx.is_empty() {
+            return Err(bad());
+        }
+        if name == "metric" {
+            return Ok(GammaSource::Metric);
+        }
+        match self.syms.get(&name.to_string()) {
+            Some(Sym::Field(fi)) if self.fields[*fi].pos == [Pos::Up] => Ok(GammaSource::Field(*fi)),
+            _ => Err(bad()),
+        }
+    }
+
+    fn require_conformal(&self, func: &str, span: Span) -> Result<()> {
+        if self.metric.is_none() || self.chi.is_none() {
+            return Err(Error::new(
+                span,
+                format!("`{func}` needs the conformal decomposition: declare the conformal metric `(symmetric, metric)` and the scalar `(conformal_factor)` among the fields"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn ricci(&mut self, src: GammaSource) -> Table {
+        let key = format!("ricci:{src:?}");
+        if let Some(t) = self.cache.get(&key) {
+            return t.clone();
+        }
+        let desc = match src {
+            GammaSource::Field(fi) => format!("evolved {}", self.fields[fi].decl.name),
+            GammaSource::Metric => "metric".to_string(),
+        };
+        if !self.gamma_sources.contains(&desc) {
+            self.gamma_sources.push(desc);
+        }
+        let t = geometry::ricci(self, src);
+        self.cache.insert(key, t.clone());
+        t
+    }
+
+    /// The value of the scalar conformal factor.
+    pub fn chi_node(&mut self) -> N {
+        let fi = self.chi.expect("checked: conformal factor declared");
+        self.field_comp(fi, &[])
+    }
+
+    /// Evaluates an expression at the index values in `env` (indexed by letter).
+    fn eval(&mut self, e: &Expr, env: &[u8; 128]) -> Result<N> {
+        Ok(match e {
+            Expr::Num { value, .. } => self.dag.c(*value),
+            Expr::Neg(a, _) => {
+                let x = self.eval(a, env)?;
+                self.dag.neg(x)
+            }
+            Expr::Add(a, b, sub) => {
+                let x = self.eval(a, env)?;
+                let y = self.eval(b, env)?;
+                if *sub {
+                    self.dag.sub(x, y)
+                } else {
+                    self.dag.add(x, y)
+                }
+            }
+            Expr::Div(a, b, _) => {
+                let x = self.eval(a, env)?;
+                let y = self.eval(b, env)?;
+                self.dag.div(x, y)
+            }
+            Expr::Pow(a, n, _) => {
+                let x = self.eval(a, env)?;
+                self.dag.powi(x, *n)
+            }
+            Expr::Mul(a, b) => {
+                let fa = self.free_of(a).to_vec();
+                let fb = self.free_of(b).to_vec();
+                let dummies: Vec<(char, Pos, Pos)> = fa
+                    .iter()
+                    .filter_map(|i| fb.iter().find(|j| j.letter == i.letter).map(|j| (i.letter, i.pos, j.pos)))
+                    .collect();
+                let mut terms = Vec::new();
+                self.sum_dummies(&dummies, 0, &mut env.clone(), &mut env.clone(), None, &mut |s, ea, eb, w| {
+                    let x = s.eval(a, ea)?;
+                    let y = s.eval(b, eb)?;
+                    let m = s.dag.mul(x, y);
+                    Ok(match w {
+                        Some(w) => s.dag.mul(w, m),
+                        None => m,
+                    })
+                }, &mut terms)?;
+                self.dag.sum(&terms)
+            }
+            Expr::Ref { name, idx } => {
+                let name_s = name.to_string();
+                match self.syms.get(&name_s) {
+                    Some(Sym::Param(p)) => self.dag.leaf(Op::Param(*p)),
+                    Some(Sym::Const(c)) => {
+                        let c = *c;
+                        self.dag.c(c)
+                    }
+                    Some(Sym::Field(fi)) if Some(*fi) == self.metric && idx.iter().any(|i| i.pos == Pos::Up) => {
+                        // The metric with raised indices is the inverse metric (h^ij) or the
+                        // identity (h^i_j), not a contraction of the metric with its inverse.
+                        let written: Vec<Pos> = idx.iter().map(|i| i.pos).collect();
+                        if written == [Pos::Up, Pos::Up] {
+                            self.eval_indexed(&written, idx, env, &mut |s, v| s.ginv(v[0], v[1]))?
+                        } else {
+                            self.eval_indexed(&written, idx, env, &mut |s, v| s.dag.c(if v[0] == v[1] { 1.0 } else { 0.0 }))?
+                        }
+                    }
+                    Some(Sym::Field(fi)) => {
+                        let fi = *fi;
+                        let decl = self.fields[fi].pos.clone();
+                        self.eval_indexed(&decl, idx, env, &mut |s, vals| s.field_comp(fi, vals))?
+                    }
+                    Some(Sym::Let(t)) => {
+                        let t = t.clone();
+                        self.eval_indexed(&t.pos, idx, env, &mut |_, vals| t.at(vals))?
+                    }
+                    None => {
+                        let t = self.builtin_table(&name_s, name.span())?;
+                        self.eval_indexed(&t.pos, idx, env, &mut |_, vals| t.at(vals))?
+                    }
+                }
+            }
+            Expr::Deriv { axes, target, .. } => {
+                let Expr::Ref { name, idx } = target.as_ref() else { unreachable!("checked") };
+                let Some(Sym::Field(fi)) = self.syms.get(&name.to_string()) else { unreachable!("checked") };
+                let fi = *fi;
+                let rank = idx.len();
+                let mut all = idx.clone();
+                all.extend(axes.iter().copied());
+                let decl: Vec<Pos> = all.iter().map(|i| i.pos).collect();
+                self.eval_indexed(&decl, &all, env, &mut |s, vals| s.field_deriv(fi, &vals[..rank], &vals[rank..]))?
+            }
+            Expr::Call { func, args, idx } => {
+                let f = func.to_string();
+                match f.as_str() {
+                    "ricci" | "ricci_scalar" => {
+                        let src = self.gamma_source(args, func.span())?;
+                        let r = self.ricci(src);
+                        if f == "ricci" {
+                            self.eval_indexed(&r.pos, idx, env, &mut |_, vals| r.at(vals))?
+                        } else {
+                            let mut terms = Vec::new();
+                            for i in 0..3 {
+                                for j in 0..3 {
+                                    let gi = self.ginv(i, j);
+                                    terms.push(self.dag.mul(gi, r.at(&[i, j])));
+                                }
+                            }
+                            let tr = self.dag.sum(&terms);
+                            let chi = self.chi_node();
+                            self.dag.mul(chi, tr)
+                        }
+                    }
+                    _ => {
+                        let mut xs = Vec::new();
+                        for a in args {
+                            xs.push(self.eval(a, env)?);
+                        }
+                        match (f.as_str(), xs.as_slice()) {
+                            ("sqrt", [x]) => self.dag.unary(Op::Sqrt, *x),
+                            ("abs", [x]) => self.dag.unary(Op::Abs, *x),
+                            ("exp", [x]) => self.dag.unary(Op::Exp, *x),
+                            ("ln", [x]) => self.dag.unary(Op::Ln, *x),
+                            ("max", [x, y]) => self.dag.max(*x, *y),
+                            ("min", [x, y]) => {
+                                let (nx, ny) = (self.dag.neg(*x), self.dag.neg(*y));
+                                let m = self.dag.max(nx, ny);
+                                self.dag.neg(m)
+                            }
+                            _ => unreachable!("checked by Scope::call"),
+                        }
+                    }
+                }
+            }
+        })
+    }
+
+    /// Enumerates the values of summed indices shared by two factors. Same-position pairs get
+    /// the metric (or inverse metric) between them as the weight `w`.
+    #[allow(clippy::too_many_arguments)]
+    fn sum_dummies(
+        &mut self,
+        dummies: &[(char, Pos, Pos)],
+        k: usize,
+        ea: &mut [u8; 128],
+        eb: &mut [u8; 128],
+        w: Option<N>,
+        f: &mut dyn FnMut(&mut Self, &[u8; 128], &[u8; 128], Option<N>) -> Result<N>,
+        out: &mut Vec<N>,
+    ) -> Result<()> {
+        if k == dummies.len() {
+            out.push(f(self, ea, eb, w)?);
+            return Ok(());
+        }
+        let (l, pa, pb) = dummies[k];
+        for p in 0..3u8 {
+            if pa != pb {
+                ea[l as usize] = p;
+                eb[l as usize] = p;
+                self.sum_dummies(dummies, k + 1, ea, eb, w, f, out)?;
+            } else {
+                for q in 0..3u8 {
+                    ea[l as usize] = p;
+                    eb[l as usize] = q;
+                    // Two lower indices: contract with g^pq; two upper: with g_pq.
+                    let m = match pa {
+                        Pos::Lo => self.ginv(p, q),
+                        Pos::Up => self.g(p, q),
+                    };
+                    let w2 = match w {
+                        Some(w) => self.dag.mul(w, m),
+                        None => m,
+                    };
+                    self.sum_dummies(dummies, k + 1, ea, eb, Some(w2), f, out)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Evaluates a tensor reference written with indices `idx` (possibly with traces and
+    /// positions other than the declared ones) from its components at declared positions.
+    fn eval_indexed(
+        &mut self,
+        decl: &[Pos],
+        idx: &[Idx],
+        env: &[u8; 128],
+        comp: &mut dyn FnMut(&mut Self, &[u8]) -> N,
+    ) -> Result<N> {
+        // Slot values: free letters come from env; repeated letters are summed.
+        let mut terms = Vec::new();
+        let n = idx.len();
+        let mut vals = vec![0u8; n];
+        self.trace_loop(decl, idx, env, 0, &mut vals, None, comp, &mut terms);
+        Ok(self.dag.sum(&terms))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn trace_loop(
+        &mut self,
+        decl: &[Pos],
+        idx: &[Idx],
+        env: &[u8; 128],
+        s: usize,
+        vals: &mut Vec<u8>,
+        w: Option<N>,
+        comp: &mut dyn FnMut(&mut Self, &[u8]) -> N,
+        out: &mut Vec<N>,
+    ) {
+        if s == idx.len() {
+            let c = self.moved(decl, idx, vals, 0, comp);
+            out.push(match w {
+                Some(w) => self.dag.mul(w, c),
+                None => c,
+            });
+            return;
+        }
+        let l = idx[s].letter;
+        let first = idx.iter().position(|i| i.letter == l).unwrap();
+        let second = idx.iter().rposition(|i| i.letter == l).unwrap();
+        if first == second {
+            vals[s] = env[l as usize];
+            self.trace_loop(decl, idx, env, s + 1, vals, w, comp, out);
+        } else if s == second {
+            // Value already chosen together with the first occurrence.
+            self.trace_loop(decl, idx, env, s + 1, vals, w, comp, out);
+        } else {
+            for p in 0..3u8 {
+                if idx[first].pos != idx[second].pos {
+                    vals[first] = p;
+                    vals[second] = p;
+                    self.trace_loop(decl, idx, env, s + 1, vals, w, comp, out);
+                } else {
+                    for q in 0..3u8 {
+                        vals[first] = p;
+                        vals[second] = q;
+                        let m = match idx[first].pos {
+                            Pos::Lo => self.ginv(p, q),
+                            Pos::Up => self.g(p, q),
+                        };
+                        let w2 = match w {
+                            Some(w) => self.dag.mul(w, m),
+                            None => m,
+                        };
+                        self.trace_loop(decl, idx, env, s + 1, vals, Some(w2), comp, out);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Component at slot values `vals` with the written positions, raising or lowering every
+    /// slot whose written position differs from the declared one.
+    fn moved(&mut self, decl: &[Pos], idx: &[Idx], vals: &[u8], s: usize, comp: &mut dyn FnMut(&mut Self, &[u8]) -> N) -> N {
+        if s == idx.len() {
+            return comp(self, vals);
+        }
+        if idx[s].pos == decl[s] {
+            return self.moved(decl, idx, vals, s + 1, comp);
+        }
+        let mut terms = Vec::new();
+        let mut v = vals.to_vec();
+        for a in 0..3u8 {
+            v[s] = a;
+            let m = self.mover(decl[s], vals[s], a);
+            let c = self.moved(decl, idx, &v, s + 1, comp);
+            terms.push(self.dag.mul(m, c));
+        }
+        self.dag.sum(&terms)
+    }
+}
+
+impl Scope for Expander {
+    fn lookup(&self, name: &str, span: Span) -> Result<SymKind> {
+        match self.syms.get(name) {
+            Some(Sym::Field(fi)) => Ok(SymKind::Field { decl: self.fields[*fi].pos.clone() }),
+            Some(Sym::Param(_)) | Some(Sym::Const(_)) => Ok(SymKind::Scalar),
+            Some(Sym::Let(t)) => Ok(SymKind::Tensor { decl: t.pos.clone() }),
+            None => match name {
+                BUILTIN_CHRIS | BUILTIN_CHRIS_CONTRACTED => {
+                    if self.metric.is_none() {
+                        return Err(Error::new(span, format!("the built-in `{name}` needs a metric: declare one field with `(symmetric, metric)`")));
+                    }
+                    Ok(SymKind::Tensor {
+                        decl: if name == BUILTIN_CHRIS { vec![Pos::Lo; 3] } else { vec![Pos::Up] },
+                    })
+                }
+                _ => Err(Error::new(
+                    span,
+                    format!("unknown field `{name}`: it is not a declared field, parameter, intermediate (`let`) or built-in (index letters are {})", crate::parse::INDEX_LETTERS),
+                )),
+            },
+        }
+    }
+
+    fn has_metric(&self) -> bool {
+        self.metric.is_some()
+    }
+
+    fn call(&self, func: &str, args: &[Expr], span: Span) -> Result<Vec<Pos>> {
+        let want = |n: usize| -> Result<()> {
+            if args.len() != n {
+                return Err(Error::new(span, format!("`{func}` takes {n} argument(s), got {}", args.len())));
+            }
+            Ok(())
+        };
+        match func {
+            "sqrt" | "abs" | "exp" | "ln" => want(1).map(|_| vec![]),
+            "max" | "min" => want(2).map(|_| vec![]),
+            "ricci" | "ricci_scalar" => {
+                self.require_conformal(func, span)?;
+                self.gamma_source(args, span)?;
+                Ok(if func == "ricci" { vec![Pos::Lo, Pos::Lo] } else { vec![] })
+            }
+            _ => Err(Error::new(
+                span,
+                format!("unknown function `{func}`: the DSL knows sqrt, abs, exp, ln, max, min, ricci(G)_ij and ricci_scalar(G)"),
+            )),
+        }
+    }
+}

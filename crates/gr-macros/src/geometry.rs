@@ -1,0 +1,246 @@
+//! Built-ins of the conformal decomposition, expanded directly into the DAG as GRChombo
+//! computes them (`TensorAlgebra::compute_christoffel`, `CCZ4Geometry::compute_ricci_Z` with
+//! Z = 0, `compute_d1_chris_contracted`). Index convention of the tables: row-major over the
+//! index values in the order the symbol is written, e.g. `chris_kij` at `[k][i][j]`.
+
+use crate::ast::Pos;
+use crate::dag::N;
+use crate::expand::{Expander, GammaSource, Table};
+
+fn metric(e: &Expander) -> usize {
+    e.role(true).expect("checked: metric declared")
+}
+
+fn dh(e: &mut Expander, i: u8, j: u8, k: u8) -> N {
+    let m = metric(e);
+    e.field_deriv(m, &[i, j], &[k])
+}
+
+fn ddh(e: &mut Expander, i: u8, j: u8, k: u8, l: u8) -> N {
+    let m = metric(e);
+    e.field_deriv(m, &[i, j], &[k, l])
+}
+
+fn h(e: &mut Expander, i: u8, j: u8) -> N {
+    let m = metric(e);
+    e.field_comp(m, &[i, j])
+}
+
+const R3: [u8; 3] = [0, 1, 2];
+
+/// Christoffel symbols of the first kind, Γ_kij = ½(∂_i h_jk + ∂_j h_ik − ∂_k h_ij).
+pub fn chris_lll(e: &mut Expander) -> Table {
+    let mut comps = Vec::with_capacity(27);
+    for k in R3 {
+        for i in R3 {
+            for j in R3 {
+                let a = dh(e, j, k, i);
+                let b = dh(e, i, k, j);
+                let c = dh(e, i, j, k);
+                let s = e.dag.add(a, b);
+                let s = e.dag.sub(s, c);
+                let half = e.dag_half();
+                comps.push(e.dag.mul(half, s));
+            }
+        }
+    }
+    Table { pos: vec![Pos::Lo; 3], comps }
+}
+
+/// Christoffel symbols of the second kind, Γ^k_ij = h^kl Γ_lij.
+pub fn chris_ull(e: &mut Expander) -> Table {
+    let lll = chris_lll(e);
+    let mut comps = Vec::with_capacity(27);
+    for k in R3 {
+        for i in R3 {
+            for j in R3 {
+                let terms: Vec<N> = R3
+                    .iter()
+                    .map(|&l| {
+                        let g = e.ginv(k, l);
+                        e.dag.mul(g, lll.at(&[l, i, j]))
+                    })
+                    .collect();
+                comps.push(e.dag.sum(&terms));
+            }
+        }
+    }
+    Table { pos: vec![Pos::Up, Pos::Lo, Pos::Lo], comps }
+}
+
+/// The contracted Christoffel symbols Γ^k = h^ij Γ^k_ij, computed from the metric.
+pub fn chris_contracted(e: &mut Expander) -> Table {
+    let ull = chris_ull(e);
+    let mut comps = Vec::with_capacity(3);
+    for k in R3 {
+        let mut terms = Vec::new();
+        for i in R3 {
+            for j in R3 {
+                let g = e.ginv(i, j);
+                terms.push(e.dag.mul(g, ull.at(&[k, i, j])));
+            }
+        }
+        comps.push(e.dag.sum(&terms));
+    }
+    Table { pos: vec![Pos::Up], comps }
+}
+
+/// ∂_j Γ^i computed from the metric (GRChombo `compute_d1_chris_contracted`), at `[i][j]`:
+/// h^im h^np (∂_j∂_p h_mn − h^qr (∂_j h_nq ∂_r h_mp + ∂_j h_mn ∂_r h_pq)).
+pub fn d_chris_contracted(e: &mut Expander) -> Table {
+    let mut comps = Vec::with_capacity(9);
+    for i in R3 {
+        for j in R3 {
+            let mut outer = Vec::new();
+            for m in R3 {
+                for n in R3 {
+                    for p in R3 {
+                        let mut inner = Vec::new();
+                        for q in R3 {
+                            for r in R3 {
+                                let a = dh(e, n, q, j);
+                                let b = dh(e, m, p, r);
+                                let c = dh(e, m, n, j);
+                                let d = dh(e, p, q, r);
+                                let ab = e.dag.mul(a, b);
+                                let cd = e.dag.mul(c, d);
+                                let s = e.dag.add(ab, cd);
+                                let g = e.ginv(q, r);
+                                inner.push(e.dag.mul(g, s));
+                            }
+                        }
+                        let hh = ddh(e, m, n, j, p);
+                        let si = e.dag.sum(&inner);
+                        let t = e.dag.sub(hh, si);
+                        let g1 = e.ginv(i, m);
+                        let g2 = e.ginv(n, p);
+                        let w = e.dag.mul(g1, g2);
+                        outer.push(e.dag.mul(w, t));
+                    }
+                }
+            }
+            comps.push(e.dag.sum(&outer));
+        }
+    }
+    Table { pos: vec![Pos::Up, Pos::Lo], comps }
+}
+
+/// The Ricci tensor of the conformal decomposition, R_ij = (R^χ_ij + χ R̂_ij)/χ (GRChombo
+/// `compute_ricci_Z` with Z = 0), with Γ^k and ∂_j Γ^k taken from `src`.
+pub fn ricci(e: &mut Expander, src: GammaSource) -> Table {
+    let lll = chris_lll(e);
+    let ull = chris_ull(e);
+    let (gam, dgam): (Vec<N>, Vec<N>) = match src {
+        GammaSource::Field(fi) => {
+            let g = R3.iter().map(|&k| e.field_comp(fi, &[k])).collect();
+            let mut dg = Vec::new();
+            for k in R3 {
+                for j in R3 {
+                    dg.push(e.field_deriv(fi, &[k], &[j]));
+                }
+            }
+            (g, dg)
+        }
+        GammaSource::Metric => (chris_contracted(e).comps, d_chris_contracted(e).comps),
+    };
+    let chi_f = e.role(false).expect("checked: conformal factor declared");
+    let chi = e.chi_node();
+    let dchi: Vec<N> = R3.iter().map(|&k| e.field_deriv(chi_f, &[], &[k])).collect();
+    // D̃_i D̃_j χ = ∂_i∂_j χ − Γ^m_ij ∂_m χ
+    let mut ddchi = Vec::new();
+    for i in R3 {
+        for j in R3 {
+            let d2 = e.field_deriv(chi_f, &[], &[i, j]);
+            let t: Vec<N> = R3.iter().map(|&m| e.dag.mul(ull.at(&[m, i, j]), dchi[m as usize])).collect();
+            let s = e.dag.sum(&t);
+            ddchi.push(e.dag.sub(d2, s));
+        }
+    }
+    let mut box_chi = Vec::new();
+    let mut dchi_dot = Vec::new();
+    for k in R3 {
+        for l in R3 {
+            let g = e.ginv(k, l);
+            box_chi.push(e.dag.mul(g, ddchi[(k * 3 + l) as usize]));
+            let dd = e.dag.mul(dchi[k as usize], dchi[l as usize]);
+            dchi_dot.push(e.dag.mul(g, dd));
+        }
+    }
+    let box_chi = e.dag.sum(&box_chi);
+    let dchi_dot = e.dag.sum(&dchi_dot);
+    let half = e.dag_half();
+    let two_chi = e.dag.add(chi, chi);
+    let inv_two_chi = e.dag.recip(two_chi);
+    let inv_chi = e.dag.recip(chi);
+    let mut comps = Vec::with_capacity(9);
+    for i in R3 {
+        for j in R3 {
+            let hij = h(e, i, j);
+            // R^χ_ij (d = 3)
+            let a = e.dag.mul(hij, box_chi);
+            let a = e.dag.add(ddchi[(i * 3 + j) as usize], a);
+            let b = e.dag.mul(dchi[i as usize], dchi[j as usize]);
+            let three = e.dag.c(3.0);
+            let c = e.dag.mul(hij, dchi_dot);
+            let c = e.dag.mul(three, c);
+            let bc = e.dag.add(b, c);
+            let bc = e.dag.mul(bc, inv_two_chi);
+            let rchi = e.dag.sub(a, bc);
+            let rchi = e.dag.mul(half, rchi);
+            // R̂_ij
+            let mut terms = Vec::new();
+            for k in R3 {
+                for l in R3 {
+                    let g = e.ginv(k, l);
+                    let d2 = ddh(e, i, j, k, l);
+                    let t = e.dag.mul(g, d2);
+                    let nh = e.dag_neg_half();
+                    terms.push(e.dag.mul(nh, t));
+                }
+            }
+            for k in R3 {
+                let hki = h(e, k, i);
+                let hkj = h(e, k, j);
+                let t1 = e.dag.mul(hki, dgam[(k * 3 + j) as usize]);
+                let t2 = e.dag.mul(hkj, dgam[(k * 3 + i) as usize]);
+                let t = e.dag.add(t1, t2);
+                terms.push(e.dag.mul(half, t));
+                let d = dh(e, i, j, k);
+                let t3 = e.dag.mul(gam[k as usize], d);
+                terms.push(e.dag.mul(half, t3));
+            }
+            for l in R3 {
+                for m in R3 {
+                    let g = e.ginv(l, m);
+                    let mut inner = Vec::new();
+                    for k in R3 {
+                        let p1 = e.dag.mul(ull.at(&[k, l, i]), lll.at(&[j, k, m]));
+                        let p2 = e.dag.mul(ull.at(&[k, l, j]), lll.at(&[i, k, m]));
+                        let p3 = e.dag.mul(ull.at(&[k, i, l]), lll.at(&[k, j, m]));
+                        inner.push(p1);
+                        inner.push(p2);
+                        inner.push(p3);
+                    }
+                    let s = e.dag.sum(&inner);
+                    terms.push(e.dag.mul(g, s));
+                }
+            }
+            let rhat = e.dag.sum(&terms);
+            let cr = e.dag.mul(chi, rhat);
+            let num = e.dag.add(rchi, cr);
+            comps.push(e.dag.mul(num, inv_chi));
+        }
+    }
+    Table { pos: vec![Pos::Lo, Pos::Lo], comps }
+}
+
+impl Expander {
+    /// The constant ½.
+    pub fn dag_half(&mut self) -> N {
+        self.dag.c(0.5)
+    }
+    /// The constant −½.
+    pub fn dag_neg_half(&mut self) -> N {
+        self.dag.c(-0.5)
+    }
+}
