@@ -13,3 +13,7 @@ pub mod error;
 pub use error::{GrError, Result};
 pub mod boxes;
 pub use boxes::{Boxes, CCZ4_VARS};
+pub mod grtl;
+pub mod npy;
+pub mod validate;
+pub use validate::{check_constraint_inputs, check_finite};
