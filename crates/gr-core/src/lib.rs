@@ -17,3 +17,5 @@ pub mod grtl;
 pub mod npy;
 pub mod validate;
 pub use validate::{check_constraint_inputs, check_finite};
+pub mod initial_data;
+pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
