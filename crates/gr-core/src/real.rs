@@ -97,11 +97,15 @@ impl Real for f64 {
 /// Number of grid points a [`Lanes`] value holds: one AVX-512 register of `f64`.
 pub const LANES: usize = 8;
 
-/// `LANES` values of `f64` processed together; with `-C target-cpu=native` (set in the
-/// workspace's `.cargo/config.toml`) LLVM maps every operation onto one vector instruction.
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[repr(C, align(64))]
-pub struct Lanes(pub [f64; LANES]);
+/// `LANES` values of `f64` processed together.
+///
+/// On x86_64 with AVX-512 (the workspace builds with `-C target-cpu=native`) it is one
+/// `__m512d` register and every operation is one vector instruction; elsewhere it is a plain
+/// array. Generated kernels are long straight-line code: explicit vector operations keep
+/// their compile time low, where arrays would leave LLVM to vectorise thousands of loops.
+#[derive(Clone, Copy, Debug)]
+#[repr(transparent)]
+pub struct Lanes(simd::V);
 
 impl Lanes {
     /// Loads `LANES` consecutive values starting at `src[0]`.
@@ -111,9 +115,7 @@ impl Lanes {
     #[inline(always)]
     #[must_use]
     pub fn load(src: &[f64]) -> Self {
-        let mut v = [0.0; LANES];
-        v.copy_from_slice(&src[..LANES]);
-        Lanes(v)
+        Lanes(simd::load(&src[..LANES]))
     }
 
     /// Stores the lanes into `dst[0..LANES]`.
@@ -122,54 +124,229 @@ impl Lanes {
     /// If `dst` is shorter than [`LANES`].
     #[inline(always)]
     pub fn store(self, dst: &mut [f64]) {
-        dst[..LANES].copy_from_slice(&self.0);
+        simd::store(self.0, &mut dst[..LANES]);
     }
 
+    /// The lanes as an array.
     #[inline(always)]
-    fn map(self, f: impl Fn(f64) -> f64) -> Self {
-        let mut r = [0.0; LANES];
-        for (r, a) in r.iter_mut().zip(self.0) {
-            *r = f(a);
-        }
-        Lanes(r)
+    #[must_use]
+    pub fn to_array(self) -> [f64; LANES] {
+        let mut a = [0.0; LANES];
+        self.store(&mut a);
+        a
     }
 
+    /// Lanes from an array.
     #[inline(always)]
-    fn zip(self, o: Self, f: impl Fn(f64, f64) -> f64) -> Self {
+    #[must_use]
+    pub fn from_array(a: [f64; LANES]) -> Self {
+        Lanes::load(&a)
+    }
+
+    /// Lane `k`'s value where `mask[k]`, else `other`'s (a blend).
+    #[inline(always)]
+    #[must_use]
+    pub fn select(mask: [bool; LANES], a: Self, other: Self) -> Self {
+        let (a, b) = (a.to_array(), other.to_array());
         let mut r = [0.0; LANES];
-        for ((r, a), b) in r.iter_mut().zip(self.0).zip(o.0) {
-            *r = f(a, b);
+        for k in 0..LANES {
+            r[k] = if mask[k] { a[k] } else { b[k] };
         }
-        Lanes(r)
+        Lanes::from_array(r)
+    }
+}
+
+impl PartialEq for Lanes {
+    fn eq(&self, other: &Self) -> bool {
+        self.to_array() == other.to_array()
+    }
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+mod simd {
+    //! AVX-512: every operation is one instruction.
+    use std::arch::x86_64::*;
+    pub type V = __m512d;
+    // SAFETY (every function here): the module is compiled only when the target enables
+    // AVX-512F, so the intrinsics are available; loads and stores are unaligned and bounded
+    // by the slice lengths checked by the callers.
+    #[inline(always)]
+    pub fn load(s: &[f64]) -> V {
+        assert!(s.len() >= 8);
+        unsafe { _mm512_loadu_pd(s.as_ptr()) }
+    }
+    #[inline(always)]
+    pub fn store(v: V, d: &mut [f64]) {
+        assert!(d.len() >= 8);
+        unsafe { _mm512_storeu_pd(d.as_mut_ptr(), v) }
+    }
+    #[inline(always)]
+    pub fn splat(c: f64) -> V {
+        unsafe { _mm512_set1_pd(c) }
+    }
+    #[inline(always)]
+    pub fn add(a: V, b: V) -> V {
+        unsafe { _mm512_add_pd(a, b) }
+    }
+    #[inline(always)]
+    pub fn sub(a: V, b: V) -> V {
+        unsafe { _mm512_sub_pd(a, b) }
+    }
+    #[inline(always)]
+    pub fn mul(a: V, b: V) -> V {
+        unsafe { _mm512_mul_pd(a, b) }
+    }
+    #[inline(always)]
+    pub fn div(a: V, b: V) -> V {
+        unsafe { _mm512_div_pd(a, b) }
+    }
+    #[inline(always)]
+    pub fn fma(a: V, b: V, c: V) -> V {
+        unsafe { _mm512_fmadd_pd(a, b, c) }
+    }
+    #[inline(always)]
+    pub fn neg(a: V) -> V {
+        unsafe { _mm512_sub_pd(_mm512_setzero_pd(), a) }
+    }
+    #[inline(always)]
+    pub fn sqrt(a: V) -> V {
+        unsafe { _mm512_sqrt_pd(a) }
+    }
+    #[inline(always)]
+    pub fn abs(a: V) -> V {
+        unsafe { _mm512_abs_pd(a) }
+    }
+    /// `a` where `a >= b`, else `b`.
+    #[inline(always)]
+    pub fn max(a: V, b: V) -> V {
+        unsafe { _mm512_mask_blend_pd(_mm512_cmp_pd_mask::<_CMP_GE_OQ>(a, b), b, a) }
+    }
+    #[inline(always)]
+    pub fn ge01(a: V, b: V) -> V {
+        unsafe { _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_GE_OQ>(a, b), _mm512_set1_pd(1.0)) }
+    }
+    #[inline(always)]
+    pub fn signum0(a: V) -> V {
+        unsafe {
+            let z = _mm512_setzero_pd();
+            let pos = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(a, z), _mm512_set1_pd(1.0));
+            let neg = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(a, z), _mm512_set1_pd(1.0));
+            _mm512_sub_pd(pos, neg)
+        }
+    }
+}
+
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+mod simd {
+    //! Portable fallback: plain arrays.
+    use crate::real::Real;
+    pub type V = [f64; 8];
+    #[inline(always)]
+    fn zip(a: V, b: V, f: impl Fn(f64, f64) -> f64) -> V {
+        let mut r = [0.0; 8];
+        for k in 0..8 {
+            r[k] = f(a[k], b[k]);
+        }
+        r
+    }
+    #[inline(always)]
+    fn map(a: V, f: impl Fn(f64) -> f64) -> V {
+        let mut r = [0.0; 8];
+        for k in 0..8 {
+            r[k] = f(a[k]);
+        }
+        r
+    }
+    #[inline(always)]
+    pub fn load(s: &[f64]) -> V {
+        let mut r = [0.0; 8];
+        r.copy_from_slice(&s[..8]);
+        r
+    }
+    #[inline(always)]
+    pub fn store(v: V, d: &mut [f64]) {
+        d[..8].copy_from_slice(&v);
+    }
+    #[inline(always)]
+    pub fn splat(c: f64) -> V {
+        [c; 8]
+    }
+    #[inline(always)]
+    pub fn add(a: V, b: V) -> V {
+        zip(a, b, |x, y| x + y)
+    }
+    #[inline(always)]
+    pub fn sub(a: V, b: V) -> V {
+        zip(a, b, |x, y| x - y)
+    }
+    #[inline(always)]
+    pub fn mul(a: V, b: V) -> V {
+        zip(a, b, |x, y| x * y)
+    }
+    #[inline(always)]
+    pub fn div(a: V, b: V) -> V {
+        zip(a, b, |x, y| x / y)
+    }
+    #[inline(always)]
+    pub fn fma(a: V, b: V, c: V) -> V {
+        let mut r = [0.0; 8];
+        for k in 0..8 {
+            r[k] = a[k].mul_add(b[k], c[k]);
+        }
+        r
+    }
+    #[inline(always)]
+    pub fn neg(a: V) -> V {
+        map(a, |x| -x)
+    }
+    #[inline(always)]
+    pub fn sqrt(a: V) -> V {
+        map(a, f64::sqrt)
+    }
+    #[inline(always)]
+    pub fn abs(a: V) -> V {
+        map(a, f64::abs)
+    }
+    #[inline(always)]
+    pub fn max(a: V, b: V) -> V {
+        zip(a, b, Real::max)
+    }
+    #[inline(always)]
+    pub fn ge01(a: V, b: V) -> V {
+        zip(a, b, Real::ge01)
+    }
+    #[inline(always)]
+    pub fn signum0(a: V) -> V {
+        map(a, Real::signum0)
     }
 }
 
 macro_rules! lanes_binop {
-    ($tr:ident, $f:ident, $tra:ident, $fa:ident, $op:tt) => {
+    ($tr:ident, $f:ident, $tra:ident, $fa:ident, $op:ident) => {
         impl $tr for Lanes {
             type Output = Lanes;
             #[inline(always)]
             fn $f(self, o: Lanes) -> Lanes {
-                self.zip(o, |a, b| a $op b)
+                Lanes(simd::$op(self.0, o.0))
             }
         }
         impl $tra for Lanes {
             #[inline(always)]
             fn $fa(&mut self, o: Lanes) {
-                *self = *self $op o;
+                self.0 = simd::$op(self.0, o.0);
             }
         }
     };
 }
-lanes_binop!(Add, add, AddAssign, add_assign, +);
-lanes_binop!(Sub, sub, SubAssign, sub_assign, -);
-lanes_binop!(Mul, mul, MulAssign, mul_assign, *);
+lanes_binop!(Add, add, AddAssign, add_assign, add);
+lanes_binop!(Sub, sub, SubAssign, sub_assign, sub);
+lanes_binop!(Mul, mul, MulAssign, mul_assign, mul);
 
 impl Div for Lanes {
     type Output = Lanes;
     #[inline(always)]
     fn div(self, o: Lanes) -> Lanes {
-        self.zip(o, |a, b| a / b)
+        Lanes(simd::div(self.0, o.0))
     }
 }
 
@@ -177,50 +354,46 @@ impl Neg for Lanes {
     type Output = Lanes;
     #[inline(always)]
     fn neg(self) -> Lanes {
-        self.map(|a| -a)
+        Lanes(simd::neg(self.0))
     }
 }
 
 impl Real for Lanes {
     #[inline(always)]
     fn from_f64(c: f64) -> Self {
-        Lanes([c; LANES])
+        Lanes(simd::splat(c))
     }
     #[inline(always)]
     fn mul_add(self, a: Self, b: Self) -> Self {
-        let mut r = [0.0; LANES];
-        for i in 0..LANES {
-            r[i] = f64::mul_add(self.0[i], a.0[i], b.0[i]);
-        }
-        Lanes(r)
+        Lanes(simd::fma(self.0, a.0, b.0))
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
-        self.map(f64::sqrt)
+        Lanes(simd::sqrt(self.0))
     }
     #[inline(always)]
     fn abs(self) -> Self {
-        self.map(f64::abs)
+        Lanes(simd::abs(self.0))
     }
     #[inline(always)]
     fn max(self, other: Self) -> Self {
-        self.zip(other, Real::max)
+        Lanes(simd::max(self.0, other.0))
     }
     #[inline(always)]
     fn exp(self) -> Self {
-        self.map(f64::exp)
+        Lanes::from_array(self.to_array().map(f64::exp))
     }
     #[inline(always)]
     fn ln(self) -> Self {
-        self.map(f64::ln)
+        Lanes::from_array(self.to_array().map(f64::ln))
     }
     #[inline(always)]
     fn signum0(self) -> Self {
-        self.map(Real::signum0)
+        Lanes(simd::signum0(self.0))
     }
     #[inline(always)]
     fn ge01(self, other: Self) -> Self {
-        self.zip(other, Real::ge01)
+        Lanes(simd::ge01(self.0, other.0))
     }
 }
 

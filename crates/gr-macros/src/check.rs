@@ -154,6 +154,10 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
             all.extend(axes.iter().copied());
             combine(&[&all], scope)?
         }
+        Expr::Call { func, args, idx } if func == "abs" && idx.is_empty() && args.len() == 1 => {
+            // `abs` acts on each component: its free indices are those of its argument.
+            check(&args[0], scope, free)?
+        }
         Expr::Call { func, args, idx } => {
             let decl = scope.call(&func.to_string(), args, func.span())?;
             for a in args {

@@ -34,7 +34,8 @@
 //! - `let name^k_ij = expr;` defines an intermediate; `Out_i = expr;` defines an output
 //!   (components `Out1..3`). All outputs of a kernel share their intermediates.
 //! - Expressions: numbers (`2/3` is a rational constant), sums, products by juxtaposition or
-//!   `*`, division by scalars, integer powers `K^2`, parentheses, `sqrt`, `abs`, `exp`, `ln`,
+//!   `*`, division by scalars, integer powers `K^2`, parentheses, `sqrt`, `exp`, `ln`, `abs`
+//!   (of each component of a tensor),
 //!   `max(a, b)`, `min(a, b)`, the constant `pi`; Einstein summation over an index written
 //!   twice (one up and one down, or, with a metric, twice at the same height); indices written
 //!   at another height than declared are moved with the metric.

@@ -1,0 +1,125 @@
+//! The CCZ4 Hamiltonian and momentum constraints, written in the DSL (GRChombo
+//! `NewConstraints.impl.hpp`, `../shared/reference/EQUATIONS.md` §1.1):
+//!
+//! ```text
+//! H   = R + 2/3 K² − Ã_ij Ã^ij − 2Λ − 16πG ρ
+//! M_i = γ̃^jk (∂_k Ã_ij − Γ̃^l_ki Ã_lj − Γ̃^l_kj Ã_il) − 3/(2χ) γ̃^jk Ã_ij ∂_k χ − 2/3 ∂_i K − 8πG S_i
+//! ```
+//!
+//! The covariant derivative has GRChombo's two minus signs (TorchGRTL flips the second one,
+//! which stops M_i from converging). χ is not floored. Each kernel exists for both Ricci
+//! variants: [`Ricci::Metric`] (Γ̃^i computed from the metric, what GRChombo's constraint
+//! diagnostics use since its PR 174) and [`Ricci::Evolved`] (the evolved Γ̂^i, as TorchGRTL).
+
+use ndarray::Array5;
+
+use crate::boxes::Boxes;
+use crate::cpu;
+use crate::error::Result;
+use crate::kernel::PointKernel;
+
+/// Which Γ^i the Ricci tensor of the Hamiltonian constraint uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Ricci {
+    /// Γ̃^i and ∂_jΓ̃^i computed from the conformal metric (GRChombo `compute_ricci`).
+    #[default]
+    Metric,
+    /// The evolved variable Γ̂^i and its finite-difference derivative (`compute_ricci_Z`, Z=0).
+    Evolved,
+}
+
+/// Generates one CCZ4 constraint kernel. The Γ source, extra matter fields and parameters,
+/// and the matter terms are the only things that differ between the variants.
+macro_rules! ccz4_kernel {
+    ($(#[$doc:meta])* $name:ident, $gamma:ident,
+     fields { $($mf:tt)* }, params { $($mp:tt)* }, ham { $($mh:tt)* }, mom { $($mm:tt)* }) => {
+        gr_macros::constraint! {
+            $(#[$doc])*
+            pub struct $name;
+            order 4;
+            fields {
+                chi (conformal_factor),
+                h_ij (symmetric, metric),
+                K,
+                A_ij (symmetric),
+                Gamma^i,
+                $($mf)*
+            }
+            params { Lambda $($mp)* }
+            Ham = ricci_scalar($gamma) + 2/3 K^2 - A_kl A^kl - 2 Lambda $($mh)*;
+            Mom_i = h^jk (d_k A_ij - chris^l_ki A_lj - chris^l_kj A_il)
+                    - 3/2 h^jk A_ij d_k chi / chi - 2/3 d_i K $($mm)*;
+        }
+    };
+}
+
+ccz4_kernel!(
+    /// Vacuum H and M_i with the metric Ricci tensor. Parameters: Λ.
+    Ccz4Metric, metric, fields {}, params {}, ham {}, mom {}
+);
+ccz4_kernel!(
+    /// Vacuum H and M_i with the evolved-Γ̂ Ricci tensor. Parameters: Λ.
+    Ccz4Evolved, Gamma, fields {}, params {}, ham {}, mom {}
+);
+ccz4_kernel!(
+    /// H and M_i with matter sources ρ and S_i (fields `rho`, `S1..S3`), metric Ricci.
+    /// Parameters: Λ, G (Newton's constant).
+    Ccz4MetricMatter, metric, fields { rho, S_i, }, params { , G_Newton },
+    ham { - 16 pi G_Newton rho }, mom { - 8 pi G_Newton S_i }
+);
+ccz4_kernel!(
+    /// H and M_i with matter sources ρ and S_i (fields `rho`, `S1..S3`), evolved-Γ̂ Ricci.
+    /// Parameters: Λ, G (Newton's constant).
+    Ccz4EvolvedMatter, Gamma, fields { rho, S_i, }, params { , G_Newton },
+    ham { - 16 pi G_Newton rho }, mom { - 8 pi G_Newton S_i }
+);
+
+gr_macros::constraint! {
+    /// GRChombo's constraint normalisation terms: `Ham_abs_terms` = |R| + |Ã_ij Ã^ij| +
+    /// |2/3 K²| + 2|Λ| and `Mom_abs_terms_i` = |γ̃^jk D̃_k Ã_ij| + |3/(2χ) γ̃^jk Ã_ij ∂_k χ| +
+    /// |2/3 ∂_i K|, metric Ricci. Parameters: Λ.
+    pub struct Ccz4AbsTerms;
+    order 4;
+    fields { chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i }
+    params { Lambda }
+    Ham_abs_terms = abs(ricci_scalar(metric)) + abs(A_kl A^kl) + abs(2/3 K^2) + 2 abs(Lambda);
+    Mom_abs_terms_i = abs(h^jk (d_k A_ij - chris^l_ki A_lj - chris^l_kj A_il))
+                      + abs(3/2 h^jk A_ij d_k chi / chi) + abs(2/3 d_i K);
+}
+
+/// H and M_i on the interior of every box: axes (box, [Ham, Mom1, Mom2, Mom3], x, y, z).
+///
+/// `lambda` is the cosmological constant (0 for the usual vacuum).
+///
+/// # Errors
+/// If the boxes lack a CCZ4 variable, are smaller than 5³, or `dx` is not positive.
+pub fn constraints(boxes: &Boxes, dx: f64, ricci: Ricci, lambda: f64) -> Result<Array5<f64>> {
+    match ricci {
+        Ricci::Metric => cpu::forward::<Ccz4Metric>(boxes, dx, &[lambda]),
+        Ricci::Evolved => cpu::forward::<Ccz4Evolved>(boxes, dx, &[lambda]),
+    }
+}
+
+/// H and M_i with matter: the boxes must also hold `rho` and `S1..S3`.
+///
+/// # Errors
+/// As [`constraints`], and if a matter field is missing.
+pub fn constraints_with_matter(boxes: &Boxes, dx: f64, ricci: Ricci, lambda: f64, g_newton: f64) -> Result<Array5<f64>> {
+    let p = [lambda, g_newton];
+    match ricci {
+        Ricci::Metric => cpu::forward::<Ccz4MetricMatter>(boxes, dx, &p),
+        Ricci::Evolved => cpu::forward::<Ccz4EvolvedMatter>(boxes, dx, &p),
+    }
+}
+
+/// Names of the four outputs of the constraint kernels.
+pub const CONSTRAINT_NAMES: [&str; 4] = ["Ham", "Mom1", "Mom2", "Mom3"];
+
+/// Metadata of the constraint kernel of a Ricci variant.
+#[must_use]
+pub fn kernel_info(ricci: Ricci) -> crate::kernel::KernelInfo {
+    match ricci {
+        Ricci::Metric => Ccz4Metric::INFO,
+        Ricci::Evolved => Ccz4Evolved::INFO,
+    }
+}
