@@ -1,0 +1,128 @@
+//! Physics oracle: on exact solutions of Einstein's equations the constraints vanish in the
+//! continuum, so their finite-difference values must fall at the stencil's order (16× per
+//! halving of dx for 4th order) at grid points common to all resolutions.
+
+use std::path::PathBuf;
+
+use gr::core::ccz4::{self, Ricci};
+use gr::core::initial_data::{sample_boxes, BoxLayout, Excision, Gauge, KerrSchild, MetricInitialData};
+use gr::core::{grtl, Boxes};
+use ndarray::{s, Array5};
+use serde_json::Value;
+
+/// (max |H|, max |M_i| over the three components) at interior points `idx × idx × idx`
+/// (indices into the interior) of box 0.
+fn max_at(c: &Array5<f64>, idx: &[usize]) -> (f64, f64) {
+    let (mut h, mut m): (f64, f64) = (0.0, 0.0);
+    for &x in idx {
+        for &y in idx {
+            for &z in idx {
+                h = h.max(c[[0, 0, x, y, z]].abs());
+                for k in 1..4 {
+                    m = m.max(c[[0, k, x, y, z]].abs());
+                }
+            }
+        }
+    }
+    (h, m)
+}
+
+fn order(coarse: f64, fine: f64) -> f64 {
+    (coarse / fine).log2()
+}
+
+fn graph_slice_meta() -> Value {
+    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/graph_slice/graph_slice_meta.json");
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+/// The graph slice of Minkowski space at dx = 1/16 … 1/128: max |H| and max |M_i| at the 27
+/// common points reproduce the independent implementation's convergence table, and the
+/// measured orders of the two finer pairs lie in [3.7, 4.3].
+#[test]
+fn graph_slice_converges_at_fourth_order() {
+    let meta = graph_slice_meta();
+    let levels = [(7usize, 16.0), (13, 32.0), (25, 64.0), (49, 128.0)];
+    for (ricci, ham_key) in [(Ricci::Evolved, "Ham_evolved"), (Ricci::Metric, "Ham_metric")] {
+        let mut hs = Vec::new();
+        let mut ms = Vec::new();
+        for (k, &(n, inv_dx)) in levels.iter().enumerate() {
+            let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("../shared/data/graph_slice/graph_slice_{n}.dat"));
+            let boxes = grtl::read(&path, n).unwrap();
+            let c = ccz4::constraints(&boxes, 1.0 / inv_dx, ricci, 0.0).unwrap();
+            // Coarse interior index i (0..3) is full-box index 2^k (i + 2), interior 2^k (i+2) − 2.
+            let idx: Vec<usize> = (0..3).map(|i| (1 << k) * (i + 2) - 2).collect();
+            let (h, m) = max_at(&c, &idx);
+            for (key, v) in [(ham_key, h), ("Mom_GRChombo_sign", m)] {
+                let table = meta["convergence"][key][k]["max_abs_common_points"].as_f64().unwrap();
+                assert!(
+                    (v - table).abs() <= 1e-9 + 1e-6 * table.abs(),
+                    "{key} at N = {n}: {v:e} vs table {table:e}"
+                );
+            }
+            hs.push(h);
+            ms.push(m);
+        }
+        for (name, v) in [(ham_key, &hs), ("Mom", &ms)] {
+            for k in 1..3 {
+                let p = order(v[k], v[k + 1]);
+                assert!((3.7..=4.3).contains(&p), "{name}: order {p} between levels {k} and {}", k + 1);
+            }
+        }
+    }
+}
+
+/// A boosted, spinning Kerr black hole in Kerr–Schild coordinates, sampled by the project's
+/// own initial-data generator away from the ring singularity.
+fn kerr_box(dx: f64, n: usize) -> Boxes {
+    let st = KerrSchild::builder(1.0).spin(0.6).velocity([0.3, -0.1, 0.2]).build().unwrap();
+    let data = MetricInitialData::new(st, Gauge::Metric);
+    let layout = BoxLayout::single([2.0, -0.5, 0.25], dx, n);
+    sample_boxes(&data, &layout, &Excision::none()).unwrap().boxes
+}
+
+/// Kerr–Schild: non-trivial h_ij, K, A_ij and Γ^i; the constraint violation falls at 4th
+/// order for both Ricci variants at the points common to dx = 1/8 … 1/64.
+#[test]
+fn boosted_kerr_schild_converges_at_fourth_order() {
+    let levels: Vec<(usize, f64)> = (0..4).map(|k| ((8usize << k) + 1, 1.0 / f64::from(8u32 << k))).collect();
+    let boxes: Vec<Boxes> = levels.iter().map(|&(n, dx)| kerr_box(dx, n)).collect();
+    for ricci in [Ricci::Metric, Ricci::Evolved] {
+        let mut hs = Vec::new();
+        let mut ms = Vec::new();
+        for (k, (b, &(_, dx))) in boxes.iter().zip(&levels).enumerate() {
+            let c = ccz4::constraints(b, dx, ricci, 0.0).unwrap();
+            // The interior of the coarsest box: full-box indices 2..=6 there, 2^k (i + 2) here.
+            let idx: Vec<usize> = (0..5).map(|i| (1 << k) * (i + 2) - 2).collect();
+            let (h, m) = max_at(&c, &idx);
+            hs.push(h);
+            ms.push(m);
+        }
+        let orders = |v: &[f64]| -> Vec<f64> { v.windows(2).map(|w| order(w[0], w[1])).collect() };
+        let (oh, om) = (orders(&hs), orders(&ms));
+        eprintln!("{ricci:?}: max|H| {hs:?} orders {oh:.3?}; max|M| {ms:?} orders {om:.3?}");
+        for o in oh[1..].iter().chain(&om[1..]) {
+            assert!((3.7..=4.3).contains(o), "{ricci:?}: measured order {o} outside [3.7, 4.3]");
+        }
+    }
+}
+
+/// Sanity of the test itself: the same data with the evolved Γ̂^i replaced by zeros is not a
+/// solution any more, and the evolved-Ricci H then does not converge.
+#[test]
+fn inconsistent_gamma_does_not_converge() {
+    let mut hs = Vec::new();
+    for k in 1..3 {
+        let (n, dx) = ((8usize << k) + 1, 1.0 / f64::from(8u32 << k));
+        let mut b = kerr_box(dx, n);
+        for g in ["Gamma1", "Gamma2", "Gamma3"] {
+            let v = b.var_index(g).unwrap();
+            b.data.slice_mut(s![.., v, .., .., ..]).fill(0.0);
+        }
+        let c = ccz4::constraints(&b, dx, Ricci::Evolved, 0.0).unwrap();
+        let idx: Vec<usize> = (0..5).map(|i| (1 << k) * (i + 2) - 2).collect();
+        hs.push(max_at(&c, &idx).0);
+    }
+    assert!(order(hs[0], hs[1]).abs() < 0.5, "H with Γ̂ = 0 should not converge: {hs:?}");
+}
