@@ -17,5 +17,8 @@ pub mod grtl;
 pub mod npy;
 pub mod validate;
 pub use validate::{check_constraint_inputs, check_finite};
+pub mod stencil;
+pub use stencil::Stencil;
+pub mod cpu;
 pub mod initial_data;
 pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};

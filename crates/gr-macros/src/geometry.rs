@@ -87,39 +87,67 @@ pub fn chris_contracted(e: &mut Expander) -> Table {
 
 /// ∂_j Γ^i computed from the metric (GRChombo `compute_d1_chris_contracted`), at `[i][j]`:
 /// h^im h^np (∂_j∂_p h_mn − h^qr (∂_j h_nq ∂_r h_mp + ∂_j h_mn ∂_r h_pq)).
+///
+/// Evaluated in factored form (the same sums, regrouped): with E^q_mp = h^qr ∂_r h_mp and
+/// F_p = E^q_pq, the bracket is ∂_j∂_p h_mn − ∂_j h_nq E^q_mp − ∂_j h_mn F_p.
 pub fn d_chris_contracted(e: &mut Expander) -> Table {
+    let mut big_e = [[[0; 3]; 3]; 3];
+    for q in R3 {
+        for m in R3 {
+            for p in R3 {
+                let t: Vec<N> = R3
+                    .iter()
+                    .map(|&r| {
+                        let g = e.ginv(q, r);
+                        let d = dh(e, m, p, r);
+                        e.dag.mul(g, d)
+                    })
+                    .collect();
+                big_e[q as usize][m as usize][p as usize] = e.dag.sum(&t);
+            }
+        }
+    }
+    let f: Vec<N> = R3
+        .iter()
+        .map(|&p| {
+            let t: Vec<N> = R3.iter().map(|&q| big_e[q as usize][p as usize][q as usize]).collect();
+            e.dag.sum(&t)
+        })
+        .collect();
+    let mut gmj = [[0; 3]; 3];
+    for m in R3 {
+        for j in R3 {
+            let mut outer = Vec::new();
+            for n in R3 {
+                for p in R3 {
+                    let mut sub = Vec::new();
+                    for q in R3 {
+                        let d = dh(e, n, q, j);
+                        sub.push(e.dag.mul(d, big_e[q as usize][m as usize][p as usize]));
+                    }
+                    let d = dh(e, m, n, j);
+                    sub.push(e.dag.mul(d, f[p as usize]));
+                    let s = e.dag.sum(&sub);
+                    let hh = ddh(e, m, n, j, p);
+                    let t = e.dag.sub(hh, s);
+                    let g = e.ginv(n, p);
+                    outer.push(e.dag.mul(g, t));
+                }
+            }
+            gmj[m as usize][j as usize] = e.dag.sum(&outer);
+        }
+    }
     let mut comps = Vec::with_capacity(9);
     for i in R3 {
         for j in R3 {
-            let mut outer = Vec::new();
-            for m in R3 {
-                for n in R3 {
-                    for p in R3 {
-                        let mut inner = Vec::new();
-                        for q in R3 {
-                            for r in R3 {
-                                let a = dh(e, n, q, j);
-                                let b = dh(e, m, p, r);
-                                let c = dh(e, m, n, j);
-                                let d = dh(e, p, q, r);
-                                let ab = e.dag.mul(a, b);
-                                let cd = e.dag.mul(c, d);
-                                let s = e.dag.add(ab, cd);
-                                let g = e.ginv(q, r);
-                                inner.push(e.dag.mul(g, s));
-                            }
-                        }
-                        let hh = ddh(e, m, n, j, p);
-                        let si = e.dag.sum(&inner);
-                        let t = e.dag.sub(hh, si);
-                        let g1 = e.ginv(i, m);
-                        let g2 = e.ginv(n, p);
-                        let w = e.dag.mul(g1, g2);
-                        outer.push(e.dag.mul(w, t));
-                    }
-                }
-            }
-            comps.push(e.dag.sum(&outer));
+            let t: Vec<N> = R3
+                .iter()
+                .map(|&m| {
+                    let g = e.ginv(i, m);
+                    e.dag.mul(g, gmj[m as usize][j as usize])
+                })
+                .collect();
+            comps.push(e.dag.sum(&t));
         }
     }
     Table { pos: vec![Pos::Up, Pos::Lo], comps }
@@ -172,9 +200,26 @@ pub fn ricci(e: &mut Expander, src: GammaSource) -> Table {
     let two_chi = e.dag.add(chi, chi);
     let inv_two_chi = e.dag.recip(two_chi);
     let inv_chi = e.dag.recip(chi);
-    let mut comps = Vec::with_capacity(9);
+    // P_jk^l = h^lm Γ_jkm
+    let mut p_raised = [[[0; 3]; 3]; 3];
+    for j in R3 {
+        for k in R3 {
+            for l in R3 {
+                let t: Vec<N> = R3
+                    .iter()
+                    .map(|&m| {
+                        let g = e.ginv(l, m);
+                        e.dag.mul(g, lll.at(&[j, k, m]))
+                    })
+                    .collect();
+                p_raised[j as usize][k as usize][l as usize] = e.dag.sum(&t);
+            }
+        }
+    }
+    // R_ij is symmetric: compute i <= j and mirror.
+    let mut comps = vec![0; 9];
     for i in R3 {
-        for j in R3 {
+        for j in i..3 {
             let hij = h(e, i, j);
             // R^χ_ij (d = 3)
             let a = e.dag.mul(hij, box_chi);
@@ -209,26 +254,21 @@ pub fn ricci(e: &mut Expander, src: GammaSource) -> Table {
                 let t3 = e.dag.mul(gam[k as usize], d);
                 terms.push(e.dag.mul(half, t3));
             }
-            for l in R3 {
-                for m in R3 {
-                    let g = e.ginv(l, m);
-                    let mut inner = Vec::new();
-                    for k in R3 {
-                        let p1 = e.dag.mul(ull.at(&[k, l, i]), lll.at(&[j, k, m]));
-                        let p2 = e.dag.mul(ull.at(&[k, l, j]), lll.at(&[i, k, m]));
-                        let p3 = e.dag.mul(ull.at(&[k, i, l]), lll.at(&[k, j, m]));
-                        inner.push(p1);
-                        inner.push(p2);
-                        inner.push(p3);
-                    }
-                    let s = e.dag.sum(&inner);
-                    terms.push(e.dag.mul(g, s));
+            // h^lm (Γ^k_li Γ_jkm + Γ^k_lj Γ_ikm + Γ^k_il Γ_kjm) with P_jk^l = h^lm Γ_jkm:
+            // Γ^k_li P_jk^l + Γ^k_lj P_ik^l + Γ^k_il P_kj^l.
+            for k in R3 {
+                for l in R3 {
+                    terms.push(e.dag.mul(ull.at(&[k, l, i]), p_raised[j as usize][k as usize][l as usize]));
+                    terms.push(e.dag.mul(ull.at(&[k, l, j]), p_raised[i as usize][k as usize][l as usize]));
+                    terms.push(e.dag.mul(ull.at(&[k, i, l]), p_raised[k as usize][j as usize][l as usize]));
                 }
             }
             let rhat = e.dag.sum(&terms);
             let cr = e.dag.mul(chi, rhat);
             let num = e.dag.add(rchi, cr);
-            comps.push(e.dag.mul(num, inv_chi));
+            let r = e.dag.mul(num, inv_chi);
+            comps[(i * 3 + j) as usize] = r;
+            comps[(j * 3 + i) as usize] = r;
         }
     }
     Table { pos: vec![Pos::Lo, Pos::Lo], comps }
