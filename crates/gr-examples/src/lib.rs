@@ -1,1 +1,12 @@
-//! placeholder
+//! `gr-examples`: programs composed from the `gr` toolkit.
+//!
+//! * [`scalar_field`]: a second formulation written outside `gr-core` with the DSL: the
+//!   energy and momentum densities of a minimally coupled scalar field and the CCZ4
+//!   constraints with that matter;
+//! * [`cli`]: the `gr` command-line tool (`gr constraints`, `gr generate`, `gr demo`); the
+//!   binary `src/bin/gr.rs` only calls [`cli::main`].
+
+#![warn(missing_docs)]
+
+pub mod cli;
+pub mod scalar_field;

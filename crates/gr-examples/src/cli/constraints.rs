@@ -1,0 +1,311 @@
+//! `gr constraints`: the CCZ4 constraints of a GRTL box file.
+
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use clap::{Args, ValueEnum};
+use gr_core::ccz4::{self, Ricci};
+use gr_core::{grtl, npy, validate, Boxes};
+use ndarray::{Array5, Axis};
+
+use super::{CliError, Result};
+
+/// The description of the outputs, shown by `--help`.
+pub const OUTPUT_HELP: &str = "\
+Output (-o OUT.npy): a NumPy .npy file of float64 (little-endian, C order) of shape
+(boxes, N-4, N-4, N-4, 4) with axes (box, x, y, z, [H, M1, M2, M3]): the constraints at the
+interior points of every box (interior index i is box index i+2 on each axis; the 2 ghost
+points on each face have no value). This is the layout of the shared reference files
+*_constraints_{metric,evolved}.npy.
+
+Summary (stdout): per box, the rms = sqrt(mean of squares over the (N-4)^3 interior points)
+and the max |.| of H, M1, M2, M3, then a line
+  kernel: <points> points in <seconds> s = <rate> points/s
+timing the constraint kernel alone (not the file I/O or the checks).
+
+Formulas: GRChombo NewConstraints (H = R + 2/3 K^2 - A_ij A^ij, M_i = D^j A_ij - 3/(2 chi)
+A_ij d^j chi - 2/3 d_i K, no cosmological constant, no matter), 4th-order centred stencils.";
+
+/// Which Ricci tensor H uses (the command-line form of [`Ricci`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum RicciArg {
+    /// Γ̃^i computed from the conformal metric (GRChombo's constraint diagnostics).
+    #[default]
+    Metric,
+    /// The evolved Γ^i variable and its finite-difference derivative (TorchGRTL).
+    Evolved,
+}
+
+impl From<RicciArg> for Ricci {
+    fn from(r: RicciArg) -> Self {
+        match r {
+            RicciArg::Metric => Ricci::Metric,
+            RicciArg::Evolved => Ricci::Evolved,
+        }
+    }
+}
+
+impl RicciArg {
+    /// A one-line description for the summary.
+    #[must_use]
+    pub fn describe(self) -> &'static str {
+        match self {
+            RicciArg::Metric => "metric (Gamma^i computed from the conformal metric)",
+            RicciArg::Evolved => "evolved (the evolved Gamma^i variable)",
+        }
+    }
+}
+
+/// The arguments of `gr constraints`.
+#[derive(Clone, Debug, Args)]
+pub struct ConstraintsArgs {
+    /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
+    #[arg(value_name = "INPUT.dat")]
+    pub input: PathBuf,
+    /// Grid spacing (the same along x, y and z).
+    #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
+    pub dx: f64,
+    /// Points per box edge N, ghost points included (the file stores boxes of N^3 points).
+    #[arg(long, value_name = "N", default_value_t = 16, value_parser = super::box_size)]
+    pub box_size: usize,
+    /// Which Γ^i the Ricci tensor of H uses.
+    #[arg(long, value_enum, default_value_t = RicciArg::Metric)]
+    pub ricci: RicciArg,
+    /// Write H, M1, M2, M3 at every interior point to this .npy file.
+    #[arg(short, long, value_name = "OUT.npy")]
+    pub output: Option<PathBuf>,
+}
+
+/// The rms and max |.| of H, M1, M2, M3 over a set of points.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Norms {
+    /// `sqrt(mean of squares)` of each of H, M1, M2, M3.
+    pub rms: [f64; 4],
+    /// `max |value|` of each (NaN if any value is NaN).
+    pub max: [f64; 4],
+}
+
+/// What `gr constraints` computed, with [`fmt::Display`] as the summary table.
+#[derive(Clone, Debug)]
+pub struct ConstraintsReport {
+    /// The input file.
+    pub input: PathBuf,
+    /// Points per box edge.
+    pub n: usize,
+    /// Grid spacing.
+    pub dx: f64,
+    /// The Ricci variant.
+    pub ricci: RicciArg,
+    /// Norms per box, in box order.
+    pub per_box: Vec<Norms>,
+    /// Norms over all boxes.
+    pub all: Norms,
+    /// Interior points evaluated (all boxes).
+    pub points: usize,
+    /// Wall time of the constraint kernel alone.
+    pub kernel_time: Duration,
+    /// Worker threads of the kernel (rayon's global pool: `RAYON_NUM_THREADS` or all cores).
+    pub threads: usize,
+    /// The `.npy` file written, if any.
+    pub output: Option<PathBuf>,
+}
+
+impl ConstraintsReport {
+    /// Interior points per second of the kernel.
+    #[must_use]
+    pub fn rate(&self) -> f64 {
+        self.points as f64 / self.kernel_time.as_secs_f64()
+    }
+
+    /// The timing line, `kernel: <points> points in <seconds> s = <rate> points/s`.
+    #[must_use]
+    pub fn kernel_line(&self) -> String {
+        format!(
+            "kernel: {} points in {:.6} s = {:.3e} points/s",
+            self.points,
+            self.kernel_time.as_secs_f64(),
+            self.rate()
+        )
+    }
+}
+
+impl fmt::Display for ConstraintsReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (n, ni) = (self.n, self.n.saturating_sub(4));
+        writeln!(
+            f,
+            "{}: {} box(es) of {n}^3 points, dx = {}, Ricci: {}",
+            self.input.display(),
+            self.per_box.len(),
+            self.dx,
+            self.ricci.describe()
+        )?;
+        writeln!(
+            f,
+            "rms = sqrt(mean of squares over the {ni}^3 interior points of a box), max = max |.| over the same points"
+        )?;
+        write!(f, "{:>4}", "box")?;
+        for c in ["H", "M1", "M2", "M3"] {
+            write!(
+                f,
+                " {:>11} {:>11}",
+                format!("rms({c})"),
+                format!("max|{c}|")
+            )?;
+        }
+        writeln!(f)?;
+        let row = |f: &mut fmt::Formatter<'_>, label: &str, nm: &Norms| {
+            write!(f, "{label:>4}")?;
+            for c in 0..4 {
+                write!(f, " {:>11.4e} {:>11.4e}", nm.rms[c], nm.max[c])?;
+            }
+            writeln!(f)
+        };
+        for (b, nm) in self.per_box.iter().enumerate() {
+            row(f, &b.to_string(), nm)?;
+        }
+        if self.per_box.len() > 1 {
+            row(f, "all", &self.all)?;
+        }
+        if let Some(p) = &self.output {
+            writeln!(
+                f,
+                "wrote {}: shape ({}, {ni}, {ni}, {ni}, 4), axes (box, x, y, z, [H, M1, M2, M3])",
+                p.display(),
+                self.per_box.len()
+            )?;
+        }
+        writeln!(f, "threads: {}", self.threads)?;
+        writeln!(f, "{}", self.kernel_line())
+    }
+}
+
+/// The norms of each box of constraints with axes (box, [H, M1, M2, M3], x, y, z), and over
+/// all boxes together.
+#[must_use]
+pub fn norms(c: &Array5<f64>) -> (Vec<Norms>, Norms) {
+    let mut sums = [0.0_f64; 4];
+    let mut all_max = [0.0_f64; 4];
+    let mut count = 0_usize;
+    let mut per_box = Vec::with_capacity(c.shape()[0]);
+    for b in c.axis_iter(Axis(0)) {
+        let mut nm = Norms {
+            rms: [0.0; 4],
+            max: [0.0; 4],
+        };
+        let mut points = 0;
+        for (k, comp) in b.axis_iter(Axis(0)).enumerate().take(4) {
+            points = comp.len();
+            let (sq, mx) = comp.iter().fold((0.0_f64, 0.0_f64), |(sq, mx), &v| {
+                (sq + v * v, nan_max(mx, v.abs()))
+            });
+            sums[k] += sq;
+            all_max[k] = nan_max(all_max[k], mx);
+            nm.rms[k] = (sq / points.max(1) as f64).sqrt();
+            nm.max[k] = mx;
+        }
+        count += points;
+        per_box.push(nm);
+    }
+    let all = Norms {
+        rms: sums.map(|s| (s / count.max(1) as f64).sqrt()),
+        max: all_max,
+    };
+    (per_box, all)
+}
+
+/// `max(a, b)` that propagates NaN (`f64::max` would drop it).
+fn nan_max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+/// Reads and validates a GRTL box file of the 25 CCZ4 variables with boxes of `n³` points.
+///
+/// # Errors
+/// [`CliError::Read`] if the file cannot be read or has the wrong size,
+/// [`CliError::InvalidState`] if a value is not finite, χ ≤ 0 or the conformal metric is not
+/// positive definite somewhere (the error names the first such point).
+pub fn read_state(path: &Path, n: usize) -> Result<Boxes> {
+    let boxes = grtl::read(path, n).map_err(|source| CliError::Read {
+        path: path.into(),
+        source,
+    })?;
+    let origin = path.display().to_string();
+    validate::check_finite(&boxes, &origin)
+        .and_then(|()| validate::check_constraint_inputs(&boxes, &origin))
+        .map_err(|source| CliError::InvalidState {
+            path: path.into(),
+            source,
+        })?;
+    Ok(boxes)
+}
+
+/// Runs `gr constraints`: reads and validates the input, computes H and M_i with
+/// [`ccz4::constraints`] (timed alone), writes the `.npy` file if asked, and writes the
+/// summary to `out`.
+///
+/// # Errors
+/// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
+/// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
+pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
+    let boxes = read_state(&args.input, args.box_size)?;
+    let start = Instant::now();
+    let c = ccz4::constraints(&boxes, args.dx, args.ricci.into(), 0.0);
+    let kernel_time = start.elapsed();
+    let c = c.map_err(|source| CliError::Compute {
+        path: args.input.clone(),
+        source,
+    })?;
+    if let Some(path) = &args.output {
+        npy::write_interior_outputs(path, &c).map_err(|source| CliError::Write {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    let (per_box, all) = norms(&c);
+    let s = c.shape();
+    let report = ConstraintsReport {
+        input: args.input.clone(),
+        n: args.box_size,
+        dx: args.dx,
+        ricci: args.ricci,
+        per_box,
+        all,
+        points: s[0] * s[2] * s[3] * s[4],
+        kernel_time,
+        threads: rayon::current_num_threads(),
+        output: args.output.clone(),
+    };
+    write!(out, "{report}").map_err(CliError::Report)?;
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn norms_rms_and_max() {
+        // 2 boxes, 4 outputs, 1 x 1 x 2 points.
+        let mut c = Array5::<f64>::zeros((2, 4, 1, 1, 2));
+        c[[0, 0, 0, 0, 0]] = 3.0;
+        c[[0, 0, 0, 0, 1]] = -4.0;
+        c[[1, 2, 0, 0, 1]] = 2.0;
+        let (per_box, all) = norms(&c);
+        assert_eq!(per_box.len(), 2);
+        assert!((per_box[0].rms[0] - (12.5_f64).sqrt()).abs() < 1e-15);
+        assert_eq!(per_box[0].max[0], 4.0);
+        assert_eq!(per_box[1].max[2], 2.0);
+        assert!((per_box[1].rms[2] - 2.0_f64.sqrt()).abs() < 1e-15);
+        assert!((all.rms[0] - (25.0_f64 / 4.0).sqrt()).abs() < 1e-15);
+        assert_eq!(all.max, [4.0, 0.0, 2.0, 0.0]);
+        c[[1, 3, 0, 0, 0]] = f64::NAN;
+        assert!(norms(&c).1.max[3].is_nan());
+    }
+}

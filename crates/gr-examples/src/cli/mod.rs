@@ -1,0 +1,250 @@
+//! The `gr` command-line tool: argument parsing (clap) and the subcommands as library
+//! functions, so that they can be tested without a process.
+//!
+//! * `gr constraints INPUT.dat --dx DX ...` ([`constraints`]): the CCZ4 Hamiltonian and
+//!   momentum constraints of a GRTL box file, with a summary table and optionally a `.npy`
+//!   file of every interior value;
+//! * `gr generate schwarzschild -o OUT.dat ...` ([`generate`]): a GRTL file of a Schwarzschild
+//!   black hole in Kerr–Schild coordinates;
+//! * `gr demo` ([`demo`]): both of the above in one go.
+//!
+//! [`main`] is the whole program: it parses the arguments (usage errors exit with code 2, as
+//! clap does; `--help` and `--version` exit with 0), runs the subcommand, and prints any
+//! error with its chain of causes to stderr as `error: ...`, exiting with code 1.
+
+pub mod constraints;
+pub mod demo;
+pub mod generate;
+
+use std::error::Error as StdError;
+use std::io::{self, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use gr_core::GrError;
+
+/// The exit code of a failed command (usage errors exit with clap's code 2).
+pub const EXIT_FAILURE: u8 = 1;
+
+/// `gr`: numerical-relativity constraint diagnostics of the gr toolkit.
+///
+/// Computes the CCZ4 Hamiltonian constraint H and momentum constraints M_i (GRChombo's
+/// formulas, 4th-order centred finite differences, 2 ghost points per face) of states stored
+/// as GRTL box files, and generates analytic black-hole states to try it on. Start with
+/// `gr demo`.
+#[derive(Debug, Parser)]
+#[command(name = "gr", version, propagate_version = true)]
+#[command(after_long_help = constraints::OUTPUT_HELP)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands of `gr`.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Compute the CCZ4 constraints H, M1, M2, M3 of a GRTL box file.
+    ///
+    /// Reads INPUT (raw little-endian float64, cubic boxes of --box-size^3 points with the 25
+    /// CCZ4 variables per point, GRChombo order), checks that every value is finite, chi > 0
+    /// and the conformal metric is positive definite, evaluates H and M_i on the interior
+    /// points of every box, and prints per box the rms and the max |.| of each. Threads:
+    /// RAYON_NUM_THREADS (default: all cores).
+    #[command(after_long_help = constraints::OUTPUT_HELP)]
+    Constraints(constraints::ConstraintsArgs),
+    /// Generate analytic initial data as a GRTL box file.
+    #[command(subcommand)]
+    Generate(generate::GenerateCommand),
+    /// Generate a Schwarzschild black hole and compute its constraints (the quick tour).
+    ///
+    /// Writes DIR/schwarzschild.dat (as `gr generate schwarzschild` with its defaults), then
+    /// runs `gr constraints` on it with the metric Ricci tensor, writing
+    /// DIR/schwarzschild_constraints.npy and printing the summary. The Kerr–Schild data solve
+    /// the constraints exactly, so what is printed is the finite-difference truncation error.
+    #[command(after_long_help = constraints::OUTPUT_HELP)]
+    Demo(demo::DemoArgs),
+}
+
+/// Errors of the `gr` subcommands; each says what was being done, the cause is its source.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// The input file could not be read as a GRTL box file.
+    #[error("cannot read the GRTL box file {path}")]
+    Read {
+        /// The input file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: GrError,
+    },
+    /// The input data cannot be used for the constraints.
+    #[error("{path} is not a valid CCZ4 state for the constraints")]
+    InvalidState {
+        /// The input file.
+        path: PathBuf,
+        /// What is wrong.
+        #[source]
+        source: GrError,
+    },
+    /// The constraint kernel failed (bad parameters or shapes).
+    #[error("cannot compute the constraints of {path}")]
+    Compute {
+        /// The input file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: GrError,
+    },
+    /// Initial data could not be generated.
+    #[error("cannot generate the {what}")]
+    Generate {
+        /// What was being generated.
+        what: String,
+        /// Why.
+        #[source]
+        source: GrError,
+    },
+    /// An output file could not be written.
+    #[error("cannot write {path}")]
+    Write {
+        /// The output file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: GrError,
+    },
+    /// An output folder could not be created.
+    #[error("cannot create the folder {path}")]
+    CreateDir {
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: io::Error,
+    },
+    /// The report could not be written to standard output.
+    #[error("cannot write the report to standard output")]
+    Report(#[source] io::Error),
+}
+
+/// Result of the `gr` subcommands.
+pub type Result<T, E = CliError> = std::result::Result<T, E>;
+
+/// Runs a parsed command line, writing the report to `out`.
+///
+/// # Errors
+/// The [`CliError`] of the subcommand.
+pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
+    match &cli.command {
+        Command::Constraints(args) => constraints::run(args, out).map(drop),
+        Command::Generate(cmd) => generate::run(cmd, out).map(drop),
+        Command::Demo(args) => demo::run(args, out),
+    }
+}
+
+/// The message of an error followed by its chain of causes, one per line
+/// (`error: ...`, then `  caused by: ...`). A cause whose text is already part of the
+/// previous line is left out (e.g. the OS error behind "FILE: No such file or directory").
+#[must_use]
+pub fn error_report(e: &dyn StdError) -> String {
+    let mut text = format!("error: {e}");
+    let mut last = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let msg = s.to_string();
+        if !last.contains(&msg) {
+            text.push_str("\n  caused by: ");
+            text.push_str(&msg);
+        }
+        last = msg;
+        source = s.source();
+    }
+    text
+}
+
+/// The `gr` program: parses `std::env::args`, runs the subcommand with the report on stdout,
+/// and returns the exit code (0 on success, 1 after printing the error chain to stderr; clap
+/// exits with 2 on usage errors before anything runs).
+#[must_use]
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = run(&cli, &mut io::stdout().lock());
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // Nothing sensible is left to do if stderr itself cannot be written.
+            let _ = writeln!(io::stderr().lock(), "{}", error_report(&e));
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+/// Parses a finite number `> 0` (a clap value parser).
+pub(crate) fn positive_f64(s: &str) -> std::result::Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number"))?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} must be finite and > 0"))
+    }
+}
+
+/// Parses a box size: points per edge, ghosts included, at least 5 (the constraints need 2
+/// ghost points on each face and at least one interior point).
+pub(crate) fn box_size(s: &str) -> std::result::Result<usize, String> {
+    let n: usize = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a positive integer"))?;
+    if n >= 5 {
+        Ok(n)
+    } else {
+        Err(format!(
+            "{n} points per edge leave no interior point: the constraints need 2 ghost points on each face, so at least 5"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn error_report_skips_repeated_causes() {
+        let e = CliError::Read {
+            path: "x.dat".into(),
+            source: GrError::Io {
+                path: "x.dat".into(),
+                source: io::Error::new(io::ErrorKind::NotFound, "not found"),
+            },
+        };
+        assert_eq!(
+            error_report(&e),
+            "error: cannot read the GRTL box file x.dat\n  caused by: x.dat: not found"
+        );
+    }
+
+    #[test]
+    fn value_parsers() {
+        assert_eq!(positive_f64("0.0625"), Ok(0.0625));
+        assert!(positive_f64("0").is_err());
+        assert!(positive_f64("-1").is_err());
+        assert!(positive_f64("nan").is_err());
+        assert!(positive_f64("inf").is_err());
+        assert!(positive_f64("x").is_err());
+        assert_eq!(box_size("16"), Ok(16));
+        assert!(box_size("4").is_err());
+        assert!(box_size("-3").is_err());
+    }
+
+    #[test]
+    fn cli_definition_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+}

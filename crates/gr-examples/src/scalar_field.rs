@@ -1,0 +1,168 @@
+//! A minimally coupled scalar field as matter for the CCZ4 constraints, written with the DSL
+//! outside `gr-core` (no change to `gr-core` or `gr-macros` was needed).
+//!
+//! GRChombo `Source/Matter/ScalarField.impl.hpp` (`emtensor_excl_potential`,
+//! `compute_emtensor`) with the potential of `Examples/ScalarField/Potential.hpp`
+//! (`../shared/reference/EQUATIONS.md` §1.2):
+//!
+//! ```text
+//! V_t = −Π² + χ γ̃^ij ∂_iφ ∂_jφ
+//! ρ   = Π² + ½ V_t + V(φ)          = ½Π² + ½ χ γ̃^ij ∂_iφ ∂_jφ + V(φ)
+//! S_i = −Π ∂_iφ
+//! V(φ) = ½ m² φ²                   (m = 0 is GRChombo's `DefaultPotential`, V = 0)
+//! ```
+//!
+//! with `Π = n^μ ∂_μφ` stored in the grid variable `Pi` and φ in `phi`. The matter enters the
+//! constraints as `H −= 16πG ρ`, `M_i −= 8πG S_i` ([`constraints`], through
+//! [`ccz4::constraints_with_matter`]).
+//!
+//! # How the pieces fit
+//!
+//! [`ScalarFieldMatter`] is an ordinary generated [`gr_core::PointKernel`]: run by
+//! [`cpu::forward`] it gives ρ and `S_i` on the interior of every box (4th-order stencils for
+//! `∂_iφ`, 2 ghost points). [`matter_sources`] stores them as the grid variables `rho`,
+//! `S1..S3` next to the input variables, which is the form in which
+//! [`ccz4::constraints_with_matter`] reads matter: as plain field values (never
+//! differentiated) at the same interior points. The ghost layers of `rho` and `S1..S3` are
+//! set to zero; they are never read, because the constraint kernels have the same ghost width
+//! as [`ScalarFieldMatter`] and only read non-differentiated fields at interior points.
+
+use gr_core::ccz4::{self, Ricci};
+use gr_core::{cpu, Boxes, GrError, PointKernel, Result};
+use ndarray::{concatenate, s, Array5, Axis};
+
+gr_macros::constraint! {
+    /// The energy density ρ and momentum density `S_i` of a minimally coupled scalar field
+    /// (φ = `phi`, Π = `Pi`) with the potential `V = ½ m² φ²`: outputs `rho`, `S1..S3`.
+    /// Parameters: `m` (the field's mass; 0 for a massless field). The CCZ4 fields other than
+    /// χ and `h_ij` are declared (so that the kernel reads a full CCZ4 + scalar-field state)
+    /// but do not enter ρ or `S_i`.
+    pub struct ScalarFieldMatter;
+    order 4;
+    fields {
+        chi (conformal_factor),
+        h_ij (symmetric, metric),
+        K,
+        A_ij (symmetric),
+        Gamma^i,
+        phi,
+        Pi,
+    }
+    params { m }
+    let V_t = -Pi^2 + chi h^ij d_i phi d_j phi;
+    rho = Pi^2 + 1/2 V_t + 1/2 m^2 phi^2;
+    S_i = -Pi d_i phi;
+}
+
+/// The grid variables of the scalar field, in the order a GRTL file written by GRChombo's
+/// scalar-field example stores them after the 25 CCZ4 variables (`phi`, then `Pi`).
+pub const FIELD_VARS: [&str; 2] = ["phi", "Pi"];
+
+/// The matter variables [`matter_sources`] adds (the names the CCZ4 matter kernels read).
+pub const MATTER_VARS: [&str; 4] = ["rho", "S1", "S2", "S3"];
+
+/// Checks that a parameter is a finite number.
+fn check_finite_param(name: &str, value: f64) -> Result<()> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(GrError::InvalidParameter {
+            name: name.into(),
+            why: format!("{value} must be finite"),
+        })
+    }
+}
+
+/// ρ and `S_i` on the interior of every box: axes (box, [rho, S1, S2, S3], x, y, z), with
+/// `N − 4` points per axis (interior index `i` is box index `i + 2`).
+///
+/// `boxes` must hold `chi`, `h11..h33`, `K`, `A11..A33`, `Gamma1..3`, `phi` and `Pi`; `m` is
+/// the mass of the potential `V = ½ m² φ²` (0 allowed).
+///
+/// # Errors
+/// [`GrError::MissingField`] if a variable is missing; [`GrError::InvalidParameter`] if `dx`
+/// is not finite and positive or `m` is not finite; [`GrError::Shape`] if the boxes are not
+/// cubic or have no interior (`N ≤ 4`).
+pub fn matter_interior(boxes: &Boxes, dx: f64, m: f64) -> Result<Array5<f64>> {
+    check_finite_param("scalar-field mass m", m)?;
+    cpu::forward::<ScalarFieldMatter>(boxes, dx, &[m])
+}
+
+/// The boxes with the matter variables `rho`, `S1`, `S2`, `S3` ([`MATTER_VARS`]) of the
+/// scalar field added (after the existing variables; if the boxes already hold variables of
+/// these names, their values are replaced in place).
+///
+/// The new variables have the full box size `N³`: ρ and `S_i` of [`matter_interior`] on the
+/// interior, and **zeros on the ghost layers** (2 points on each face). Only the interior
+/// values are meaningful, and they are the only ones [`ccz4::constraints_with_matter`] reads:
+/// it uses the matter fields as values at interior points and never differentiates them.
+///
+/// # Errors
+/// As [`matter_interior`].
+pub fn matter_sources(boxes: &Boxes, dx: f64, m: f64) -> Result<Boxes> {
+    let interior = matter_interior(boxes, dx, m)?;
+    let g = ScalarFieldMatter::INFO.order.ghost();
+    let (nb, n) = (boxes.n_boxes(), boxes.n());
+    let mut matter = Array5::<f64>::zeros((nb, MATTER_VARS.len(), n, n, n));
+    matter
+        .slice_mut(s![.., .., g..n - g, g..n - g, g..n - g])
+        .assign(&interior);
+
+    // Variables already present are overwritten; the others are appended in MATTER_VARS order.
+    let mut data = boxes.data.clone();
+    let mut vars = boxes.vars.clone();
+    let mut append = Vec::new();
+    for (k, name) in MATTER_VARS.iter().enumerate() {
+        match boxes.var_index(name) {
+            Some(v) => data
+                .slice_mut(s![.., v, .., .., ..])
+                .assign(&matter.slice(s![.., k, .., .., ..])),
+            None => append.push(k),
+        }
+    }
+    if !append.is_empty() {
+        let extra = matter.select(Axis(1), &append);
+        data = concatenate(Axis(1), &[data.view(), extra.view()]).map_err(|e| GrError::Shape {
+            what: "boxes with the matter variables".into(),
+            expected: format!("(boxes, variables, {n}, {n}, {n})"),
+            got: e.to_string(),
+        })?;
+        vars.extend(append.iter().map(|&k| MATTER_VARS[k].to_string()));
+    }
+    Boxes::new(data, vars)
+}
+
+/// The CCZ4 Hamiltonian and momentum constraints with the scalar field as matter:
+/// `H = H_vacuum − 16πG ρ`, `M_i = M_i,vacuum − 8πG S_i`, on the interior of every box, axes
+/// (box, [Ham, Mom1, Mom2, Mom3], x, y, z).
+///
+/// `ricci` selects the Ricci tensor of H (see [`Ricci`]), `m` the mass of the potential,
+/// `g_newton` Newton's constant G; the cosmological constant is 0. `boxes` must hold the
+/// variables listed in [`matter_interior`].
+///
+/// # Errors
+/// As [`matter_interior`], and [`GrError::InvalidParameter`] if `g_newton` is not finite.
+pub fn constraints(
+    boxes: &Boxes,
+    dx: f64,
+    ricci: Ricci,
+    m: f64,
+    g_newton: f64,
+) -> Result<Array5<f64>> {
+    check_finite_param("Newton's constant G", g_newton)?;
+    // The matter is only valid on the interior of ScalarFieldMatter: the constraint kernel
+    // must have the same interior (it does: both use 4th-order stencils).
+    let g = ScalarFieldMatter::INFO.order.ghost();
+    let gc = ccz4::kernel_info(ricci).order.ghost();
+    if g != gc {
+        return Err(GrError::InvalidParameter {
+            name: "stencil orders".into(),
+            why: format!(
+                "the matter kernel has {g} ghost points but the constraint kernel {gc}; the \
+                 matter would be read outside the points where it was computed"
+            ),
+        });
+    }
+    let with_matter = matter_sources(boxes, dx, m)?;
+    ccz4::constraints_with_matter(&with_matter, dx, ricci, 0.0, g_newton)
+}
