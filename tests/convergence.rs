@@ -5,7 +5,9 @@
 use std::path::PathBuf;
 
 use gr::core::ccz4::{self, Ricci};
-use gr::core::initial_data::{sample_boxes, BoxLayout, Excision, Gauge, KerrSchild, MetricInitialData};
+use gr::core::initial_data::{
+    sample_boxes, BoxLayout, Excision, Gauge, KerrSchild, MetricInitialData,
+};
 use gr::core::{grtl, Boxes};
 use ndarray::{s, Array5};
 use serde_json::Value;
@@ -32,7 +34,10 @@ fn order(coarse: f64, fine: f64) -> f64 {
 }
 
 fn graph_slice_meta() -> Value {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/graph_slice/graph_slice_meta.json");
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/graph_slice/graph_slice_meta.json"
+    );
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
@@ -43,7 +48,10 @@ fn graph_slice_meta() -> Value {
 fn graph_slice_converges_at_fourth_order() {
     let meta = graph_slice_meta();
     let levels = [(7usize, 16.0), (13, 32.0), (25, 64.0), (49, 128.0)];
-    for (ricci, ham_key) in [(Ricci::Evolved, "Ham_evolved"), (Ricci::Metric, "Ham_metric")] {
+    for (ricci, ham_key) in [
+        (Ricci::Evolved, "Ham_evolved"),
+        (Ricci::Metric, "Ham_metric"),
+    ] {
         let mut hs = Vec::new();
         let mut ms = Vec::new();
         for (k, &(n, inv_dx)) in levels.iter().enumerate() {
@@ -55,7 +63,9 @@ fn graph_slice_converges_at_fourth_order() {
             let idx: Vec<usize> = (0..3).map(|i| (1 << k) * (i + 2) - 2).collect();
             let (h, m) = max_at(&c, &idx);
             for (key, v) in [(ham_key, h), ("Mom_GRChombo_sign", m)] {
-                let table = meta["convergence"][key][k]["max_abs_common_points"].as_f64().unwrap();
+                let table = meta["convergence"][key][k]["max_abs_common_points"]
+                    .as_f64()
+                    .unwrap();
                 assert!(
                     (v - table).abs() <= 1e-9 + 1e-6 * table.abs(),
                     "{key} at N = {n}: {v:e} vs table {table:e}"
@@ -67,7 +77,11 @@ fn graph_slice_converges_at_fourth_order() {
         for (name, v) in [(ham_key, &hs), ("Mom", &ms)] {
             for k in 1..3 {
                 let p = order(v[k], v[k + 1]);
-                assert!((3.7..=4.3).contains(&p), "{name}: order {p} between levels {k} and {}", k + 1);
+                assert!(
+                    (3.7..=4.3).contains(&p),
+                    "{name}: order {p} between levels {k} and {}",
+                    k + 1
+                );
             }
         }
     }
@@ -76,17 +90,25 @@ fn graph_slice_converges_at_fourth_order() {
 /// A boosted, spinning Kerr black hole in Kerr–Schild coordinates, sampled by the project's
 /// own initial-data generator away from the ring singularity.
 fn kerr_box(dx: f64, n: usize) -> Boxes {
-    let st = KerrSchild::builder(1.0).spin(0.6).velocity([0.3, -0.1, 0.2]).build().unwrap();
+    let st = KerrSchild::builder(1.0)
+        .spin(0.6)
+        .velocity([0.3, -0.1, 0.2])
+        .build()
+        .unwrap();
     let data = MetricInitialData::new(st, Gauge::Metric);
     let layout = BoxLayout::single([2.0, -0.5, 0.25], dx, n);
-    sample_boxes(&data, &layout, &Excision::none()).unwrap().boxes
+    sample_boxes(&data, &layout, &Excision::none())
+        .unwrap()
+        .boxes
 }
 
 /// Kerr–Schild: non-trivial h_ij, K, A_ij and Γ^i; the constraint violation falls at 4th
 /// order for both Ricci variants at the points common to dx = 1/8 … 1/64.
 #[test]
 fn boosted_kerr_schild_converges_at_fourth_order() {
-    let levels: Vec<(usize, f64)> = (0..4).map(|k| ((8usize << k) + 1, 1.0 / f64::from(8u32 << k))).collect();
+    let levels: Vec<(usize, f64)> = (0..4)
+        .map(|k| ((8usize << k) + 1, 1.0 / f64::from(8u32 << k)))
+        .collect();
     let boxes: Vec<Boxes> = levels.iter().map(|&(n, dx)| kerr_box(dx, n)).collect();
     for ricci in [Ricci::Metric, Ricci::Evolved] {
         let mut hs = Vec::new();
@@ -103,7 +125,10 @@ fn boosted_kerr_schild_converges_at_fourth_order() {
         let (oh, om) = (orders(&hs), orders(&ms));
         eprintln!("{ricci:?}: max|H| {hs:?} orders {oh:.3?}; max|M| {ms:?} orders {om:.3?}");
         for o in oh[1..].iter().chain(&om[1..]) {
-            assert!((3.7..=4.3).contains(o), "{ricci:?}: measured order {o} outside [3.7, 4.3]");
+            assert!(
+                (3.7..=4.3).contains(o),
+                "{ricci:?}: measured order {o} outside [3.7, 4.3]"
+            );
         }
     }
 }
@@ -124,5 +149,8 @@ fn inconsistent_gamma_does_not_converge() {
         let idx: Vec<usize> = (0..5).map(|i| (1 << k) * (i + 2) - 2).collect();
         hs.push(max_at(&c, &idx).0);
     }
-    assert!(order(hs[0], hs[1]).abs() < 0.5, "H with Γ̂ = 0 should not converge: {hs:?}");
+    assert!(
+        order(hs[0], hs[1]).abs() < 0.5,
+        "H with Γ̂ = 0 should not converge: {hs:?}"
+    );
 }

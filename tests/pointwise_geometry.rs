@@ -22,7 +22,10 @@ gr::macros::constraint! {
 }
 
 fn data() -> Value {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/pointwise/ricci_values.json");
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/pointwise/ricci_values.json"
+    );
     serde_json::from_str(&std::fs::read_to_string(p).expect("read ricci_values.json")).unwrap()
 }
 
@@ -33,7 +36,10 @@ fn at(v: &Value, idx: &[usize]) -> f64 {
 /// (field stem, index values) of a component name such as `h12` or `Gamma3`.
 fn split(name: &str) -> (&str, Vec<usize>) {
     let stem = name.trim_end_matches(|c: char| c.is_ascii_digit());
-    let idx = name[stem.len()..].bytes().map(|b| (b - b'1') as usize).collect();
+    let idx = name[stem.len()..]
+        .bytes()
+        .map(|b| (b - b'1') as usize)
+        .collect();
     (stem, idx)
 }
 
@@ -76,7 +82,12 @@ fn evaluate() -> (Value, Vec<(String, f64)>) {
         .collect();
     let mut out = vec![0.0; info.outputs.len()];
     Geometry::forward(&u, &d1, &d2, &[], &mut out);
-    let named = info.outputs.iter().map(|s| s.to_string()).zip(out).collect();
+    let named = info
+        .outputs
+        .iter()
+        .map(|s| s.to_string())
+        .zip(out)
+        .collect();
     (d, named)
 }
 
@@ -103,7 +114,11 @@ fn rel_err(out: &[(String, f64)], stem: &str, expected: &Value) -> f64 {
 fn inverse_metric_and_christoffels_match_cas() {
     let (d, out) = evaluate();
     let e = &d["expected"];
-    for (stem, key) in [("hinv", "h_UU"), ("C", "chris_ULL"), ("Gt", "chris_contracted")] {
+    for (stem, key) in [
+        ("hinv", "h_UU"),
+        ("C", "chris_ULL"),
+        ("Gt", "chris_contracted"),
+    ] {
         let r = rel_err(&out, stem, &e[key]);
         assert!(r < 1e-12, "{key}: relative error {r:e}");
     }
@@ -117,7 +132,10 @@ fn ricci_with_z_terms_matches_cas() {
     assert!(r < 1e-12, "ricciZ_LL: relative error {r:e}");
     let s = out.iter().find(|(n, _)| n == "RZs").unwrap().1;
     let want = e["ricciZ_scalar"].as_f64().unwrap();
-    assert!(((s - want) / want).abs() < 1e-12, "ricciZ_scalar {s} vs {want}");
+    assert!(
+        ((s - want) / want).abs() < 1e-12,
+        "ricciZ_scalar {s} vs {want}"
+    );
 }
 
 #[test]

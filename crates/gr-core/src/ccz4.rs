@@ -104,7 +104,13 @@ pub fn constraints(boxes: &Boxes, dx: f64, ricci: Ricci, lambda: f64) -> Result<
 ///
 /// # Errors
 /// As [`constraints`], and if a matter field is missing.
-pub fn constraints_with_matter(boxes: &Boxes, dx: f64, ricci: Ricci, lambda: f64, g_newton: f64) -> Result<Array5<f64>> {
+pub fn constraints_with_matter(
+    boxes: &Boxes,
+    dx: f64,
+    ricci: Ricci,
+    lambda: f64,
+    g_newton: f64,
+) -> Result<Array5<f64>> {
     let p = [lambda, g_newton];
     match ricci {
         Ricci::Metric => cpu::forward::<Ccz4MetricMatter>(boxes, dx, &p),

@@ -503,6 +503,11 @@ pub fn forward<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Result
     into_array5(shape, out, "forward output (box, output, x, y, z)")
 }
 
+/// Rows along y that one task of the forward pass covers. A task walks x through the whole
+/// box for its block of rows, so the five x-planes its stencils read stay in cache while it
+/// moves (on one 64³ box this is ~1.4× faster than one task per x-plane).
+const Y_BLOCK: usize = 4;
+
 fn forward_run<K: PointKernel, S: Chunk>(
     plan: &Plan,
     data: &[f64],
@@ -511,44 +516,55 @@ fn forward_run<K: PointKernel, S: Chunk>(
 ) {
     let (n, ni) = (plan.n, plan.ni);
     let box_len = plan.nv * n * n * n;
-    out.par_chunks_mut(plan.n_out * ni * ni * ni)
-        .enumerate()
-        .for_each(|(b, ob)| {
+    let box_out = plan.n_out * ni * ni * ni;
+    // Tasks: (box, block of y rows). Each task writes the rows (o, x, y, ·) of its block only.
+    let blocks = ni.div_ceil(Y_BLOCK);
+    let tasks: Vec<(usize, usize)> = (0..out.len() / box_out)
+        .flat_map(|b| (0..blocks).map(move |k| (b, k)))
+        .collect();
+    let out_ptr = SharedOut(out.as_mut_ptr(), out.len());
+    tasks.into_par_iter().for_each_init(
+        || Buffers::<S>::new(plan),
+        |buf, (b, k)| {
             let db = &data[b * box_len..(b + 1) * box_len];
-            split_planes(ob, ni)
-                .into_par_iter()
-                .enumerate()
-                .for_each_init(
-                    || Buffers::<S>::new(plan),
-                    |buf, (xi, mut planes)| {
-                        forward_plane::<K, S>(plan, db, xi, &mut planes, params, buf);
-                    },
-                );
-        });
+            let Buffers { u, der, out, .. } = buf;
+            for xi in 0..ni {
+                for yi in k * Y_BLOCK..((k + 1) * Y_BLOCK).min(ni) {
+                    for (zs, _) in chunks(ni, S::W) {
+                        plan.eval_point(db, xi * n * n + yi * n + zs, u, der);
+                        let (d1, d2) = der.split_at(plan.n_d1);
+                        K::forward(u, d1, d2, params, out);
+                        for (o, v) in out.iter().enumerate() {
+                            let at = b * box_out + ((o * ni + xi) * ni + yi) * ni + zs;
+                            // SAFETY: rows (o, xi, yi) with yi in this task's block belong to
+                            // this task alone, and `at + W <= len` (zs + W <= ni).
+                            v.store(unsafe { out_ptr.row(at, S::W) });
+                        }
+                    }
+                }
+            }
+        },
+    );
 }
 
-/// Forward pass over interior x-plane `xi` of one box; `planes[o]` is output `o`'s `(y, z)`
-/// slab of that plane.
-fn forward_plane<K: PointKernel, S: Chunk>(
-    plan: &Plan,
-    db: &[f64],
-    xi: usize,
-    planes: &mut [&mut [f64]],
-    params: &[f64],
-    buf: &mut Buffers<S>,
-) {
-    let (n, ni) = (plan.n, plan.ni);
-    let Buffers { u, der, out, .. } = buf;
-    for yi in 0..ni {
-        for (zs, _) in chunks(ni, S::W) {
-            plan.eval_point(db, xi * n * n + yi * n + zs, u, der);
-            let (d1, d2) = der.split_at(plan.n_d1);
-            K::forward(u, d1, d2, params, out);
-            let o = yi * ni + zs;
-            for (v, plane) in out.iter().zip(planes.iter_mut()) {
-                v.store(&mut plane[o..o + S::W]);
-            }
-        }
+/// The output buffer of [`forward_run`], written by several tasks at disjoint rows.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f64, usize);
+
+// SAFETY: tasks write disjoint rows only (see `forward_run`).
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    /// The `w` values starting at `at`.
+    ///
+    /// # Safety
+    /// `at + w <= len`, and no other task accesses these values at the same time.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn row(&self, at: usize, w: usize) -> &mut [f64] {
+        assert!(at + w <= self.1, "output row out of range");
+        // SAFETY: in bounds (checked) and exclusive (guaranteed by the caller).
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(at), w) }
     }
 }
 

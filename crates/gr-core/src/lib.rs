@@ -22,3 +22,5 @@ pub use stencil::Stencil;
 pub mod cpu;
 pub mod initial_data;
 pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
+
+pub mod ccz4;

@@ -229,8 +229,10 @@ mod simd {
     pub fn signum0(a: V) -> V {
         unsafe {
             let z = _mm512_setzero_pd();
-            let pos = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(a, z), _mm512_set1_pd(1.0));
-            let neg = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(a, z), _mm512_set1_pd(1.0));
+            let pos =
+                _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_GT_OQ>(a, z), _mm512_set1_pd(1.0));
+            let neg =
+                _mm512_maskz_mov_pd(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(a, z), _mm512_set1_pd(1.0));
             _mm512_sub_pd(pos, neg)
         }
     }

@@ -25,7 +25,11 @@ pub fn adjoint(dag: &mut Dag, outputs: &[N], n_u: usize, n_d1: usize, n_d2: usiz
         let seed = dag.leaf(Op::OutBar(k as u16));
         contrib[o as usize].push(seed);
     }
-    let mut roots = AdjointRoots { u: vec![None; n_u], d1: vec![None; n_d1], d2: vec![None; n_d2] };
+    let mut roots = AdjointRoots {
+        u: vec![None; n_u],
+        d1: vec![None; n_d1],
+        d2: vec![None; n_d2],
+    };
     for n in (0..n_fwd).rev() {
         if contrib[n].is_empty() {
             continue;

@@ -57,9 +57,17 @@ pub enum Expr {
     /// A field, parameter, intermediate, built-in or constant, with its indices.
     Ref { name: Ident, idx: Vec<Idx> },
     /// Partial derivatives `d_i d_j X` of a field reference.
-    Deriv { axes: Vec<Idx>, target: Box<Expr>, span: Span },
+    Deriv {
+        axes: Vec<Idx>,
+        target: Box<Expr>,
+        span: Span,
+    },
     /// A function or built-in call, e.g. `sqrt(x)`, `ricci(Gamma)_ij`.
-    Call { func: Ident, args: Vec<Expr>, idx: Vec<Idx> },
+    Call {
+        func: Ident,
+        args: Vec<Expr>,
+        idx: Vec<Idx>,
+    },
     /// Negation.
     Neg(Box<Expr>, Span),
     /// Sum or difference.

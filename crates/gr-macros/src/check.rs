@@ -56,7 +56,7 @@ fn combine(lists: &[&[Idx]], scope: &dyn Scope) -> Result<Vec<Idx>> {
                     return Err(Error::new(
                         i.span,
                         format!(
-                            "index `{}` is summed over two {} positions, which needs a metric: declare one field with `(metric)`, or write one index up and one down",
+                            "index `{}` is summed over two {} positions, which needs a metric: declare one field with `(symmetric, metric)`, or write one index up and one down",
                             i.letter,
                             pos_name(i.pos)
                         ),
@@ -73,26 +73,57 @@ fn combine(lists: &[&[Idx]], scope: &dyn Scope) -> Result<Vec<Idx>> {
             }
         }
     }
-    Ok(seen.into_iter().filter(|(_, n)| *n == 1).map(|(i, _)| i).collect())
+    Ok(seen
+        .into_iter()
+        .filter(|(_, n)| *n == 1)
+        .map(|(i, _)| i)
+        .collect())
+}
+
+/// An error underlining the source from the token at `start` to the token at `end`.
+fn error_from_to(start: Span, end: Span, msg: String) -> Error {
+    let tok = |s: Span| {
+        let mut p = proc_macro2::Punct::new('/', proc_macro2::Spacing::Alone);
+        p.set_span(s);
+        proc_macro2::TokenTree::Punct(p)
+    };
+    Error::new_spanned(
+        proc_macro2::TokenStream::from_iter([tok(start), tok(end)]),
+        msg,
+    )
 }
 
 fn same_set(a: &[Idx], b: &[Idx]) -> bool {
-    a.len() == b.len() && a.iter().all(|x| b.iter().any(|y| y.letter == x.letter && y.pos == x.pos))
+    a.len() == b.len()
+        && a.iter()
+            .all(|x| b.iter().any(|y| y.letter == x.letter && y.pos == x.pos))
+}
+
+fn n_indices(n: usize) -> String {
+    match n {
+        0 => "no indices".to_string(),
+        1 => "1 index".to_string(),
+        n => format!("{n} indices"),
+    }
 }
 
 fn rank_error(name: &str, decl: &[Pos], written: &[Idx], span: Span) -> Error {
     let decl_idx: Vec<Idx> = decl
         .iter()
         .zip("ijklmn".chars())
-        .map(|(p, l)| Idx { letter: l, pos: *p, span })
+        .map(|(p, l)| Idx {
+            letter: l,
+            pos: *p,
+            span,
+        })
         .collect();
     Error::new(
         span,
         format!(
-            "wrong rank: `{name}` has {} index(es) (declared `{name}{}`), but is written with {} (`{name}{}`)",
-            decl.len(),
+            "wrong rank: `{name}` has {} (declared `{name}{}`), but is written with {} (`{name}{}`)",
+            n_indices(decl.len()),
             if decl.is_empty() { String::new() } else { show_indices(&decl_idx) },
-            written.len(),
+            n_indices(written.len()),
             if written.is_empty() { String::new() } else { show_indices(written) },
         ),
     )
@@ -114,13 +145,19 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
                 if let Some((i, _)) = idx.iter().zip(&decl).find(|(i, d)| i.pos != **d) {
                     return Err(Error::new(
                         i.span,
-                        format!("index `{}` of `{name}` is written {} but declared {}: moving it needs a metric (declare one field with `(metric)`)", i.letter, pos_name(i.pos), pos_name(if i.pos == Pos::Up { Pos::Lo } else { Pos::Up })),
+                        format!("index `{}` of `{name}` is written {} but declared {}: moving it needs a metric (declare one field with `(symmetric, metric)`)", i.letter, pos_name(i.pos), pos_name(if i.pos == Pos::Up { Pos::Lo } else { Pos::Up })),
                     ));
                 }
             }
             combine(&[idx], scope)?
         }
         Expr::Deriv { axes, target, span } => {
+            if axes.len() > 2 {
+                return Err(Error::new(
+                    *span,
+                    format!("derivative of order {}: only first and second derivatives `d_i X`, `d_i d_j X` are supported", axes.len()),
+                ));
+            }
             let Expr::Ref { name, idx } = target.as_ref() else {
                 return Err(Error::new(
                     *span,
@@ -129,11 +166,15 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
             };
             let decl = match scope.lookup(&name.to_string(), name.span())? {
                 SymKind::Field { decl } => decl,
-                _ => {
+                kind => {
+                    let what = match kind {
+                        SymKind::Scalar => "a parameter or constant",
+                        _ => "an intermediate (`let`) or built-in",
+                    };
                     return Err(Error::new(
                         name.span(),
-                        format!("derivative of an expression that is not a field: `{name}` is not declared in `fields {{ ... }}`, and only fields can be differentiated (write the derivative out in terms of derivatives of fields)"),
-                    ))
+                        format!("derivative of an expression that is not a field: `{name}` is {what}, not a field declared in `fields {{ ... }}`, and only fields can be differentiated (write the derivative out in terms of derivatives of fields)"),
+                    ));
                 }
             };
             if decl.len() != idx.len() {
@@ -147,7 +188,10 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
             }
             let inner = combine(&[idx], scope)?;
             if inner.len() != idx.len() {
-                return Err(Error::new(name.span(), "a trace inside a derivative is not supported: contract outside the derivative"));
+                return Err(Error::new(
+                    name.span(),
+                    "a trace inside a derivative is not supported: contract outside the derivative",
+                ));
             }
             free.insert(key(target), inner);
             let mut all = idx.clone();
@@ -211,8 +255,9 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
             let fa = check(a, scope, free)?;
             let fb = check(b, scope, free)?;
             if !fb.is_empty() {
-                return Err(Error::new(
+                return Err(error_from_to(
                     *span,
+                    b.span(),
                     format!("division by a tensor: the divisor has free indices `{}`; only scalars can divide", show_indices(&fb)),
                 ));
             }
@@ -259,7 +304,13 @@ fn record_products(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Ve
 pub fn check_lhs(lhs_name: &str, lhs: &[Idx], rhs_free: &[Idx], rhs_span: Span) -> Result<()> {
     for (n, i) in lhs.iter().enumerate() {
         if lhs[..n].iter().any(|j| j.letter == i.letter) {
-            return Err(Error::new(i.span, format!("index `{}` appears twice on the left-hand side of `{lhs_name}`", i.letter)));
+            return Err(Error::new(
+                i.span,
+                format!(
+                    "index `{}` appears twice on the left-hand side of `{lhs_name}`",
+                    i.letter
+                ),
+            ));
         }
     }
     if !same_set(lhs, rhs_free) {

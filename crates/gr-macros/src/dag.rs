@@ -51,11 +51,21 @@ impl Op {
     /// The operands of the operation.
     pub fn args(&self) -> Vec<N> {
         match *self {
-            Op::Const(_) | Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => vec![],
-            Op::Recip(a) | Op::Neg(a) | Op::Sqrt(a) | Op::Abs(a) | Op::Exp(a) | Op::Ln(a) | Op::Sign(a) => {
+            Op::Const(_) | Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => {
+                vec![]
+            }
+            Op::Recip(a)
+            | Op::Neg(a)
+            | Op::Sqrt(a)
+            | Op::Abs(a)
+            | Op::Exp(a)
+            | Op::Ln(a)
+            | Op::Sign(a) => {
                 vec![a]
             }
-            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Max(a, b) | Op::Ge01(a, b) => vec![a, b],
+            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Max(a, b) | Op::Ge01(a, b) => {
+                vec![a, b]
+            }
         }
     }
 }
@@ -108,8 +118,8 @@ impl Dag {
     pub fn add(&mut self, a: N, b: N) -> N {
         match (self.konst(a), self.konst(b)) {
             (Some(x), Some(y)) => return self.c(x + y),
-            (Some(x), _) if x == 0.0 => return b,
-            (_, Some(y)) if y == 0.0 => return a,
+            (Some(0.0), _) => return b,
+            (_, Some(0.0)) => return a,
             _ => {}
         }
         if let Op::Neg(nb) = self.ops[b as usize] {
@@ -129,8 +139,8 @@ impl Dag {
         }
         match (self.konst(a), self.konst(b)) {
             (Some(x), Some(y)) => return self.c(x - y),
-            (_, Some(y)) if y == 0.0 => return a,
-            (Some(x), _) if x == 0.0 => return self.neg(b),
+            (_, Some(0.0)) => return a,
+            (Some(0.0), _) => return self.neg(b),
             _ => {}
         }
         if let Op::Neg(nb) = self.ops[b as usize] {
@@ -299,7 +309,11 @@ impl Dag {
 
     /// Sum of many nodes, as a balanced tree (shorter dependency chains than a left fold).
     pub fn sum(&mut self, terms: &[N]) -> N {
-        let terms: Vec<N> = terms.iter().copied().filter(|&t| !self.is(t, 0.0)).collect();
+        let terms: Vec<N> = terms
+            .iter()
+            .copied()
+            .filter(|&t| !self.is(t, 0.0))
+            .collect();
         match terms.len() {
             0 => self.c(0.0),
             1 => terms[0],

@@ -85,13 +85,21 @@ pub fn emit(dag: &Dag, sinks: &[Sink]) -> Body {
             continue;
         }
         let (expr, f) = if let Some((m, neg_m, c, neg_c)) = fused[i] {
-            let Op::Mul(p, q) = dag.ops[m as usize] else { unreachable!("fused a product") };
+            let Op::Mul(p, q) = dag.ops[m as usize] else {
+                unreachable!("fused a product")
+            };
             let p = if neg_m { format!("-{}", v(p)) } else { v(p) };
             let c = if neg_c { format!("-{}", v(c)) } else { v(c) };
             (format!("::gr_core::Real::mul_add({p}, {}, {c})", v(q)), 2)
         } else {
             match *op {
-                Op::Const(b) => (format!("<S as ::gr_core::Real>::from_f64({})", lit(f64::from_bits(b))), 0),
+                Op::Const(b) => (
+                    format!(
+                        "<S as ::gr_core::Real>::from_f64({})",
+                        lit(f64::from_bits(b))
+                    ),
+                    0,
+                ),
                 Op::Input(k) => (format!("u[{k}]"), 0),
                 Op::D1(k) => (format!("d1[{k}]"), 0),
                 Op::D2(k) => (format!("d2[{k}]"), 0),
@@ -100,7 +108,10 @@ pub fn emit(dag: &Dag, sinks: &[Sink]) -> Body {
                 Op::Add(a, b) => (format!("{} + {}", v(a), v(b)), 1),
                 Op::Sub(a, b) => (format!("{} - {}", v(a), v(b)), 1),
                 Op::Mul(a, b) => (format!("{} * {}", v(a), v(b)), 1),
-                Op::Recip(a) => (format!("<S as ::gr_core::Real>::from_f64(1.0) / {}", v(a)), 1),
+                Op::Recip(a) => (
+                    format!("<S as ::gr_core::Real>::from_f64(1.0) / {}", v(a)),
+                    1,
+                ),
                 Op::Neg(a) => (format!("-{}", v(a)), 0),
                 Op::Sqrt(a) => (format!("::gr_core::Real::sqrt({})", v(a)), 1),
                 Op::Abs(a) => (format!("::gr_core::Real::abs({})", v(a)), 0),
@@ -115,8 +126,13 @@ pub fn emit(dag: &Dag, sinks: &[Sink]) -> Body {
         let _ = writeln!(code, "let v{i} = {expr};");
     }
     for s in sinks {
-        let _ = writeln!(code, "{} {} v{};", s.target, if s.accumulate { "+=" } else { "=" }, s.node);
+        let _ = writeln!(
+            code,
+            "{} {} v{};",
+            s.target,
+            if s.accumulate { "+=" } else { "=" },
+            s.node
+        );
     }
     Body { code, flops }
 }
-

@@ -48,7 +48,10 @@ impl Field {
         let name = self.decl.name.to_string();
         match (self.pos.len(), self.decl.attrs.symmetric) {
             (0, _) => vec![name],
-            (2, true) => ["11", "12", "13", "22", "23", "33"].iter().map(|s| format!("{name}{s}")).collect(),
+            (2, true) => ["11", "12", "13", "22", "23", "33"]
+                .iter()
+                .map(|s| format!("{name}{s}"))
+                .collect(),
             (r, false) => (0..3usize.pow(r as u32))
                 .map(|mut k| {
                     let mut digits = vec![0; r];
@@ -56,7 +59,10 @@ impl Field {
                         *d = k % 3 + 1;
                         k /= 3;
                     }
-                    format!("{name}{}", digits.iter().map(|d| d.to_string()).collect::<String>())
+                    format!(
+                        "{name}{}",
+                        digits.iter().map(|d| d.to_string()).collect::<String>()
+                    )
                 })
                 .collect(),
             _ => unreachable!("symmetric fields are rank 2"),
@@ -86,6 +92,11 @@ enum Sym {
     Const(f64),
     Let(Table),
 }
+
+/// One term of a product over summed indices: (expander, env of the left factor, env of the
+/// right factor, metric weight) → node.
+type ProductTerm<'a> =
+    dyn FnMut(&mut Expander, &[u8; 128], &[u8; 128], Option<N>) -> Result<N> + 'a;
 
 /// Built-in names (only with a metric declared).
 const BUILTIN_CHRIS: &str = "chris";
@@ -142,7 +153,10 @@ impl Expander {
             e.declare(&name, f.name.span())?;
             let pos: Vec<Pos> = f.idx.iter().map(|i| i.pos).collect();
             if pos.len() > 3 {
-                return Err(Error::new(f.name.span(), "fields of rank above 3 are not supported"));
+                return Err(Error::new(
+                    f.name.span(),
+                    "fields of rank above 3 are not supported",
+                ));
             }
             if f.attrs.symmetric && (pos.len() != 2 || pos[0] != pos[1]) {
                 return Err(Error::new(f.name.span(), "`symmetric` applies to a rank-2 field with both indices down (`h_ij`) or both up"));
@@ -152,17 +166,27 @@ impl Expander {
                     return Err(Error::new(f.name.span(), "the metric must be a symmetric field with two lower indices, e.g. `h_ij (symmetric, metric)`"));
                 }
                 if e.metric.is_some() {
-                    return Err(Error::new(f.name.span(), "only one field can be the metric"));
+                    return Err(Error::new(
+                        f.name.span(),
+                        "only one field can be the metric",
+                    ));
                 }
                 e.metric = Some(e.fields.len());
             }
             if f.attrs.conformal_factor {
                 if !pos.is_empty() {
-                    return Err(Error::new(f.name.span(), "the conformal factor must be a scalar field"));
+                    return Err(Error::new(
+                        f.name.span(),
+                        "the conformal factor must be a scalar field",
+                    ));
                 }
                 e.chi = Some(e.fields.len());
             }
-            let field = Field { decl: f.clone(), pos, first };
+            let field = Field {
+                decl: f.clone(),
+                pos,
+                first,
+            };
             first += field.n_comps() as u16;
             e.syms.insert(name, Sym::Field(e.fields.len()));
             e.fields.push(field);
@@ -171,25 +195,47 @@ impl Expander {
             e.declare(&p.to_string(), p.span())?;
             e.syms.insert(p.to_string(), Sym::Param(k as u16));
         }
-        e.syms.entry("pi".into()).or_insert(Sym::Const(std::f64::consts::PI));
+        e.syms
+            .entry("pi".into())
+            .or_insert(Sym::Const(std::f64::consts::PI));
         Ok(e)
     }
 
     fn declare(&self, name: &str, span: Span) -> Result<()> {
-        if self.syms.contains_key(name) {
-            return Err(Error::new(span, format!("`{name}` is declared twice")));
+        if let Some(sym) = self.syms.get(name) {
+            let what = match sym {
+                Sym::Field(_) => "a field",
+                Sym::Param(_) => "a parameter",
+                Sym::Let(_) => "an intermediate (`let`)",
+                Sym::Const(_) => "a built-in constant",
+            };
+            return Err(Error::new(
+                span,
+                format!("`{name}` is declared twice: it is already {what}"),
+            ));
         }
-        if (self.metric.is_some() || name == BUILTIN_CHRIS) && [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED].contains(&name) {
+        if (self.metric.is_some() || name == BUILTIN_CHRIS)
+            && [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED].contains(&name)
+        {
             return Err(Error::new(span, format!("`{name}` is a built-in name")));
         }
         if name == "d" {
-            return Err(Error::new(span, "`d` is the derivative operator and cannot be a name"));
+            return Err(Error::new(
+                span,
+                "`d` is the derivative operator and cannot be a name",
+            ));
         }
         Ok(())
     }
 
     /// Checks and expands one `let` or output statement, returning its components.
-    pub fn statement(&mut self, name: &proc_macro2::Ident, lhs: &[Idx], rhs: &Expr, is_let: bool) -> Result<Table> {
+    pub fn statement(
+        &mut self,
+        name: &proc_macro2::Ident,
+        lhs: &[Idx],
+        rhs: &Expr,
+        is_let: bool,
+    ) -> Result<Table> {
         let mut free = FreeMap::new();
         let rf = check::check(rhs, self, &mut free)?;
         check::check_lhs(&name.to_string(), lhs, &rf, rhs.span())?;
@@ -229,12 +275,8 @@ impl Expander {
     /// GRChombo's `compute_inverse_sym`).
     pub fn ginv(&mut self, a: u8, b: u8) -> N {
         if self.ginv.is_none() {
-            let mut h = [[0; 3]; 3];
-            for i in 0..3 {
-                for j in 0..3 {
-                    h[i][j] = self.g(i as u8, j as u8);
-                }
-            }
+            let h: [[N; 3]; 3] =
+                std::array::from_fn(|i| std::array::from_fn(|j| self.g(i as u8, j as u8)));
             let d = &mut self.dag;
             let cof = |d: &mut Dag, a: usize, b: usize, c: usize, e: usize| {
                 let p = d.mul(h[a][b], h[c][e]);
@@ -267,7 +309,14 @@ impl Expander {
             let det = d.add(s, t2);
             let inv = d.recip(det);
             let m = |d: &mut Dag, c: N| d.mul(c, inv);
-            let (i00, i01, i02, i11, i12, i22) = (m(d, c00), m(d, c01), m(d, c02), m(d, c11), m(d, c12), m(d, c22));
+            let (i00, i01, i02, i11, i12, i22) = (
+                m(d, c00),
+                m(d, c01),
+                m(d, c02),
+                m(d, c11),
+                m(d, c12),
+                m(d, c22),
+            );
             self.ginv = Some([[i00, i01, i02], [i01, i11, i12], [i02, i12, i22]]);
         }
         self.ginv.unwrap()[a as usize][b as usize]
@@ -347,13 +396,19 @@ impl Expander {
     }
 
     fn gamma_source(&self, args: &[Expr], span: Span) -> Result<GammaSource> {
+        let span = match args {
+            [a] => a.span(),
+            _ => span,
+        };
         let bad = || {
             Error::new(
                 span,
-                "the argument says which Γ^i the Ricci tensor uses: the name of an evolved vector field with an upper index (e.g. `ricci(Gamma)_ij`), or `metric` for the Γ^i computed from the metric (`ricci(metric)_ij`)",
+                "wrong argument of a Ricci tensor: it must say which Γ^i the Ricci tensor uses, either the name of an evolved vector field with an upper index (e.g. `ricci(Gamma)_ij`) or `metric` for the Γ^i computed from the metric (`ricci(metric)_ij`)",
             )
         };
-        let [Expr::Ref { name, idx }] = args else { return Err(bad()) };
+        let [Expr::Ref { name, idx }] = args else {
+            return Err(bad());
+        };
         if !idx.is_empty() {
             return Err(bad());
         }
@@ -361,7 +416,9 @@ impl Expander {
             return Ok(GammaSource::Metric);
         }
         match self.syms.get(&name.to_string()) {
-            Some(Sym::Field(fi)) if self.fields[*fi].pos == [Pos::Up] => Ok(GammaSource::Field(*fi)),
+            Some(Sym::Field(fi)) if self.fields[*fi].pos == [Pos::Up] => {
+                Ok(GammaSource::Field(*fi))
+            }
             _ => Err(bad()),
         }
     }
@@ -430,18 +487,30 @@ impl Expander {
                 let fb = self.free_of(b).to_vec();
                 let dummies: Vec<(char, Pos, Pos)> = fa
                     .iter()
-                    .filter_map(|i| fb.iter().find(|j| j.letter == i.letter).map(|j| (i.letter, i.pos, j.pos)))
+                    .filter_map(|i| {
+                        fb.iter()
+                            .find(|j| j.letter == i.letter)
+                            .map(|j| (i.letter, i.pos, j.pos))
+                    })
                     .collect();
                 let mut terms = Vec::new();
-                self.sum_dummies(&dummies, 0, &mut env.clone(), &mut env.clone(), None, &mut |s, ea, eb, w| {
-                    let x = s.eval(a, ea)?;
-                    let y = s.eval(b, eb)?;
-                    let m = s.dag.mul(x, y);
-                    Ok(match w {
-                        Some(w) => s.dag.mul(w, m),
-                        None => m,
-                    })
-                }, &mut terms)?;
+                self.sum_dummies(
+                    &dummies,
+                    0,
+                    &mut env.clone(),
+                    &mut env.clone(),
+                    None,
+                    &mut |s, ea, eb, w| {
+                        let x = s.eval(a, ea)?;
+                        let y = s.eval(b, eb)?;
+                        let m = s.dag.mul(x, y);
+                        Ok(match w {
+                            Some(w) => s.dag.mul(w, m),
+                            None => m,
+                        })
+                    },
+                    &mut terms,
+                )?;
                 self.dag.sum(&terms)
             }
             Expr::Ref { name, idx } => {
@@ -452,14 +521,18 @@ impl Expander {
                         let c = *c;
                         self.dag.c(c)
                     }
-                    Some(Sym::Field(fi)) if Some(*fi) == self.metric && idx.iter().any(|i| i.pos == Pos::Up) => {
+                    Some(Sym::Field(fi))
+                        if Some(*fi) == self.metric && idx.iter().any(|i| i.pos == Pos::Up) =>
+                    {
                         // The metric with raised indices is the inverse metric (h^ij) or the
                         // identity (h^i_j), not a contraction of the metric with its inverse.
                         let written: Vec<Pos> = idx.iter().map(|i| i.pos).collect();
                         if written == [Pos::Up, Pos::Up] {
                             self.eval_indexed(&written, idx, env, &mut |s, v| s.ginv(v[0], v[1]))?
                         } else {
-                            self.eval_indexed(&written, idx, env, &mut |s, v| s.dag.c(if v[0] == v[1] { 1.0 } else { 0.0 }))?
+                            self.eval_indexed(&written, idx, env, &mut |s, v| {
+                                s.dag.c(if v[0] == v[1] { 1.0 } else { 0.0 })
+                            })?
                         }
                     }
                     Some(Sym::Field(fi)) => {
@@ -478,14 +551,20 @@ impl Expander {
                 }
             }
             Expr::Deriv { axes, target, .. } => {
-                let Expr::Ref { name, idx } = target.as_ref() else { unreachable!("checked") };
-                let Some(Sym::Field(fi)) = self.syms.get(&name.to_string()) else { unreachable!("checked") };
+                let Expr::Ref { name, idx } = target.as_ref() else {
+                    unreachable!("checked")
+                };
+                let Some(Sym::Field(fi)) = self.syms.get(&name.to_string()) else {
+                    unreachable!("checked")
+                };
                 let fi = *fi;
                 let rank = idx.len();
                 let mut all = idx.clone();
                 all.extend(axes.iter().copied());
                 let decl: Vec<Pos> = all.iter().map(|i| i.pos).collect();
-                self.eval_indexed(&decl, &all, env, &mut |s, vals| s.field_deriv(fi, &vals[..rank], &vals[rank..]))?
+                self.eval_indexed(&decl, &all, env, &mut |s, vals| {
+                    s.field_deriv(fi, &vals[..rank], &vals[rank..])
+                })?
             }
             Expr::Call { func, args, idx } => {
                 let f = func.to_string();
@@ -542,7 +621,7 @@ impl Expander {
         ea: &mut [u8; 128],
         eb: &mut [u8; 128],
         w: Option<N>,
-        f: &mut dyn FnMut(&mut Self, &[u8; 128], &[u8; 128], Option<N>) -> Result<N>,
+        f: &mut ProductTerm<'_>,
         out: &mut Vec<N>,
     ) -> Result<()> {
         if k == dummies.len() {
@@ -648,7 +727,14 @@ impl Expander {
 
     /// Component at slot values `vals` with the written positions, raising or lowering every
     /// slot whose written position differs from the declared one.
-    fn moved(&mut self, decl: &[Pos], idx: &[Idx], vals: &[u8], s: usize, comp: &mut dyn FnMut(&mut Self, &[u8]) -> N) -> N {
+    fn moved(
+        &mut self,
+        decl: &[Pos],
+        idx: &[Idx],
+        vals: &[u8],
+        s: usize,
+        comp: &mut dyn FnMut(&mut Self, &[u8]) -> N,
+    ) -> N {
         if s == idx.len() {
             return comp(self, vals);
         }
@@ -682,6 +768,17 @@ impl Scope for Expander {
                         decl: if name == BUILTIN_CHRIS { vec![Pos::Lo; 3] } else { vec![Pos::Up] },
                     })
                 }
+                "d" => Err(Error::new(
+                    span,
+                    "`d` is the derivative operator: write it with one lower index, `d_i X` (for an upper index, raise it outside: `h^ij d_j X`)",
+                )),
+                _ if name.rfind('_').is_some_and(|p| self.syms.contains_key(&name[..p])) => {
+                    let p = name.rfind('_').unwrap();
+                    Err(Error::new(
+                        span,
+                        format!("unknown field `{name}`: `{}` after `_` is not a list of indices (index letters are {})", &name[p + 1..], crate::parse::INDEX_LETTERS),
+                    ))
+                }
                 _ => Err(Error::new(
                     span,
                     format!("unknown field `{name}`: it is not a declared field, parameter, intermediate (`let`) or built-in (index letters are {})", crate::parse::INDEX_LETTERS),
@@ -697,7 +794,17 @@ impl Scope for Expander {
     fn call(&self, func: &str, args: &[Expr], span: Span) -> Result<Vec<Pos>> {
         let want = |n: usize| -> Result<()> {
             if args.len() != n {
-                return Err(Error::new(span, format!("`{func}` takes {n} argument(s), got {}", args.len())));
+                let n_args = |n: usize| {
+                    if n == 1 {
+                        "1 argument".to_string()
+                    } else {
+                        format!("{n} arguments")
+                    }
+                };
+                return Err(Error::new(
+                    span,
+                    format!("`{func}` takes {}, got {}", n_args(n), args.len()),
+                ));
             }
             Ok(())
         };

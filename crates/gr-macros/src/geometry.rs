@@ -44,7 +44,10 @@ pub fn chris_lll(e: &mut Expander) -> Table {
             }
         }
     }
-    Table { pos: vec![Pos::Lo; 3], comps }
+    Table {
+        pos: vec![Pos::Lo; 3],
+        comps,
+    }
 }
 
 /// Christoffel symbols of the second kind, Γ^k_ij = h^kl Γ_lij.
@@ -65,7 +68,10 @@ pub fn chris_ull(e: &mut Expander) -> Table {
             }
         }
     }
-    Table { pos: vec![Pos::Up, Pos::Lo, Pos::Lo], comps }
+    Table {
+        pos: vec![Pos::Up, Pos::Lo, Pos::Lo],
+        comps,
+    }
 }
 
 /// The contracted Christoffel symbols Γ^k = h^ij Γ^k_ij, computed from the metric.
@@ -82,7 +88,10 @@ pub fn chris_contracted(e: &mut Expander) -> Table {
         }
         comps.push(e.dag.sum(&terms));
     }
-    Table { pos: vec![Pos::Up], comps }
+    Table {
+        pos: vec![Pos::Up],
+        comps,
+    }
 }
 
 /// ∂_j Γ^i computed from the metric (GRChombo `compute_d1_chris_contracted`), at `[i][j]`:
@@ -110,7 +119,10 @@ pub fn d_chris_contracted(e: &mut Expander) -> Table {
     let f: Vec<N> = R3
         .iter()
         .map(|&p| {
-            let t: Vec<N> = R3.iter().map(|&q| big_e[q as usize][p as usize][q as usize]).collect();
+            let t: Vec<N> = R3
+                .iter()
+                .map(|&q| big_e[q as usize][p as usize][q as usize])
+                .collect();
             e.dag.sum(&t)
         })
         .collect();
@@ -150,7 +162,10 @@ pub fn d_chris_contracted(e: &mut Expander) -> Table {
             comps.push(e.dag.sum(&t));
         }
     }
-    Table { pos: vec![Pos::Up, Pos::Lo], comps }
+    Table {
+        pos: vec![Pos::Up, Pos::Lo],
+        comps,
+    }
 }
 
 /// The Ricci tensor of the conformal decomposition, R_ij = (R^χ_ij + χ R̂_ij)/χ (GRChombo
@@ -173,13 +188,19 @@ pub fn ricci(e: &mut Expander, src: GammaSource) -> Table {
     };
     let chi_f = e.role(false).expect("checked: conformal factor declared");
     let chi = e.chi_node();
-    let dchi: Vec<N> = R3.iter().map(|&k| e.field_deriv(chi_f, &[], &[k])).collect();
+    let dchi: Vec<N> = R3
+        .iter()
+        .map(|&k| e.field_deriv(chi_f, &[], &[k]))
+        .collect();
     // D̃_i D̃_j χ = ∂_i∂_j χ − Γ^m_ij ∂_m χ
     let mut ddchi = Vec::new();
     for i in R3 {
         for j in R3 {
             let d2 = e.field_deriv(chi_f, &[], &[i, j]);
-            let t: Vec<N> = R3.iter().map(|&m| e.dag.mul(ull.at(&[m, i, j]), dchi[m as usize])).collect();
+            let t: Vec<N> = R3
+                .iter()
+                .map(|&m| e.dag.mul(ull.at(&[m, i, j]), dchi[m as usize]))
+                .collect();
             let s = e.dag.sum(&t);
             ddchi.push(e.dag.sub(d2, s));
         }
@@ -258,9 +279,18 @@ pub fn ricci(e: &mut Expander, src: GammaSource) -> Table {
             // Γ^k_li P_jk^l + Γ^k_lj P_ik^l + Γ^k_il P_kj^l.
             for k in R3 {
                 for l in R3 {
-                    terms.push(e.dag.mul(ull.at(&[k, l, i]), p_raised[j as usize][k as usize][l as usize]));
-                    terms.push(e.dag.mul(ull.at(&[k, l, j]), p_raised[i as usize][k as usize][l as usize]));
-                    terms.push(e.dag.mul(ull.at(&[k, i, l]), p_raised[k as usize][j as usize][l as usize]));
+                    terms.push(e.dag.mul(
+                        ull.at(&[k, l, i]),
+                        p_raised[j as usize][k as usize][l as usize],
+                    ));
+                    terms.push(e.dag.mul(
+                        ull.at(&[k, l, j]),
+                        p_raised[i as usize][k as usize][l as usize],
+                    ));
+                    terms.push(e.dag.mul(
+                        ull.at(&[k, i, l]),
+                        p_raised[k as usize][j as usize][l as usize],
+                    ));
                 }
             }
             let rhat = e.dag.sum(&terms);
@@ -271,7 +301,10 @@ pub fn ricci(e: &mut Expander, src: GammaSource) -> Table {
             comps[(j * 3 + i) as usize] = r;
         }
     }
-    Table { pos: vec![Pos::Lo, Pos::Lo], comps }
+    Table {
+        pos: vec![Pos::Lo, Pos::Lo],
+        comps,
+    }
 }
 
 impl Expander {

@@ -30,8 +30,14 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
         if !st.is_let {
             let rank = st.idx.len();
             let name = st.name.to_string();
-            if outputs.iter().any(|(o, _)| o == &name || o.starts_with(&name) && rank > 0) {
-                return Err(Error::new(st.name.span(), format!("output `{name}` is defined twice")));
+            if outputs
+                .iter()
+                .any(|(o, _)| o == &name || o.starts_with(&name) && rank > 0)
+            {
+                return Err(Error::new(
+                    st.name.span(),
+                    format!("output `{name}` is defined twice"),
+                ));
             }
             let _ = t.pos.iter().all(|p| matches!(p, Pos::Up | Pos::Lo));
             for (k, &c) in t.comps.iter().enumerate() {
@@ -40,25 +46,46 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
         }
     }
     if outputs.is_empty() {
-        return Err(Error::new(def.name.span(), "the kernel has no outputs: write at least one equation without `let`"));
+        return Err(Error::new(
+            def.name.span(),
+            "the kernel has no outputs: write at least one equation without `let`",
+        ));
     }
     let inputs: Vec<String> = ex.fields.iter().flat_map(|f| f.comp_names()).collect();
-    let (nu, nd1, nd2, no, np) = (inputs.len(), ex.d1_slots.len(), ex.d2_slots.len(), outputs.len(), def.params.len());
+    let (nu, nd1, nd2, no, np) = (
+        inputs.len(),
+        ex.d1_slots.len(),
+        ex.d2_slots.len(),
+        outputs.len(),
+        def.params.len(),
+    );
 
     let out_nodes: Vec<N> = outputs.iter().map(|o| o.1).collect();
     let fwd_sinks: Vec<Sink> = outputs
         .iter()
         .enumerate()
-        .map(|(k, o)| Sink { target: format!("out[{k}]"), node: o.1, accumulate: false })
+        .map(|(k, o)| Sink {
+            target: format!("out[{k}]"),
+            node: o.1,
+            accumulate: false,
+        })
         .collect();
     let fwd = emit(&ex.dag, &fwd_sinks);
 
     let roots = adjoint(&mut ex.dag, &out_nodes, nu, nd1, nd2);
     let mut adj_sinks = Vec::new();
-    for (name, list) in [("u_bar", &roots.u), ("d1_bar", &roots.d1), ("d2_bar", &roots.d2)] {
+    for (name, list) in [
+        ("u_bar", &roots.u),
+        ("d1_bar", &roots.d1),
+        ("d2_bar", &roots.d2),
+    ] {
         for (k, r) in list.iter().enumerate() {
             if let Some(n) = r {
-                adj_sinks.push(Sink { target: format!("{name}[{k}]"), node: *n, accumulate: true });
+                adj_sinks.push(Sink {
+                    target: format!("{name}[{k}]"),
+                    node: *n,
+                    accumulate: true,
+                });
             }
         }
     }
@@ -66,8 +93,18 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
 
     let name = def.name.to_string();
     let order = if def.order == 6 { "Sixth" } else { "Fourth" };
-    let strs = |v: &[String]| v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(", ");
-    let d1 = ex.d1_slots.iter().map(|(i, a)| format!("::gr_core::D1Slot {{ input: {i}, axis: {a} }}")).collect::<Vec<_>>().join(", ");
+    let strs = |v: &[String]| {
+        v.iter()
+            .map(|s| format!("{s:?}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let d1 = ex
+        .d1_slots
+        .iter()
+        .map(|(i, a)| format!("::gr_core::D1Slot {{ input: {i}, axis: {a} }}"))
+        .collect::<Vec<_>>()
+        .join(", ");
     let d2 = ex
         .d2_slots
         .iter()
@@ -122,8 +159,16 @@ impl ::gr_core::PointKernel for {name} {{
     if let Ok(dir) = std::env::var("GR_KERNEL_DUMP_DIR") {
         let path = std::path::Path::new(&dir).join(format!("{name}.rs"));
         if let Err(e) = std::fs::create_dir_all(&dir).and_then(|_| std::fs::write(&path, &code)) {
-            return Err(Error::new(def.name.span(), format!("GR_KERNEL_DUMP_DIR: cannot write {}: {e}", path.display())));
+            return Err(Error::new(
+                def.name.span(),
+                format!("GR_KERNEL_DUMP_DIR: cannot write {}: {e}", path.display()),
+            ));
         }
     }
-    code.parse::<TokenStream>().map_err(|e| Error::new(def.name.span(), format!("internal error: generated code does not parse: {e}")))
+    code.parse::<TokenStream>().map_err(|e| {
+        Error::new(
+            def.name.span(),
+            format!("internal error: generated code does not parse: {e}"),
+        )
+    })
 }

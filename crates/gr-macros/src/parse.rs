@@ -37,7 +37,11 @@ struct Cursor {
 
 impl Cursor {
     fn new(ts: TokenStream, end_span: Span) -> Self {
-        Cursor { toks: ts.into_iter().collect(), pos: 0, end_span }
+        Cursor {
+            toks: ts.into_iter().collect(),
+            pos: 0,
+            end_span,
+        }
     }
     fn peek(&self) -> Option<&TokenTree> {
         self.toks.get(self.pos)
@@ -126,7 +130,15 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
     let name = c.ident("the kernel's type name")?;
     c.expect_punct(';', "after the kernel name")?;
 
-    let mut def = KernelDef { attrs, vis, name, order: 4, fields: Vec::new(), params: Vec::new(), stmts: Vec::new() };
+    let mut def = KernelDef {
+        attrs,
+        vis,
+        name,
+        order: 4,
+        fields: Vec::new(),
+        params: Vec::new(),
+        stmts: Vec::new(),
+    };
     let mut saw_fields = false;
     while !c.at_end() {
         if c.is_ident("order") {
@@ -136,7 +148,12 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
                 Some(TokenTree::Literal(l)) if l.to_string() == "4" || l.to_string() == "6" => {
                     def.order = l.to_string().parse().unwrap();
                 }
-                _ => return Err(Error::new(span, "the stencil order is `order 4;` or `order 6;`")),
+                _ => {
+                    return Err(Error::new(
+                        span,
+                        "the stencil order is `order 4;` or `order 6;`",
+                    ))
+                }
             }
             c.expect_punct(';', "after `order N`")?;
         } else if c.is_ident("fields") {
@@ -162,7 +179,10 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
         }
     }
     if !saw_fields {
-        return Err(Error::new(Span::call_site(), "missing `fields { ... }` declaration"));
+        return Err(Error::new(
+            Span::call_site(),
+            "missing `fields { ... }` declaration",
+        ));
     }
     Ok(def)
 }
@@ -209,8 +229,14 @@ fn parse_indexed_name(c: &mut Cursor) -> Result<(Ident, Vec<Idx>)> {
     let id = c.ident("a name")?;
     let s = id.to_string();
     let (stem, lowers) = split_lower(&s);
-    let mut idx: Vec<Idx> =
-        lowers.chars().map(|l| Idx { letter: l, pos: Pos::Lo, span: id.span() }).collect();
+    let mut idx: Vec<Idx> = lowers
+        .chars()
+        .map(|l| Idx {
+            letter: l,
+            pos: Pos::Lo,
+            span: id.span(),
+        })
+        .collect();
     parse_upper_suffix(c, &mut idx)?;
     Ok((Ident::new(stem, id.span()), idx))
 }
@@ -228,11 +254,21 @@ fn parse_upper_suffix(c: &mut Cursor, idx: &mut Vec<Idx>) -> Result<()> {
         if up.is_empty() || !up.chars().chain(lo.chars()).all(is_index_letter) {
             return Err(Error::new(
                 id.span(),
-                format!("`{s}` after `^` is not a list of indices: index letters are {INDEX_LETTERS}"),
+                format!(
+                    "`{s}` after `^` is not a list of indices: index letters are {INDEX_LETTERS}"
+                ),
             ));
         }
-        idx.extend(up.chars().map(|l| Idx { letter: l, pos: Pos::Up, span: id.span() }));
-        idx.extend(lo.chars().map(|l| Idx { letter: l, pos: Pos::Lo, span: id.span() }));
+        idx.extend(up.chars().map(|l| Idx {
+            letter: l,
+            pos: Pos::Up,
+            span: id.span(),
+        }));
+        idx.extend(lo.chars().map(|l| Idx {
+            letter: l,
+            pos: Pos::Lo,
+            span: id.span(),
+        }));
     }
     Ok(())
 }
@@ -249,7 +285,10 @@ fn parse_stmt(c: &mut Cursor) -> Result<Assign> {
         c.next();
     }
     if c.at_end() {
-        return Err(Error::new(name.span(), "missing `;` at the end of this equation"));
+        return Err(Error::new(
+            name.span(),
+            "missing `;` at the end of this equation",
+        ));
     }
     let semi = c.span();
     let body: TokenStream = c.toks[start..c.pos].iter().cloned().collect();
@@ -258,7 +297,12 @@ fn parse_stmt(c: &mut Cursor) -> Result<Assign> {
         return Err(Error::new(semi, "missing right-hand side"));
     }
     let rhs = parse_expr_stream(body, semi)?;
-    Ok(Assign { name, idx, rhs, is_let })
+    Ok(Assign {
+        name,
+        idx,
+        rhs,
+        is_let,
+    })
 }
 
 fn parse_expr_stream(ts: TokenStream, end: Span) -> Result<Expr> {
@@ -329,7 +373,10 @@ fn parse_power(c: &mut Cursor) -> Result<Expr> {
         let lit_span = c.span();
         let n: i32 = match c.next() {
             Some(TokenTree::Literal(l)) => l.to_string().parse().map_err(|_| {
-                Error::new(lit_span, "a power must be an integer, e.g. `K^2` (use `sqrt(x)` for roots)")
+                Error::new(
+                    lit_span,
+                    "a power must be an integer, e.g. `K^2` (use `sqrt(x)` for roots)",
+                )
             })?,
             Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis => {
                 let mut inner = Cursor::new(g.stream(), g.span_close());
@@ -345,10 +392,20 @@ fn parse_power(c: &mut Cursor) -> Result<Expr> {
                             v
                         }
                     }
-                    _ => return Err(Error::new(lit_span, "a power must be an integer, e.g. `K^2`")),
+                    _ => {
+                        return Err(Error::new(
+                            lit_span,
+                            "a power must be an integer, e.g. `K^2`",
+                        ))
+                    }
                 }
             }
-            _ => return Err(Error::new(lit_span, "expected an integer power or indices after `^`")),
+            _ => {
+                return Err(Error::new(
+                    lit_span,
+                    "expected an integer power or indices after `^`",
+                ))
+            }
         };
         return Ok(Expr::Pow(Box::new(base), if neg { -n } else { n }, span));
     }
@@ -358,7 +415,8 @@ fn parse_power(c: &mut Cursor) -> Result<Expr> {
 fn parse_number(l: &proc_macro2::Literal) -> Result<f64> {
     let s = l.to_string().replace('_', "");
     let s = s.trim_end_matches("f64");
-    s.parse::<f64>().map_err(|_| Error::new(l.span(), format!("`{l}` is not a number")))
+    s.parse::<f64>()
+        .map_err(|_| Error::new(l.span(), format!("`{l}` is not a number")))
 }
 
 fn parse_atom(c: &mut Cursor) -> Result<Expr> {
@@ -366,7 +424,10 @@ fn parse_atom(c: &mut Cursor) -> Result<Expr> {
     match c.peek().cloned() {
         Some(TokenTree::Literal(l)) => {
             c.next();
-            Ok(Expr::Num { value: parse_number(&l)?, span })
+            Ok(Expr::Num {
+                value: parse_number(&l)?,
+                span,
+            })
         }
         Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis => {
             c.next();
@@ -379,21 +440,36 @@ fn parse_atom(c: &mut Cursor) -> Result<Expr> {
                 if lowers.len() != 1 {
                     return Err(Error::new(
                         id.span(),
-                        format!("write second derivatives as `d_{} d_{} X`, one index per `d`", &lowers[..1], &lowers[1..2]),
+                        format!(
+                            "write second derivatives as `d_{} d_{} X`, one index per `d`",
+                            &lowers[..1],
+                            &lowers[1..2]
+                        ),
                     ));
                 }
                 c.next();
-                let axis = Idx { letter: lowers.chars().next().unwrap(), pos: Pos::Lo, span };
+                let axis = Idx {
+                    letter: lowers.chars().next().unwrap(),
+                    pos: Pos::Lo,
+                    span,
+                };
                 let inner = parse_atom(c)?;
                 return Ok(match inner {
-                    Expr::Deriv { mut axes, target, .. } => {
+                    Expr::Deriv {
+                        mut axes, target, ..
+                    } => {
                         axes.insert(0, axis);
                         Expr::Deriv { axes, target, span }
                     }
-                    other => Expr::Deriv { axes: vec![axis], target: Box::new(other), span },
+                    other => Expr::Deriv {
+                        axes: vec![axis],
+                        target: Box::new(other),
+                        span,
+                    },
                 });
             }
-            if matches!(c.peek2(), Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis) {
+            if matches!(c.peek2(), Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis)
+            {
                 c.next();
                 let (args_ts, aend) = c.group(Delimiter::Parenthesis, "arguments")?;
                 let mut a = Cursor::new(args_ts, aend);
@@ -413,16 +489,27 @@ fn parse_atom(c: &mut Cursor) -> Result<Expr> {
                     if let Some(rest) = t.strip_prefix('_') {
                         if !rest.is_empty() && rest.chars().all(is_index_letter) {
                             c.next();
-                            idx.extend(rest.chars().map(|l| Idx { letter: l, pos: Pos::Lo, span: sfx.span() }));
+                            idx.extend(rest.chars().map(|l| Idx {
+                                letter: l,
+                                pos: Pos::Lo,
+                                span: sfx.span(),
+                            }));
                         }
                     }
                 }
                 parse_upper_suffix(c, &mut idx)?;
-                return Ok(Expr::Call { func: Ident::new(&s, id.span()), args, idx });
+                return Ok(Expr::Call {
+                    func: Ident::new(&s, id.span()),
+                    args,
+                    idx,
+                });
             }
             let (name, idx) = parse_indexed_name(c)?;
             Ok(Expr::Ref { name, idx })
         }
-        _ => Err(Error::new(span, "expected a number, a name, a derivative `d_i X` or `( ... )`")),
+        _ => Err(Error::new(
+            span,
+            "expected a number, a name, a derivative `d_i X` or `( ... )`",
+        )),
     }
 }
