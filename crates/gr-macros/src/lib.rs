@@ -15,7 +15,6 @@
 //!         chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i,
 //!     }
 //!     params { Lambda }
-//!     let chris^k_ij = chris^k_ij;
 //!     Ham = ricci_scalar(metric) + 2/3 K^2 - A_kl A^kl - 2 Lambda;
 //!     Mom_i = h^jk (d_k A_ij - chris^l_ki A_lj - chris^l_kj A_il)
 //!             - 3/2 h^jk A_ij d_k chi / chi - 2/3 d_i K;
