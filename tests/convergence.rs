@@ -154,3 +154,42 @@ fn inconsistent_gamma_does_not_converge() {
         "H with Γ̂ = 0 should not converge: {hs:?}"
     );
 }
+
+gr::macros::constraint! {
+    /// The CCZ4 constraints with 6th-order stencils (the same equations as `Ccz4Evolved`).
+    pub struct Ccz4Sixth;
+    order 6;
+    fields { chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i }
+    Ham = ricci_scalar(Gamma) + 2/3 K^2 - A_kl A^kl;
+    Mom_i = h^jk (d_k A_ij - chris^l_ki A_lj - chris^l_kj A_il)
+            - 3/2 h^jk A_ij d_k chi / chi - 2/3 d_i K;
+}
+
+/// `order 6` selects GRChombo's 6th-order stencils (3 ghost points): on the Kerr–Schild data
+/// the violation falls at 6th order.
+#[test]
+fn sixth_order_kernel_converges_at_sixth_order() {
+    use gr::core::cpu;
+    let levels: Vec<(usize, f64)> = (0..3)
+        .map(|k| ((8usize << k) + 1, 1.0 / f64::from(8u32 << k)))
+        .collect();
+    let mut hs = Vec::new();
+    let mut ms = Vec::new();
+    for (k, &(n, dx)) in levels.iter().enumerate() {
+        let c = cpu::forward::<Ccz4Sixth>(&kerr_box(dx, n), dx, &[]).unwrap();
+        // Coarsest interior: full-box indices 3..=5; here 2^k (i + 3), interior index − 3.
+        let idx: Vec<usize> = (0..3).map(|i| (1 << k) * (i + 3) - 3).collect();
+        let (h, m) = max_at(&c, &idx);
+        hs.push(h);
+        ms.push(m);
+    }
+    let oh = order(hs[1], hs[2]);
+    let om = order(ms[1], ms[2]);
+    eprintln!("6th order: max|H| {hs:?} (order {oh:.3}), max|M| {ms:?} (order {om:.3})");
+    for o in [oh, om] {
+        assert!(
+            (5.6..=6.4).contains(&o),
+            "measured order {o} outside [5.6, 6.4]"
+        );
+    }
+}
