@@ -1,0 +1,7 @@
+gr::macros::constraint! {
+    pub struct Kern;
+    fields { h_ij (metric), K }
+    X = K;
+}
+
+fn main() {}

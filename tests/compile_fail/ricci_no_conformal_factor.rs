@@ -1,0 +1,7 @@
+gr::macros::constraint! {
+    pub struct Kern;
+    fields { h_ij (symmetric, metric), K, Gamma^i }
+    R = ricci_scalar(metric);
+}
+
+fn main() {}

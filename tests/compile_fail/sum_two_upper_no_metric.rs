@@ -1,0 +1,7 @@
+gr::macros::constraint! {
+    pub struct Kern;
+    fields { K, A_ij, S_i, V^i }
+    X = V^i V^i;
+}
+
+fn main() {}

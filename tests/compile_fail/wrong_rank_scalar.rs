@@ -1,0 +1,7 @@
+gr::macros::constraint! {
+    pub struct Kern;
+    fields { chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i }
+    X_i = K_i;
+}
+
+fn main() {}
