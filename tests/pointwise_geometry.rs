@@ -153,3 +153,16 @@ fn both_ricci_variants_match_the_40_digit_transcription() {
         assert!(((s - want) / want).abs() < 1e-12, "{skey}: {s} vs {want}");
     }
 }
+
+gr::macros::constraint! {
+    /// Output names that share a prefix are distinct outputs (`Ham`, `H1..3`).
+    pub struct PrefixOutputs;
+    fields { K }
+    Ham = K;
+    H_i = d_i K;
+}
+
+#[test]
+fn outputs_sharing_a_prefix_are_allowed() {
+    assert_eq!(PrefixOutputs::INFO.outputs, ["Ham", "H1", "H2", "H3"]);
+}

@@ -7,7 +7,7 @@ extern crate self as gr_core;
 pub mod kernel;
 pub mod real;
 
-pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder};
+pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder, WgslShaders};
 pub use real::{Lanes, Real, LANES};
 pub mod error;
 pub use error::{GrError, Result};

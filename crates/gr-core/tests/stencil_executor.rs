@@ -260,6 +260,8 @@ macro_rules! test_kernel {
                 gamma_sources: &[],
                 forward_ops: 7,
                 adjoint_ops: 14,
+                wgsl_f64: Err("a hand-written test kernel has no WGSL"),
+                wgsl_f32: Err("a hand-written test kernel has no WGSL"),
             };
 
             fn forward<S: Real>(u: &[S], d1: &[S], d2: &[S], params: &[f64], out: &mut [S]) {

@@ -4,9 +4,9 @@ use proc_macro2::TokenStream;
 use syn::{Error, Result};
 
 use crate::adjoint::adjoint;
-use crate::ast::Pos;
 use crate::dag::N;
-use crate::emit_rust::{emit, Sink};
+use crate::emit::{emit, Rust, Sink};
+use crate::emit_wgsl::{self, Layout, Precision};
 use crate::expand::Expander;
 use crate::parse::parse_kernel;
 
@@ -30,16 +30,16 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
         if !st.is_let {
             let rank = st.idx.len();
             let name = st.name.to_string();
-            if outputs
-                .iter()
-                .any(|(o, _)| o == &name || o.starts_with(&name) && rank > 0)
-            {
-                return Err(Error::new(
-                    st.name.span(),
-                    format!("output `{name}` is defined twice"),
-                ));
+            let names: Vec<String> =
+                (0..t.comps.len()).map(|k| format!("{name}{}", comp_suffix(rank, k))).collect();
+            if let Some(dup) = names.iter().find(|n| outputs.iter().any(|(o, _)| o == *n)) {
+                let msg = if *dup == name {
+                    format!("output `{name}` is defined twice")
+                } else {
+                    format!("output `{name}` is defined twice: its component `{dup}` already exists")
+                };
+                return Err(Error::new(st.name.span(), msg));
             }
-            let _ = t.pos.iter().all(|p| matches!(p, Pos::Up | Pos::Lo));
             for (k, &c) in t.comps.iter().enumerate() {
                 outputs.push((format!("{name}{}", comp_suffix(rank, k)), c));
             }
@@ -70,7 +70,7 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
             accumulate: false,
         })
         .collect();
-    let fwd = emit(&ex.dag, &fwd_sinks);
+    let fwd = emit(&ex.dag, &fwd_sinks, &Rust);
 
     let roots = adjoint(&mut ex.dag, &out_nodes, nu, nd1, nd2);
     let mut adj_sinks = Vec::new();
@@ -89,9 +89,24 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
             }
         }
     }
-    let adj = emit(&ex.dag, &adj_sinks);
+    let adj = emit(&ex.dag, &adj_sinks, &Rust);
 
     let name = def.name.to_string();
+    let layout = Layout { n_in: nu, d1: &ex.d1_slots, d2: &ex.d2_slots, n_params: np, n_out: no };
+    let wgsl = |p: Precision| {
+        format!(
+            "::gr_core::WgslShaders {{ forward: {:?}, adjoint: {:?}, gather: {:?} }}",
+            emit_wgsl::forward(p, &layout, &name, &ex.dag, &out_nodes),
+            emit_wgsl::adjoint(p, &layout, &name, &ex.dag, &roots.u, &roots.d1, &roots.d2),
+            emit_wgsl::gather(p, &layout, &name),
+        )
+    };
+    let all_roots: Vec<N> = roots.u.iter().chain(&roots.d1).chain(&roots.d2).flatten().copied().chain(out_nodes.iter().copied()).collect();
+    let wgsl_f64 = match emit_wgsl::f64_obstacle(&ex.dag, &all_roots) {
+        None => format!("Ok({})", wgsl(Precision::F64)),
+        Some(f) => format!("Err({:?})", format!("kernel {name} uses `{f}`, which WGSL has no correct f64 version of (naga 30 emits invalid SPIR-V for f64 transcendentals): run it on the CPU, or in f32 on the GPU")),
+    };
+    let wgsl_f32 = format!("Ok({})", wgsl(Precision::F32));
     let order = if def.order == 6 { "Sixth" } else { "Fourth" };
     let strs = |v: &[String]| {
         v.iter()
@@ -132,6 +147,8 @@ impl ::gr_core::PointKernel for {name} {{
         gamma_sources: &[{gs}],
         forward_ops: {ff},
         adjoint_ops: {af},
+        wgsl_f64: {wgsl_f64},
+        wgsl_f32: {wgsl_f32},
     }};
 
     fn forward<S: ::gr_core::Real>(u: &[S], d1: &[S], d2: &[S], params: &[f64], out: &mut [S]) {{

@@ -1,6 +1,6 @@
-//! Emission of a DAG as straight-line Rust, generic over `gr_core::Real`: one `let` per
-//! operation, in topological order, with products that feed a single sum fused into
-//! `mul_add`.
+//! Emission of a DAG as straight-line code: one `let` per operation, in topological order,
+//! with products that feed a single sum fused into a multiply-add. The same schedule is
+//! written in two dialects: Rust generic over `gr_core::Real`, and WGSL in `f64` or `f32`.
 
 use std::fmt::Write;
 
@@ -24,6 +24,44 @@ pub struct Body {
     pub flops: usize,
 }
 
+/// How one target language spells the operations.
+pub trait Dialect {
+    /// A constant.
+    fn konst(&self, v: f64) -> String;
+    /// A leaf: input value, derivative slot, parameter or output cotangent.
+    fn leaf(&self, op: &Op) -> String;
+    /// `p · q + c`.
+    fn fma(&self, p: &str, q: &str, c: &str) -> String;
+    /// A call of a named function (`sqrt`, `abs`, `max`, `exp`, `ln`, `signum0`, `ge01`).
+    fn call(&self, f: &str, args: &[String]) -> String;
+}
+
+/// Rust, generic over `S: gr_core::Real`, reading the slices `u`, `d1`, `d2`, `params`,
+/// `out_bar`.
+pub struct Rust;
+
+impl Dialect for Rust {
+    fn konst(&self, v: f64) -> String {
+        format!("<S as ::gr_core::Real>::from_f64({})", lit(v))
+    }
+    fn leaf(&self, op: &Op) -> String {
+        match *op {
+            Op::Input(k) => format!("u[{k}]"),
+            Op::D1(k) => format!("d1[{k}]"),
+            Op::D2(k) => format!("d2[{k}]"),
+            Op::Param(k) => format!("<S as ::gr_core::Real>::from_f64(params[{k}])"),
+            Op::OutBar(k) => format!("out_bar[{k}]"),
+            _ => unreachable!("not a leaf"),
+        }
+    }
+    fn fma(&self, p: &str, q: &str, c: &str) -> String {
+        format!("::gr_core::Real::mul_add({p}, {q}, {c})")
+    }
+    fn call(&self, f: &str, args: &[String]) -> String {
+        format!("::gr_core::Real::{f}({})", args.join(", "))
+    }
+}
+
 /// Writes an `f64` as a Rust expression that reproduces it exactly.
 pub fn lit(v: f64) -> String {
     let s = format!("{:?}f64", v.abs());
@@ -35,7 +73,7 @@ pub fn lit(v: f64) -> String {
 }
 
 /// Emits the statements computing every sink.
-pub fn emit(dag: &Dag, sinks: &[Sink]) -> Body {
+pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
     let n = dag.ops.len();
     let mut live = vec![false; n];
     let mut stack: Vec<N> = sinks.iter().map(|s| s.node).collect();
@@ -85,41 +123,26 @@ pub fn emit(dag: &Dag, sinks: &[Sink]) -> Body {
             continue;
         }
         let (expr, f) = if let Some((m, neg_m, c, neg_c)) = fused[i] {
-            let Op::Mul(p, q) = dag.ops[m as usize] else {
-                unreachable!("fused a product")
-            };
+            let Op::Mul(p, q) = dag.ops[m as usize] else { unreachable!("fused a product") };
             let p = if neg_m { format!("-{}", v(p)) } else { v(p) };
             let c = if neg_c { format!("-{}", v(c)) } else { v(c) };
-            (format!("::gr_core::Real::mul_add({p}, {}, {c})", v(q)), 2)
+            (d.fma(&p, &v(q), &c), 2)
         } else {
             match *op {
-                Op::Const(b) => (
-                    format!(
-                        "<S as ::gr_core::Real>::from_f64({})",
-                        lit(f64::from_bits(b))
-                    ),
-                    0,
-                ),
-                Op::Input(k) => (format!("u[{k}]"), 0),
-                Op::D1(k) => (format!("d1[{k}]"), 0),
-                Op::D2(k) => (format!("d2[{k}]"), 0),
-                Op::Param(k) => (format!("<S as ::gr_core::Real>::from_f64(params[{k}])"), 0),
-                Op::OutBar(k) => (format!("out_bar[{k}]"), 0),
+                Op::Const(b) => (d.konst(f64::from_bits(b)), 0),
+                Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => (d.leaf(op), 0),
                 Op::Add(a, b) => (format!("{} + {}", v(a), v(b)), 1),
                 Op::Sub(a, b) => (format!("{} - {}", v(a), v(b)), 1),
                 Op::Mul(a, b) => (format!("{} * {}", v(a), v(b)), 1),
-                Op::Recip(a) => (
-                    format!("<S as ::gr_core::Real>::from_f64(1.0) / {}", v(a)),
-                    1,
-                ),
+                Op::Recip(a) => (format!("{} / {}", d.konst(1.0), v(a)), 1),
                 Op::Neg(a) => (format!("-{}", v(a)), 0),
-                Op::Sqrt(a) => (format!("::gr_core::Real::sqrt({})", v(a)), 1),
-                Op::Abs(a) => (format!("::gr_core::Real::abs({})", v(a)), 0),
-                Op::Max(a, b) => (format!("::gr_core::Real::max({}, {})", v(a), v(b)), 1),
-                Op::Exp(a) => (format!("::gr_core::Real::exp({})", v(a)), 1),
-                Op::Ln(a) => (format!("::gr_core::Real::ln({})", v(a)), 1),
-                Op::Sign(a) => (format!("::gr_core::Real::signum0({})", v(a)), 0),
-                Op::Ge01(a, b) => (format!("::gr_core::Real::ge01({}, {})", v(a), v(b)), 0),
+                Op::Sqrt(a) => (d.call("sqrt", &[v(a)]), 1),
+                Op::Abs(a) => (d.call("abs", &[v(a)]), 0),
+                Op::Max(a, b) => (d.call("max", &[v(a), v(b)]), 1),
+                Op::Exp(a) => (d.call("exp", &[v(a)]), 1),
+                Op::Ln(a) => (d.call("ln", &[v(a)]), 1),
+                Op::Sign(a) => (d.call("signum0", &[v(a)]), 0),
+                Op::Ge01(a, b) => (d.call("ge01", &[v(a), v(b)]), 0),
             }
         };
         flops += f;
