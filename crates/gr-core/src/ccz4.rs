@@ -129,3 +129,5 @@ pub fn kernel_info(ricci: Ricci) -> crate::kernel::KernelInfo {
         Ricci::Evolved => Ccz4Evolved::INFO,
     }
 }
+
+pub use crate::loss::{constraint_loss, constraint_loss_with, LossOptions, LossWeights};

@@ -91,6 +91,15 @@ pub enum GrError {
         /// Why it is invalid.
         why: String,
     },
+    /// A tape operation was used wrongly: a variable of another tape, a loss that is not a
+    /// scalar, a kernel applied to a variable without variable names, ...
+    #[error("tape {op}: {why}")]
+    Tape {
+        /// The operation (`add`, `constraint::<Ccz4Evolved>`, `backward`, ...).
+        op: String,
+        /// What is wrong.
+        why: String,
+    },
     /// A `.npy` file could not be written or read.
     #[error("{path}: {message}")]
     Npy {

@@ -24,3 +24,6 @@ pub mod initial_data;
 pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
 
 pub mod ccz4;
+pub mod loss;
+pub mod tape;
+pub use tape::{Gradients, Tape, Var};

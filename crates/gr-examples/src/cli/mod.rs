@@ -4,6 +4,9 @@
 //! * `gr constraints INPUT.dat --dx DX ...` ([`constraints`]): the CCZ4 Hamiltonian and
 //!   momentum constraints of a GRTL box file, with a summary table and optionally a `.npy`
 //!   file of every interior value;
+//! * `gr loss INPUT.dat --dx DX ...` ([`loss`]): the constraint loss mean(H²) + mean(M_i²) per
+//!   box and of all boxes together, and optionally its gradient with respect to the input as a
+//!   `.npy` file;
 //! * `gr generate schwarzschild -o OUT.dat ...` ([`generate`]): a GRTL file of a Schwarzschild
 //!   black hole in Kerr–Schild coordinates;
 //! * `gr demo` ([`demo`]): both of the above in one go.
@@ -15,6 +18,7 @@
 pub mod constraints;
 pub mod demo;
 pub mod generate;
+pub mod loss;
 
 use std::error::Error as StdError;
 use std::io::{self, Write};
@@ -54,6 +58,15 @@ pub enum Command {
     /// RAYON_NUM_THREADS (default: all cores).
     #[command(after_long_help = constraints::OUTPUT_HELP)]
     Constraints(constraints::ConstraintsArgs),
+    /// Compute the constraint loss L = mean(H^2) + mean(M_i^2) of a GRTL box file.
+    ///
+    /// Reads and checks INPUT as `gr constraints` does, and prints the loss of every box and
+    /// the total: the loss of all boxes together (the means over all interior points of all
+    /// boxes). With --grad-out, also writes dL/d(input) of the total, computed by the
+    /// generated adjoint of the constraint kernel, as a .npy file of shape
+    /// (boxes, N, N, N, 25), axes (box, x, y, z, variable).
+    #[command(after_long_help = loss::OUTPUT_HELP)]
+    Loss(loss::LossArgs),
     /// Generate analytic initial data as a GRTL box file.
     #[command(subcommand)]
     Generate(generate::GenerateCommand),
@@ -139,6 +152,7 @@ pub type Result<T, E = CliError> = std::result::Result<T, E>;
 pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
     match &cli.command {
         Command::Constraints(args) => constraints::run(args, out).map(drop),
+        Command::Loss(args) => loss::run(args, out).map(drop),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
     }

@@ -1,0 +1,172 @@
+//! `gr loss`: the constraint loss of a GRTL box file and its gradient.
+
+use std::fmt;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use gr_core::loss::{self, LossOptions, LossReport, Reduction};
+use gr_core::npy;
+
+use super::constraints::{read_state, RicciArg};
+use super::{CliError, Result};
+
+/// The description of the loss and of the outputs, shown by `--help`.
+pub const OUTPUT_HELP: &str = "\
+Loss: L = mean(H^2) + mean(M_i^2), exactly torch.mean(H*H) + torch.mean(M*M): the first mean
+over the interior points, the second over the interior points and the three components of M_i
+(the (N-4)^3 interior points of a box: 2 ghost points on each face). H and M_i are those of
+`gr constraints` (GRChombo's formulas, 4th-order centred stencils, no cosmological constant).
+
+Summary (stdout): per box b, its own loss L_b with mean(H^2) and mean(M^2), then the total
+  total: L = <value>
+which is the loss of all boxes together: the means run over every interior point of every box
+(for boxes of one size, the mean of the per-box L_b). Numbers are printed to full precision.
+
+Gradient (--grad-out G.npy): dL/d(input) of the total L, a NumPy .npy file of float64
+(little-endian, C order) of shape (boxes, N, N, N, 25) with axes (box, x, y, z, variable),
+variables in GRTL order (chi, h11, h12, h13, h22, h23, h33, K, A11, ..., A33, Theta,
+Gamma1..3, lapse, shift1..3, B1..3). It covers every point, ghost points included (the
+stencils read them); it is 0 for Theta, lapse, shift and B, which H and M_i do not read.
+Box b of it is dL_b/d(box b) divided by the number of boxes.";
+
+/// The arguments of `gr loss`.
+#[derive(Clone, Debug, Args)]
+pub struct LossArgs {
+    /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
+    #[arg(value_name = "INPUT.dat")]
+    pub input: PathBuf,
+    /// Grid spacing (the same along x, y and z).
+    #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
+    pub dx: f64,
+    /// Points per box edge N, ghost points included (the file stores boxes of N^3 points).
+    #[arg(long, value_name = "N", default_value_t = 16, value_parser = super::box_size)]
+    pub box_size: usize,
+    /// Which Γ^i the Ricci tensor of H uses.
+    #[arg(long, value_enum, default_value_t = RicciArg::Metric)]
+    pub ricci: RicciArg,
+    /// Write dL/d(input) of the total loss to this .npy file, shape (boxes, N, N, N, 25).
+    #[arg(long, value_name = "G.npy")]
+    pub grad_out: Option<PathBuf>,
+}
+
+/// What `gr loss` computed, with [`fmt::Display`] as the summary.
+#[derive(Clone, Debug)]
+pub struct LossCliReport {
+    /// The input file.
+    pub input: PathBuf,
+    /// Points per box edge.
+    pub n: usize,
+    /// Grid spacing.
+    pub dx: f64,
+    /// The Ricci variant.
+    pub ricci: RicciArg,
+    /// The loss of every box and of all boxes together.
+    pub loss: LossReport,
+    /// The gradient file written, if any.
+    pub grad_out: Option<PathBuf>,
+    /// Wall time of the loss (and of its gradient, if one was written), without the file I/O.
+    pub time: Duration,
+    /// Worker threads (rayon's global pool: `RAYON_NUM_THREADS` or all cores).
+    pub threads: usize,
+}
+
+impl fmt::Display for LossCliReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let nb = self.loss.per_box.len();
+        let ni = self.n.saturating_sub(4);
+        writeln!(
+            f,
+            "{}: {nb} box(es) of {}^3 points, dx = {}, Ricci: {}",
+            self.input.display(),
+            self.n,
+            self.dx,
+            self.ricci.describe()
+        )?;
+        writeln!(
+            f,
+            "L = mean(H^2) + mean(M_i^2), per box over its {ni}^3 interior points (M: and its 3 components)"
+        )?;
+        writeln!(
+            f,
+            "{:>5} {:>24} {:>24} {:>24}",
+            "box", "L", "mean(H^2)", "mean(M^2)"
+        )?;
+        for (b, t) in self.loss.per_box.iter().enumerate() {
+            writeln!(
+                f,
+                "{b:>5} {:>24e} {:>24e} {:>24e}",
+                t.loss, t.mean_h2, t.mean_m2
+            )?;
+        }
+        let t = &self.loss.total;
+        writeln!(
+            f,
+            "total: L = {:e} (mean(H^2) = {:e}, mean(M^2) = {:e})",
+            t.loss, t.mean_h2, t.mean_m2
+        )?;
+        writeln!(
+            f,
+            "the total is the loss of all boxes together: the means over all {} interior points of the {nb} box(es)",
+            nb * self.loss.interior_points
+        )?;
+        if let Some(p) = &self.grad_out {
+            writeln!(
+                f,
+                "wrote {}: dL(total)/d(input), shape ({nb}, {n}, {n}, {n}, 25), axes (box, x, y, z, variable), variables in GRTL order",
+                p.display(),
+                n = self.n
+            )?;
+        }
+        writeln!(f, "threads: {}", self.threads)?;
+        let what = if self.grad_out.is_some() {
+            "loss and gradient"
+        } else {
+            "loss"
+        };
+        writeln!(f, "time: {what} in {:.6} s", self.time.as_secs_f64())
+    }
+}
+
+/// Runs `gr loss`: reads and validates the input, computes the loss per box and in total
+/// (and, with `--grad-out`, the gradient of the total by the generated adjoint, written as
+/// `.npy`), and writes the summary to `out`.
+///
+/// # Errors
+/// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
+/// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
+pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
+    let boxes = read_state(&args.input, args.box_size)?;
+    let opts = LossOptions::new(args.ricci.into());
+    let compute_err = |source| CliError::Compute {
+        path: args.input.clone(),
+        source,
+    };
+    let start = Instant::now();
+    let (report, time) = if let Some(path) = &args.grad_out {
+        let (report, grad) = loss::loss_with_gradient(&boxes, args.dx, &opts, Reduction::Total)
+            .map_err(compute_err)?;
+        let time = start.elapsed();
+        npy::write_gradient(path, &grad).map_err(|source| CliError::Write {
+            path: path.clone(),
+            source,
+        })?;
+        (report, time)
+    } else {
+        let report = loss::loss_report(&boxes, args.dx, &opts).map_err(compute_err)?;
+        (report, start.elapsed())
+    };
+    let report = LossCliReport {
+        input: args.input.clone(),
+        n: args.box_size,
+        dx: args.dx,
+        ricci: args.ricci,
+        loss: report,
+        grad_out: args.grad_out.clone(),
+        time,
+        threads: rayon::current_num_threads(),
+    };
+    write!(out, "{report}").map_err(CliError::Report)?;
+    Ok(report)
+}

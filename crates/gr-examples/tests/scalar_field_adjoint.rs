@@ -1,0 +1,147 @@
+//! The scalar-field matter kernel, written outside gr-core, gets its reverse-mode adjoint from
+//! the DSL with no extra code: the gradient of a loss of its outputs by [`cpu::adjoint`]
+//! passes central finite differences, and the same kernel runs as one node of the tape.
+
+use std::path::Path;
+
+use gr_core::tape::Tape;
+use gr_core::{cpu, grtl, Boxes, CCZ4_VARS};
+use gr_examples::scalar_field::{ScalarFieldMatter, FIELD_VARS};
+use ndarray::{concatenate, Array5, Axis};
+
+const DX: f64 = 1.0 / 16.0;
+/// The field's mass (a non-zero potential, so that φ enters ρ undifferentiated too).
+const MASS: f64 = 0.8;
+
+/// splitmix64: a tiny deterministic PRNG.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n as u64) as usize
+    }
+}
+
+/// The shared random state (2 boxes of 16³, a strongly non-flat χ and h_ij) with a smooth
+/// scalar field φ, Π added after the 25 CCZ4 variables.
+fn state() -> Boxes {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/random_state/random_state.dat");
+    let ccz4 = grtl::read(&path, 16).expect("the shared random state");
+    let (nb, n) = (ccz4.n_boxes(), ccz4.n());
+    let field = Array5::from_shape_fn((nb, 2, n, n, n), |(b, v, i, j, k)| {
+        let x = [i, j, k].map(|c| c as f64 * DX);
+        let ph = 2.1 * x[0] - 1.3 * x[1] + 0.7 * x[2] + b as f64;
+        if v == 0 {
+            0.3 * ph.sin() + 0.1 * (3.0 * x[1]).cos()
+        } else {
+            0.5 * ph.cos() - 0.2 * x[2]
+        }
+    });
+    let data = concatenate(Axis(1), &[ccz4.data.view(), field.view()]).unwrap();
+    let vars = CCZ4_VARS
+        .iter()
+        .chain(FIELD_VARS.iter())
+        .map(|s| s.to_string())
+        .collect();
+    Boxes::new(data, vars).unwrap()
+}
+
+/// L = Σ over the interior points of ρ² + S_1² + S_2² + S_3².
+fn loss(boxes: &Boxes) -> f64 {
+    cpu::forward::<ScalarFieldMatter>(boxes, DX, &[MASS])
+        .unwrap()
+        .iter()
+        .map(|v| v * v)
+        .sum()
+}
+
+/// dL/d(input) by the generated adjoint: cotangent 2·(ρ, S_i).
+fn gradient(boxes: &Boxes) -> Array5<f64> {
+    let out = cpu::forward::<ScalarFieldMatter>(boxes, DX, &[MASS]).unwrap();
+    cpu::adjoint::<ScalarFieldMatter>(boxes, DX, &[MASS], out.mapv(|v| 2.0 * v).view()).unwrap()
+}
+
+#[test]
+fn adjoint_of_a_loss_of_rho_and_s_passes_central_finite_differences() {
+    let mut boxes = state();
+    let grad = gradient(&boxes);
+    assert_eq!(grad.shape(), boxes.data.shape());
+    let max = grad.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    assert!(max > 0.0);
+    let vars = boxes.vars.clone();
+    let var = |name: &str| vars.iter().position(|v| v == name).unwrap();
+    // The inputs that enter ρ and S_i: χ, h_ij, φ and Π; K, A_ij and Γ^i are declared but
+    // unused, so their gradient is exactly zero.
+    let entering: Vec<usize> = ["chi", "h11", "h12", "h13", "h22", "h23", "h33", "phi", "Pi"]
+        .iter()
+        .map(|n| var(n))
+        .collect();
+    for name in [
+        "K", "A11", "A23", "Gamma1", "Gamma3", "lapse", "shift2", "B1",
+    ] {
+        let v = var(name);
+        assert!(
+            grad.slice(ndarray::s![.., v, .., .., ..])
+                .iter()
+                .all(|&g| g == 0.0),
+            "{name}"
+        );
+    }
+    let mut rng = Rng(0x005C_A1A7);
+    let mut worst = 0.0_f64;
+    for t in 0..20 {
+        // Half of the entries in φ and Π, the rest in any variable the kernel reads.
+        let v = if t % 2 == 0 {
+            var(["phi", "Pi"][rng.below(2)])
+        } else {
+            entering[rng.below(entering.len())]
+        };
+        let idx = [rng.below(2), v, rng.below(16), rng.below(16), rng.below(16)];
+        let x0 = boxes.data[idx];
+        let h = 1e-5 * x0.abs().max(0.1);
+        boxes.data[idx] = x0 + h;
+        let lp = loss(&boxes);
+        boxes.data[idx] = x0 - h;
+        let lm = loss(&boxes);
+        boxes.data[idx] = x0;
+        let fd = (lp - lm) / (2.0 * h);
+        let err = (fd - grad[idx]).abs() / max;
+        worst = worst.max(err);
+        assert!(
+            err < 1e-6,
+            "{idx:?} ({}): adjoint {} vs FD {fd}: {err:e} of max |grad|",
+            boxes.vars[idx[1]],
+            grad[idx]
+        );
+    }
+    println!("scalar field: central FD at 20 entries: max |fd - grad| / max |grad| = {worst:e}");
+}
+
+#[test]
+fn the_matter_kernel_is_a_tape_node_with_the_same_gradient() {
+    let boxes = state();
+    let direct = gradient(&boxes);
+    let mut tape = Tape::new();
+    let x = tape.input_boxes(boxes.clone(), true).unwrap();
+    let out = tape
+        .constraint::<ScalarFieldMatter>(x, DX, &[MASS])
+        .unwrap();
+    assert_eq!(
+        tape.names(out).unwrap().unwrap(),
+        &["rho", "S1", "S2", "S3"]
+    );
+    let sq = tape.square(out).unwrap();
+    let l = tape.sum(sq).unwrap();
+    let lv = tape.scalar(l).unwrap();
+    assert!(((lv - loss(&boxes)) / lv).abs() < 1e-14);
+    let grads = tape.backward(l).unwrap();
+    assert_eq!(grads.get(x).unwrap(), &direct.into_dyn());
+}
