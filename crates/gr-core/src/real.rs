@@ -100,8 +100,8 @@ pub const LANES: usize = 8;
 /// `LANES` values of `f64` processed together.
 ///
 /// On x86_64 with AVX-512 (the workspace builds with `-C target-cpu=native`) it is one
-/// `__m512d` register and every operation is one vector instruction; elsewhere it is a plain
-/// array. Generated kernels are long straight-line code: explicit vector operations keep
+/// `__m512d` register and every operation is one vector instruction; with AVX2 and FMA it is
+/// two `__m256d` registers; elsewhere it is a plain array. Generated kernels are long straight-line code: explicit vector operations keep
 /// their compile time low, where arrays would leave LLVM to vectorise thousands of loops.
 #[derive(Clone, Copy, Debug)]
 #[repr(transparent)]
@@ -238,7 +238,117 @@ mod simd {
     }
 }
 
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+#[cfg(all(
+    target_arch = "x86_64",
+    not(target_feature = "avx512f"),
+    target_feature = "avx2",
+    target_feature = "fma"
+))]
+mod simd {
+    //! AVX2 + FMA: two `__m256d` registers, every operation two instructions.
+    use std::arch::x86_64::*;
+    pub type V = [__m256d; 2];
+    // SAFETY (every function here): the module is compiled only when the target enables
+    // AVX2 and FMA; loads and stores are unaligned and bounded by the asserted lengths.
+    #[inline(always)]
+    fn map(a: V, f: impl Fn(__m256d) -> __m256d) -> V {
+        [f(a[0]), f(a[1])]
+    }
+    #[inline(always)]
+    fn zip(a: V, b: V, f: impl Fn(__m256d, __m256d) -> __m256d) -> V {
+        [f(a[0], b[0]), f(a[1], b[1])]
+    }
+    #[inline(always)]
+    pub fn load(s: &[f64]) -> V {
+        assert!(s.len() >= 8);
+        unsafe {
+            [
+                _mm256_loadu_pd(s.as_ptr()),
+                _mm256_loadu_pd(s.as_ptr().add(4)),
+            ]
+        }
+    }
+    #[inline(always)]
+    pub fn store(v: V, d: &mut [f64]) {
+        assert!(d.len() >= 8);
+        unsafe {
+            _mm256_storeu_pd(d.as_mut_ptr(), v[0]);
+            _mm256_storeu_pd(d.as_mut_ptr().add(4), v[1]);
+        }
+    }
+    #[inline(always)]
+    pub fn splat(c: f64) -> V {
+        unsafe { [_mm256_set1_pd(c); 2] }
+    }
+    #[inline(always)]
+    pub fn add(a: V, b: V) -> V {
+        zip(a, b, |x, y| unsafe { _mm256_add_pd(x, y) })
+    }
+    #[inline(always)]
+    pub fn sub(a: V, b: V) -> V {
+        zip(a, b, |x, y| unsafe { _mm256_sub_pd(x, y) })
+    }
+    #[inline(always)]
+    pub fn mul(a: V, b: V) -> V {
+        zip(a, b, |x, y| unsafe { _mm256_mul_pd(x, y) })
+    }
+    #[inline(always)]
+    pub fn div(a: V, b: V) -> V {
+        zip(a, b, |x, y| unsafe { _mm256_div_pd(x, y) })
+    }
+    #[inline(always)]
+    pub fn fma(a: V, b: V, c: V) -> V {
+        unsafe {
+            [
+                _mm256_fmadd_pd(a[0], b[0], c[0]),
+                _mm256_fmadd_pd(a[1], b[1], c[1]),
+            ]
+        }
+    }
+    #[inline(always)]
+    pub fn neg(a: V) -> V {
+        map(a, |x| unsafe { _mm256_sub_pd(_mm256_setzero_pd(), x) })
+    }
+    #[inline(always)]
+    pub fn sqrt(a: V) -> V {
+        map(a, |x| unsafe { _mm256_sqrt_pd(x) })
+    }
+    #[inline(always)]
+    pub fn abs(a: V) -> V {
+        map(a, |x| unsafe { _mm256_andnot_pd(_mm256_set1_pd(-0.0), x) })
+    }
+    /// `a` where `a >= b`, else `b`.
+    #[inline(always)]
+    pub fn max(a: V, b: V) -> V {
+        zip(a, b, |x, y| unsafe {
+            _mm256_blendv_pd(y, x, _mm256_cmp_pd::<_CMP_GE_OQ>(x, y))
+        })
+    }
+    #[inline(always)]
+    pub fn ge01(a: V, b: V) -> V {
+        zip(a, b, |x, y| unsafe {
+            _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(x, y), _mm256_set1_pd(1.0))
+        })
+    }
+    #[inline(always)]
+    pub fn signum0(a: V) -> V {
+        map(a, |x| unsafe {
+            let z = _mm256_setzero_pd();
+            let one = _mm256_set1_pd(1.0);
+            let pos = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(x, z), one);
+            let neg = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(x, z), one);
+            _mm256_sub_pd(pos, neg)
+        })
+    }
+}
+
+#[cfg(not(all(
+    target_arch = "x86_64",
+    any(
+        target_feature = "avx512f",
+        all(target_feature = "avx2", target_feature = "fma")
+    )
+)))]
 mod simd {
     //! Portable fallback: plain arrays.
     use crate::real::Real;
