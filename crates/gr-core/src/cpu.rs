@@ -34,9 +34,9 @@ use rayon::prelude::*;
 
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
-use crate::kernel::PointKernel;
+use crate::kernel::{PointKernel, StencilOrder};
 use crate::real::{Lanes, Real, LANES};
-use crate::stencil::{check_dx, Stencil};
+use crate::stencil::{check_dx, Folded, Stencil};
 
 /// A scalar type that the executor loads from and stores to rows along `z`: `f64` (one point)
 /// or [`Lanes`] (`LANES` consecutive points).
@@ -102,16 +102,31 @@ fn chunks(n: usize, w: usize) -> impl Iterator<Item = (usize, usize)> {
     })
 }
 
+/// The shape of a derivative slot, with the strides in a box's data of its axes.
+#[derive(Clone, Copy)]
+enum SlotKind {
+    /// First derivative along the axis of stride `s`.
+    D1(usize),
+    /// Pure second derivative along the axis of stride `s`.
+    Pure(usize),
+    /// Mixed second derivative: the first derivative along both axes.
+    Mixed(usize, usize),
+}
+
 /// One derivative the kernel reads (d1 slots first, then d2 slots).
 struct Slot {
     /// `1/dx` or `1/dx²`.
     scale: f64,
-    /// Range of this slot's taps in [`Plan::taps`].
-    taps: std::ops::Range<usize>,
+    /// Its shape, for the folded forward evaluation.
+    kind: SlotKind,
+    /// Offset in a box's data of the slot's input at interior point (0, 0, 0).
+    base: usize,
 }
 
 /// Everything the executor precomputes for one kernel on one set of boxes.
 struct Plan {
+    /// Stencil order.
+    order: StencilOrder,
     /// Points per box edge.
     n: usize,
     /// Ghost width.
@@ -130,8 +145,6 @@ struct Plan {
     u_base: Vec<usize>,
     /// All derivative slots, d1 then d2.
     slots: Vec<Slot>,
-    /// Taps as (offset in a box's data of the source of interior point (0, 0, 0), weight).
-    taps: Vec<(usize, f64)>,
     /// Length of a row along `z` of the adjoint's slot temporary: the interior padded with
     /// `2g` zeros on each side, `N + 2g`.
     row: usize,
@@ -147,7 +160,8 @@ struct Plan {
     gather_rows: Vec<std::ops::Range<usize>>,
     /// See [`Plan::gather_rows`].
     gather_taps: Vec<(usize, f64)>,
-    /// The largest offset in `u_base` and `taps`.
+    /// The largest offset (from interior point (0, 0, 0)) of any value the stencils or `u`
+    /// read.
     max_offset: usize,
 }
 
@@ -219,32 +233,39 @@ impl Plan {
             }
         };
         let meta = |e: GrError| kernel_meta_error::<K>(format!("bad derivative slot: {e}"));
+        let stride = |axis: usize| [n * n, n, 1][axis.min(2)];
         let mut stencils = Vec::with_capacity(info.d1.len() + info.d2.len());
         for d in info.d1 {
             let st = Stencil::d1(info.order, d.axis, dx).map_err(meta)?;
-            stencils.push((check_input(d.input)?, st));
+            stencils.push((check_input(d.input)?, st, SlotKind::D1(stride(d.axis))));
         }
         for d in info.d2 {
             let st = Stencil::d2(info.order, d.a, d.b, dx).map_err(meta)?;
-            stencils.push((check_input(d.input)?, st));
+            let kind = if d.a == d.b {
+                SlotKind::Pure(stride(d.a))
+            } else {
+                SlotKind::Mixed(stride(d.a), stride(d.b))
+            };
+            stencils.push((check_input(d.input)?, st, kind));
         }
 
         let (ni, row) = (n - 2 * g, n + 2 * g);
-        let (mut slots, mut taps) = (Vec::with_capacity(stencils.len()), Vec::new());
+        let mut slots = Vec::with_capacity(stencils.len());
+        let mut max_tap = 0;
         let tplane = (stencils.len() * ni * row).max(1);
         // Per variable: its slots' taps, (slot, shifted offset, weight · scale).
         let mut var_taps = vec![Vec::new(); nv];
-        for (s, (var, st)) in stencils.into_iter().enumerate() {
-            let first = taps.len();
+        for (s, (var, st, kind)) in stencils.into_iter().enumerate() {
             for &(o, w) in st.taps() {
                 // |o| <= g on every axis, so the shifted offsets are in 0..=2g.
                 let sh = o.map(|k| (k + g as i32) as usize);
-                taps.push((var * n3 + sh[0] * n * n + sh[1] * n + sh[2], w));
+                max_tap = max_tap.max(var * n3 + sh[0] * n * n + sh[1] * n + sh[2]);
                 var_taps[var].push((s, sh, w * st.scale()));
             }
             slots.push(Slot {
                 scale: st.scale(),
-                taps: first..taps.len(),
+                kind,
+                base: var * n3 + centre,
             });
         }
         // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): plane x − sx
@@ -268,13 +289,9 @@ impl Plan {
                 }
             }
         }
-        let max_offset = taps
-            .iter()
-            .map(|t| t.0)
-            .chain(u_base.iter().copied())
-            .max()
-            .unwrap_or(0);
+        let max_offset = u_base.iter().copied().fold(max_tap, usize::max);
         Ok(Plan {
+            order: info.order,
             n,
             g,
             ni,
@@ -284,7 +301,6 @@ impl Plan {
             input_var,
             u_base,
             slots,
-            taps,
             max_offset,
             row,
             tplane,
@@ -310,11 +326,52 @@ impl Plan {
             // SAFETY: b <= max_offset, checked above.
             *u = unsafe { load_unchecked(db, b + pi) };
         }
+        match self.g {
+            2 => self.eval_slots::<S, 2>(db, pi, der),
+            _ => self.eval_slots::<S, 3>(db, pi, der),
+        }
+    }
+
+    /// Every derivative slot at interior point offset `pi`, in the folded form of the
+    /// stencils ([`Folded`]: antisymmetric pairs for first derivatives, symmetric pairs for
+    /// pure second derivatives, the first derivative twice for mixed ones).
+    #[inline(always)]
+    fn eval_slots<S: Chunk, const P: usize>(&self, db: &[f64], pi: usize, der: &mut [S]) {
+        let w = Folded::<P>::new(self.order);
+        // SAFETY (every load): the caller checked `pi + max_offset + W <= len`; every point
+        // read is within `g` of the interior point on each axis, i.e. at an offset in
+        // `0..=max_offset` from `pi` (the base offsets include the ghost shift `g`).
+        let ld = |i: usize| unsafe { load_unchecked::<S>(db, i) };
+        let d1 = |c: usize, s: usize| {
+            let mut acc = S::from_f64(0.0);
+            for k in 0..P {
+                let o = (k + 1) * s;
+                acc = (ld(c + o) - ld(c - o)).mul_add(S::from_f64(w.d1[k]), acc);
+            }
+            acc
+        };
         for (d, slot) in der.iter_mut().zip(&self.slots) {
-            let taps = &self.taps[slot.taps.clone()];
-            // SAFETY: every tap offset is <= max_offset, checked above.
-            let sum: S = unsafe { tap_sum(db, pi, taps) };
-            *d = sum * S::from_f64(slot.scale);
+            let c = slot.base + pi;
+            let v = match slot.kind {
+                SlotKind::D1(s) => d1(c, s),
+                SlotKind::Pure(s) => {
+                    let mut acc = ld(c) * S::from_f64(w.d2_centre);
+                    for k in 0..P {
+                        let o = (k + 1) * s;
+                        acc = (ld(c + o) + ld(c - o)).mul_add(S::from_f64(w.d2[k]), acc);
+                    }
+                    acc
+                }
+                SlotKind::Mixed(sa, sb) => {
+                    let mut acc = S::from_f64(0.0);
+                    for k in 0..P {
+                        let o = (k + 1) * sb;
+                        acc = (d1(c + o, sa) - d1(c - o, sa)).mul_add(S::from_f64(w.d1[k]), acc);
+                    }
+                    acc
+                }
+            };
+            *d = v * S::from_f64(slot.scale);
         }
     }
 }
@@ -328,72 +385,6 @@ unsafe fn load_unchecked<S: Chunk>(db: &[f64], i: usize) -> S {
     debug_assert!(i + S::W <= db.len());
     // SAFETY: guaranteed by the caller.
     S::load(unsafe { db.get_unchecked(i..i + S::W) })
-}
-
-/// `Σ w · db[pi + off ..]` over `taps`, in two independent accumulators (half the latency
-/// chain of one).
-///
-/// # Safety
-/// `pi + off + S::W <= db.len()` for every tap.
-#[inline(always)]
-unsafe fn tap_sum_fixed<S: Chunk, const T: usize>(
-    db: &[f64],
-    pi: usize,
-    taps: &[(usize, f64); T],
-) -> S {
-    if T < 2 {
-        let mut a = S::from_f64(0.0);
-        for &(o, w) in taps {
-            // SAFETY: guaranteed by the caller.
-            a = unsafe { load_unchecked::<S>(db, pi + o) }.mul_add(S::from_f64(w), a);
-        }
-        return a;
-    }
-    // SAFETY: guaranteed by the caller.
-    let (mut a0, mut a1) = unsafe {
-        (
-            load_unchecked::<S>(db, pi + taps[0].0) * S::from_f64(taps[0].1),
-            load_unchecked::<S>(db, pi + taps[1].0) * S::from_f64(taps[1].1),
-        )
-    };
-    let mut k = 2;
-    while k + 1 < T {
-        let ((o0, w0), (o1, w1)) = (taps[k], taps[k + 1]);
-        // SAFETY: guaranteed by the caller.
-        unsafe {
-            a0 = load_unchecked::<S>(db, pi + o0).mul_add(S::from_f64(w0), a0);
-            a1 = load_unchecked::<S>(db, pi + o1).mul_add(S::from_f64(w1), a1);
-        }
-        k += 2;
-    }
-    if T % 2 == 1 {
-        let (o, w) = taps[T - 1];
-        // SAFETY: guaranteed by the caller.
-        a0 = unsafe { load_unchecked::<S>(db, pi + o) }.mul_add(S::from_f64(w), a0);
-    }
-    a0 + a1
-}
-
-/// [`tap_sum_fixed`] for any number of taps: unrolled for the tap counts of the 4th- and
-/// 6th-order stencils (4, 5, 16 and 6, 7, 36).
-///
-/// # Safety
-/// `pi + off + S::W <= db.len()` for every tap.
-#[inline(always)]
-unsafe fn tap_sum<S: Chunk>(db: &[f64], pi: usize, taps: &[(usize, f64)]) -> S {
-    macro_rules! fixed {
-        ($($t:literal),*) => {
-            $(if let Ok(t) = <&[(usize, f64); $t]>::try_from(taps) {
-                // SAFETY: guaranteed by the caller.
-                return unsafe { tap_sum_fixed::<S, $t>(db, pi, t) };
-            })*
-        };
-    }
-    fixed!(4, 5, 16, 6, 7, 36);
-    let (mut a0, mut a1) = (S::from_f64(0.0), S::from_f64(0.0));
-    // SAFETY: guaranteed by the caller.
-    unsafe { tap_sum_acc(db, pi, taps, &mut a0, &mut a1) };
-    a0 + a1
 }
 
 /// Adds `Σ w · db[pi + off ..]` over `taps` to two accumulators (alternating taps).

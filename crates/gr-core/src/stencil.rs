@@ -45,6 +45,38 @@ const D2_6: (&[(i32, i32)], i32) = (
     180,
 );
 
+/// The same 1-D stencils in the folded form the CPU executor evaluates: `d1` weights `w_k`
+/// of `f[+k] − f[−k]` for k = 1..=P, and for the pure second derivative the centre weight
+/// and the weights of `f[+k] + f[−k]` (P = ghost width). The mixed derivative is the first
+/// one applied along both axes. Each weight is the correctly rounded value of its fraction,
+/// as in the tap lists.
+pub(crate) struct Folded<const P: usize> {
+    pub d1: [f64; P],
+    pub d2_centre: f64,
+    pub d2: [f64; P],
+}
+
+impl<const P: usize> Folded<P> {
+    /// The folded weights of `order`, whose ghost width must be `P`.
+    pub(crate) fn new(order: StencilOrder) -> Self {
+        let ((d1, den1), (d2, den2)) = match order {
+            StencilOrder::Fourth => (D1_4, D2_4),
+            StencilOrder::Sixth => (D1_6, D2_6),
+        };
+        assert_eq!(order.ghost(), P, "folded stencil of the wrong width");
+        let at = |w: &[(i32, i32)], k: i32, den: i32| {
+            w.iter()
+                .find(|t| t.0 == k)
+                .map_or(0.0, |t| f64::from(t.1) / f64::from(den))
+        };
+        Folded {
+            d1: std::array::from_fn(|k| at(d1, k as i32 + 1, den1)),
+            d2_centre: at(d2, 0, den2),
+            d2: std::array::from_fn(|k| at(d2, k as i32 + 1, den2)),
+        }
+    }
+}
+
 /// A centred finite-difference stencil: `scale · Σ w · f[p + offset]` over its taps.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Stencil {
