@@ -123,14 +123,18 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
             continue;
         }
         let (expr, f) = if let Some((m, neg_m, c, neg_c)) = fused[i] {
-            let Op::Mul(p, q) = dag.ops[m as usize] else { unreachable!("fused a product") };
+            let Op::Mul(p, q) = dag.ops[m as usize] else {
+                unreachable!("fused a product")
+            };
             let p = if neg_m { format!("-{}", v(p)) } else { v(p) };
             let c = if neg_c { format!("-{}", v(c)) } else { v(c) };
             (d.fma(&p, &v(q), &c), 2)
         } else {
             match *op {
                 Op::Const(b) => (d.konst(f64::from_bits(b)), 0),
-                Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => (d.leaf(op), 0),
+                Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => {
+                    (d.leaf(op), 0)
+                }
                 Op::Add(a, b) => (format!("{} + {}", v(a), v(b)), 1),
                 Op::Sub(a, b) => (format!("{} - {}", v(a), v(b)), 1),
                 Op::Mul(a, b) => (format!("{} * {}", v(a), v(b)), 1),

@@ -80,7 +80,10 @@ impl Dialect for Wgsl {
             "ln" => format!("log({})", a[0]),
             // The CPU semantics exactly: `a` when a >= b (also for NaN comparisons).
             "max" => format!("select({}, {}, {} >= {})", a[1], a[0], a[0], a[1]),
-            "signum0" => format!("select(select({zero}, -{one}, {x} < {zero}), {one}, {x} > {zero})", x = a[0]),
+            "signum0" => format!(
+                "select(select({zero}, -{one}, {x} < {zero}), {one}, {x} > {zero})",
+                x = a[0]
+            ),
             "ge01" => format!("select({zero}, {one}, {} >= {})", a[0], a[1]),
             _ => unreachable!("unknown function {f}"),
         }
@@ -181,12 +184,24 @@ fn point_prologue(p: Precision, l: &Layout, loads_derivatives: bool) -> String {
 ",
     );
     for k in 0..l.n_in {
-        let _ = writeln!(c, "    let c{k} = base + imeta[{}u] * n3 + p;\n    let u{k} = data[c{k}];", 5 + k);
+        let _ = writeln!(
+            c,
+            "    let c{k} = base + imeta[{}u] * n3 + p;\n    let u{k} = data[c{k}];",
+            5 + k
+        );
     }
     if loads_derivatives {
         for s in 0..l.n_slots() {
-            let v = if s < l.d1.len() { format!("a{s}") } else { format!("b{}", s - l.d1.len()) };
-            let _ = writeln!(c, "    let {v} = slot_sum({s}u, c{}, i32(n));", l.slot_input(s));
+            let v = if s < l.d1.len() {
+                format!("a{s}")
+            } else {
+                format!("b{}", s - l.d1.len())
+            };
+            let _ = writeln!(
+                c,
+                "    let {v} = slot_sum({s}u, c{}, i32(n));",
+                l.slot_input(s)
+            );
         }
     }
     let _ = p;
@@ -199,13 +214,20 @@ const ENTRY: &str = "@compute @workgroup_size(64)\nfn main(@builtin(global_invoc
 pub fn forward(p: Precision, l: &Layout, name: &str, dag: &Dag, outputs: &[N]) -> String {
     let t = p.ty();
     let mut s = header(p, l, "forward", name);
-    let _ = writeln!(s, "@group(0) @binding(3) var<storage, read_write> out: array<{t}>;\n");
+    let _ = writeln!(
+        s,
+        "@group(0) @binding(3) var<storage, read_write> out: array<{t}>;\n"
+    );
     s.push_str(ENTRY);
     s.push_str(&point_prologue(p, l, true));
     let sinks: Vec<Sink> = outputs
         .iter()
         .enumerate()
-        .map(|(k, &o)| Sink { target: format!("out[(b * {}u + {k}u) * ni3 + r]", l.n_out), node: o, accumulate: false })
+        .map(|(k, &o)| Sink {
+            target: format!("out[(b * {}u + {k}u) * ni3 + r]", l.n_out),
+            node: o,
+            accumulate: false,
+        })
         .collect();
     s.push_str(&indent(&emit(dag, &sinks, &Wgsl(p)).code));
     s.push_str("}\n");
@@ -214,7 +236,15 @@ pub fn forward(p: Precision, l: &Layout, name: &str, dag: &Dag, outputs: &[N]) -
 
 /// The pointwise adjoint: cotangents of the input values (written to `grad` at the point)
 /// and of every derivative slot (written to `slot_bar`).
-pub fn adjoint(p: Precision, l: &Layout, name: &str, dag: &Dag, u: &[Option<N>], d1: &[Option<N>], d2: &[Option<N>]) -> String {
+pub fn adjoint(
+    p: Precision,
+    l: &Layout,
+    name: &str,
+    dag: &Dag,
+    u: &[Option<N>],
+    d1: &[Option<N>],
+    d2: &[Option<N>],
+) -> String {
     let t = p.ty();
     let mut s = header(p, l, "pointwise adjoint", name);
     let _ = writeln!(
@@ -224,19 +254,31 @@ pub fn adjoint(p: Precision, l: &Layout, name: &str, dag: &Dag, u: &[Option<N>],
     s.push_str(ENTRY);
     s.push_str(&point_prologue(p, l, true));
     for k in 0..l.n_out {
-        let _ = writeln!(s, "    let ob{k} = out_bar[(b * {}u + {k}u) * ni3 + r];", l.n_out);
+        let _ = writeln!(
+            s,
+            "    let ob{k} = out_bar[(b * {}u + {k}u) * ni3 + r];",
+            l.n_out
+        );
     }
     let mut sinks = Vec::new();
     let mut zeros = String::new();
     for (k, r) in u.iter().enumerate() {
         if let Some(n) = r {
-            sinks.push(Sink { target: format!("grad[c{k}]"), node: *n, accumulate: false });
+            sinks.push(Sink {
+                target: format!("grad[c{k}]"),
+                node: *n,
+                accumulate: false,
+            });
         }
     }
     for (s_, r) in d1.iter().chain(d2).enumerate() {
         let target = format!("slot_bar[({s_}u * nb + b) * ni3 + r]");
         match r {
-            Some(n) => sinks.push(Sink { target, node: *n, accumulate: false }),
+            Some(n) => sinks.push(Sink {
+                target,
+                node: *n,
+                accumulate: false,
+            }),
             None => {
                 let _ = writeln!(zeros, "    {target} = {};", Wgsl(p).lit(0.0));
             }
@@ -284,12 +326,22 @@ fn gather_slot(s: u32, b: u32, nb: u32, ni: i32, qx: i32, qy: i32, qz: i32) -> {
 ",
     );
     for k in 0..l.n_in {
-        let slots: Vec<usize> = (0..l.n_slots()).filter(|&s_| l.slot_input(s_) as usize == k).collect();
+        let slots: Vec<usize> = (0..l.n_slots())
+            .filter(|&s_| l.slot_input(s_) as usize == k)
+            .collect();
         if slots.is_empty() {
             continue;
         }
-        let terms: Vec<String> = slots.iter().map(|s_| format!("gather_slot({s_}u, b, nb, ni, qx, qy, qz)")).collect();
-        let _ = writeln!(s, "    let i{k} = (b * nv + imeta[{}u]) * n3 + q;\n    grad[i{k}] = grad[i{k}] + {};", 5 + k, terms.join(" + "));
+        let terms: Vec<String> = slots
+            .iter()
+            .map(|s_| format!("gather_slot({s_}u, b, nb, ni, qx, qy, qz)"))
+            .collect();
+        let _ = writeln!(
+            s,
+            "    let i{k} = (b * nv + imeta[{}u]) * n3 + q;\n    grad[i{k}] = grad[i{k}] + {};",
+            5 + k,
+            terms.join(" + ")
+        );
     }
     s.push_str("}\n");
     s

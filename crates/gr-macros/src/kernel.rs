@@ -30,13 +30,16 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
         if !st.is_let {
             let rank = st.idx.len();
             let name = st.name.to_string();
-            let names: Vec<String> =
-                (0..t.comps.len()).map(|k| format!("{name}{}", comp_suffix(rank, k))).collect();
+            let names: Vec<String> = (0..t.comps.len())
+                .map(|k| format!("{name}{}", comp_suffix(rank, k)))
+                .collect();
             if let Some(dup) = names.iter().find(|n| outputs.iter().any(|(o, _)| o == *n)) {
                 let msg = if *dup == name {
                     format!("output `{name}` is defined twice")
                 } else {
-                    format!("output `{name}` is defined twice: its component `{dup}` already exists")
+                    format!(
+                        "output `{name}` is defined twice: its component `{dup}` already exists"
+                    )
                 };
                 return Err(Error::new(st.name.span(), msg));
             }
@@ -92,7 +95,13 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
     let adj = emit(&ex.dag, &adj_sinks, &Rust);
 
     let name = def.name.to_string();
-    let layout = Layout { n_in: nu, d1: &ex.d1_slots, d2: &ex.d2_slots, n_params: np, n_out: no };
+    let layout = Layout {
+        n_in: nu,
+        d1: &ex.d1_slots,
+        d2: &ex.d2_slots,
+        n_params: np,
+        n_out: no,
+    };
     let wgsl = |p: Precision| {
         format!(
             "::gr_core::WgslShaders {{ forward: {:?}, adjoint: {:?}, gather: {:?} }}",
@@ -101,7 +110,15 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
             emit_wgsl::gather(p, &layout, &name),
         )
     };
-    let all_roots: Vec<N> = roots.u.iter().chain(&roots.d1).chain(&roots.d2).flatten().copied().chain(out_nodes.iter().copied()).collect();
+    let all_roots: Vec<N> = roots
+        .u
+        .iter()
+        .chain(&roots.d1)
+        .chain(&roots.d2)
+        .flatten()
+        .copied()
+        .chain(out_nodes.iter().copied())
+        .collect();
     let wgsl_f64 = match emit_wgsl::f64_obstacle(&ex.dag, &all_roots) {
         None => format!("Ok({})", wgsl(Precision::F64)),
         Some(f) => format!("Err({:?})", format!("kernel {name} uses `{f}`, which WGSL has no correct f64 version of (naga 30 emits invalid SPIR-V for f64 transcendentals): run it on the CPU, or in f32 on the GPU")),
