@@ -95,6 +95,15 @@ fn kerr_box(dx: f64, n: usize) -> Boxes {
         .velocity([0.3, -0.1, 0.2])
         .build()
         .unwrap();
+    sample(st, dx, n)
+}
+
+/// A Schwarzschild black hole (mass 1) in Kerr–Schild coordinates, in the same region.
+fn schwarzschild_box(dx: f64, n: usize) -> Boxes {
+    sample(KerrSchild::schwarzschild(1.0).unwrap(), dx, n)
+}
+
+fn sample(st: KerrSchild, dx: f64, n: usize) -> Boxes {
     let data = MetricInitialData::new(st, Gauge::Metric);
     let layout = BoxLayout::single([2.0, -0.5, 0.25], dx, n);
     sample_boxes(&data, &layout, &Excision::none())
@@ -106,10 +115,20 @@ fn kerr_box(dx: f64, n: usize) -> Boxes {
 /// order for both Ricci variants at the points common to dx = 1/8 … 1/64.
 #[test]
 fn boosted_kerr_schild_converges_at_fourth_order() {
+    converges_at_fourth_order(kerr_box);
+}
+
+/// Schwarzschild in Kerr–Schild coordinates: the same check.
+#[test]
+fn schwarzschild_converges_at_fourth_order() {
+    converges_at_fourth_order(schwarzschild_box);
+}
+
+fn converges_at_fourth_order(make: fn(f64, usize) -> Boxes) {
     let levels: Vec<(usize, f64)> = (0..4)
         .map(|k| ((8usize << k) + 1, 1.0 / f64::from(8u32 << k)))
         .collect();
-    let boxes: Vec<Boxes> = levels.iter().map(|&(n, dx)| kerr_box(dx, n)).collect();
+    let boxes: Vec<Boxes> = levels.iter().map(|&(n, dx)| make(dx, n)).collect();
     for ricci in [Ricci::Metric, Ricci::Evolved] {
         let mut hs = Vec::new();
         let mut ms = Vec::new();
