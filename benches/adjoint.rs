@@ -1,0 +1,177 @@
+//! Cost of the gradient: forward alone against loss plus gradient (forward, the loss
+//! `Σ out² / n` and the adjoint with `out_bar = 2·out/n`) of the CCZ4 constraint kernels, on 12
+//! boxes of 16³ and on one 64³ box of a boosted, spinning Kerr–Schild black hole.
+//!
+//! - `cargo bench --bench adjoint`: criterion timings of both, then a side-by-side table
+//!   (best of several interleaved runs, so that a load change on a shared machine hits both
+//!   alike) with the ratio (loss + gradient) / forward. `RAYON_NUM_THREADS=1` for one core.
+//! - `GR_ADJOINT_ONCE=12x16 target/release/deps/adjoint-<hash>`: computes the loss gradient of
+//!   the 12-box case once and exits (`1x64` for the 64³ box), printing the sizes of the input
+//!   and the gradient; run it under `/usr/bin/time -v` for the peak resident memory.
+//! - `GR_ADJOINT_TABLE_ONLY=1`: skips criterion, prints the table only.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use criterion::{BenchmarkId, Criterion, Throughput};
+use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
+use gr::core::cpu;
+use gr::core::initial_data::{
+    sample_boxes, BoxLayout, Excision, Gauge, KerrSchild, MetricInitialData,
+};
+use gr::core::{Boxes, PointKernel};
+use ndarray::Array5;
+
+const DX: f64 = 0.05;
+const LAMBDA: [f64; 1] = [0.0];
+/// (label, points per edge, boxes).
+const CASES: [(&str, usize, usize); 2] = [("12x16^3", 16, 12), ("1x64^3", 64, 1)];
+
+/// `n_boxes` boxes of `n`³ points tiled along x, outside the horizon of a Kerr black hole.
+pub fn kerr_boxes(n: usize, n_boxes: usize) -> Boxes {
+    let st = KerrSchild::builder(1.0)
+        .spin(0.6)
+        .velocity([0.3, -0.1, 0.2])
+        .build()
+        .unwrap();
+    let data = MetricInitialData::new(st, Gauge::Metric);
+    let layout = BoxLayout::tiled([2.0, -0.4, 0.3], DX, n, 2, [n_boxes, 1, 1]).unwrap();
+    sample_boxes(&data, &layout, &Excision::none())
+        .unwrap()
+        .boxes
+}
+
+/// The loss `Σ out² / n` and its gradient with respect to every value of `boxes`.
+fn loss_and_gradient<K: PointKernel>(boxes: &Boxes) -> (f64, Array5<f64>) {
+    let out = cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap();
+    let n = out.len() as f64;
+    let loss = out.iter().map(|v| v * v).sum::<f64>() / n;
+    let out_bar = out.mapv(|v| 2.0 * v / n);
+    let grad = cpu::adjoint::<K>(boxes, DX, &LAMBDA, out_bar.view()).unwrap();
+    (loss, grad)
+}
+
+fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {
+    cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap()
+}
+
+fn criterion_benches(c: &mut Criterion) {
+    for (label, n, nb) in CASES {
+        let boxes = kerr_boxes(n, nb);
+        let mut g = c.benchmark_group(format!("ccz4_gradient/{label}"));
+        g.throughput(Throughput::Elements((nb * (n - 4).pow(3)) as u64));
+        g.bench_with_input(BenchmarkId::new("Metric", "forward"), &boxes, |b, x| {
+            b.iter(|| forward_only::<Ccz4Metric>(x))
+        });
+        g.bench_with_input(BenchmarkId::new("Metric", "loss+grad"), &boxes, |b, x| {
+            b.iter(|| loss_and_gradient::<Ccz4Metric>(x))
+        });
+        g.bench_with_input(BenchmarkId::new("Evolved", "forward"), &boxes, |b, x| {
+            b.iter(|| forward_only::<Ccz4Evolved>(x))
+        });
+        g.bench_with_input(BenchmarkId::new("Evolved", "loss+grad"), &boxes, |b, x| {
+            b.iter(|| loss_and_gradient::<Ccz4Evolved>(x))
+        });
+        g.finish();
+    }
+}
+
+/// Best time of `f` over `reps` runs (at least `min_total` in all).
+fn best_of(reps: usize, f: &mut impl FnMut()) -> Duration {
+    let mut best = Duration::MAX;
+    for _ in 0..reps {
+        let t = Instant::now();
+        f();
+        best = best.min(t.elapsed());
+    }
+    best
+}
+
+/// Forward and loss + gradient timed alternately, best of `rounds` rounds each.
+fn side_by_side<K: PointKernel>(boxes: &Boxes, rounds: usize) -> (Duration, Duration) {
+    let (mut tf, mut tg) = (Duration::MAX, Duration::MAX);
+    // Warm-up (page faults of the result buffers, caches).
+    black_box(loss_and_gradient::<K>(boxes));
+    for _ in 0..rounds {
+        tf = tf.min(best_of(3, &mut || {
+            black_box(forward_only::<K>(black_box(boxes)));
+        }));
+        tg = tg.min(best_of(3, &mut || {
+            black_box(loss_and_gradient::<K>(black_box(boxes)));
+        }));
+    }
+    (tf, tg)
+}
+
+fn table() {
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| {
+        std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .to_string()
+    });
+    for info in [Ccz4Metric::INFO, Ccz4Evolved::INFO] {
+        println!(
+            "{}: {} inputs, {} d1 + {} d2 slots, {} forward / {} adjoint ops per point",
+            info.name,
+            info.inputs.len(),
+            info.d1.len(),
+            info.d2.len(),
+            info.forward_ops,
+            info.adjoint_ops
+        );
+    }
+    println!("\nside by side, best of interleaved runs, {threads} thread(s):");
+    println!(
+        "{:<10} {:<8} {:>12} {:>14} {:>7}",
+        "case", "kernel", "forward ms", "loss+grad ms", "ratio"
+    );
+    for (label, n, nb) in CASES {
+        let boxes = kerr_boxes(n, nb);
+        let rounds = if n >= 64 { 5 } else { 10 };
+        for (name, (tf, tg)) in [
+            ("Metric", side_by_side::<Ccz4Metric>(&boxes, rounds)),
+            ("Evolved", side_by_side::<Ccz4Evolved>(&boxes, rounds)),
+        ] {
+            let (f, g) = (tf.as_secs_f64() * 1e3, tg.as_secs_f64() * 1e3);
+            println!("{label:<10} {name:<8} {f:>12.2} {g:>14.2} {:>7.2}", g / f);
+        }
+    }
+}
+
+/// One gradient of the `case` boxes (`12x16` or `1x64`), for `/usr/bin/time -v`.
+fn once(case: &str) {
+    let (n, nb) = match case {
+        "12x16" => (16, 12),
+        "1x64" => (64, 1),
+        other => panic!("GR_ADJOINT_ONCE must be 12x16 or 1x64, got {other}"),
+    };
+    let boxes = kerr_boxes(n, nb);
+    let (loss, grad) = loss_and_gradient::<Ccz4Metric>(&boxes);
+    // For profiling: `GR_ADJOINT_REPEAT=k` computes it k times more.
+    let repeat = std::env::var("GR_ADJOINT_REPEAT").map_or(0, |k| k.parse().unwrap());
+    for _ in 0..repeat {
+        black_box(loss_and_gradient::<Ccz4Metric>(black_box(&boxes)));
+    }
+    let mb = |a: &Array5<f64>| (a.len() * 8) as f64 / 1e6;
+    println!(
+        "{case}: loss {loss:.6e}, |grad|_1 {:.6e}; input {:.2} MB, gradient {:.2} MB, \
+         4 x (input + gradient) = {:.2} MB",
+        grad.iter().map(|v| v.abs()).sum::<f64>(),
+        mb(&boxes.data),
+        mb(&grad),
+        4.0 * (mb(&boxes.data) + mb(&grad))
+    );
+}
+
+fn main() {
+    if let Ok(case) = std::env::var("GR_ADJOINT_ONCE") {
+        once(&case);
+        return;
+    }
+    if std::env::var_os("GR_ADJOINT_TABLE_ONLY").is_none() {
+        let mut c = Criterion::default().sample_size(10).configure_from_args();
+        criterion_benches(&mut c);
+        c.final_summary();
+    }
+    table();
+}
