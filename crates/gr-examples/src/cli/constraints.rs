@@ -58,9 +58,10 @@ impl RicciArg {
     }
 }
 
-/// The arguments of `gr constraints`.
+/// The input arguments shared by `gr constraints` and `gr loss`: a GRTL file, its layout
+/// and the Ricci variant.
 #[derive(Clone, Debug, Args)]
-pub struct ConstraintsArgs {
+pub struct StateArgs {
     /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
     #[arg(value_name = "INPUT.dat")]
     pub input: PathBuf,
@@ -73,6 +74,14 @@ pub struct ConstraintsArgs {
     /// Which Γ^i the Ricci tensor of H uses.
     #[arg(long, value_enum, default_value_t = RicciArg::Metric)]
     pub ricci: RicciArg,
+}
+
+/// The arguments of `gr constraints`.
+#[derive(Clone, Debug, Args)]
+pub struct ConstraintsArgs {
+    /// The state to read.
+    #[command(flatten)]
+    pub state: StateArgs,
     /// Write H, M1, M2, M3 at every interior point to this .npy file.
     #[arg(short, long, value_name = "OUT.npy")]
     pub output: Option<PathBuf>,
@@ -254,12 +263,12 @@ pub fn read_state(path: &Path, n: usize) -> Result<Boxes> {
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
-    let boxes = read_state(&args.input, args.box_size)?;
+    let boxes = read_state(&args.state.input, args.state.box_size)?;
     let start = Instant::now();
-    let c = ccz4::constraints(&boxes, args.dx, args.ricci.into(), 0.0);
+    let c = ccz4::constraints(&boxes, args.state.dx, args.state.ricci.into(), 0.0);
     let kernel_time = start.elapsed();
     let c = c.map_err(|source| CliError::Compute {
-        path: args.input.clone(),
+        path: args.state.input.clone(),
         source,
     })?;
     if let Some(path) = &args.output {
@@ -271,10 +280,10 @@ pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsRep
     let (per_box, all) = norms(&c);
     let s = c.shape();
     let report = ConstraintsReport {
-        input: args.input.clone(),
-        n: args.box_size,
-        dx: args.dx,
-        ricci: args.ricci,
+        input: args.state.input.clone(),
+        n: args.state.box_size,
+        dx: args.state.dx,
+        ricci: args.state.ricci,
         per_box,
         all,
         points: s[0] * s[2] * s[3] * s[4],

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::constraints::{ConstraintsArgs, ConstraintsReport, RicciArg};
+use super::constraints::{ConstraintsArgs, ConstraintsReport, RicciArg, StateArgs};
 use super::generate::SchwarzschildArgs;
 use super::{CliError, Result};
 
@@ -51,10 +51,12 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> Result<()> {
          error (4th-order stencils: it falls like dx^4 as dx -> 0)\n",
     )?;
     let cons = ConstraintsArgs {
-        input: state,
-        dx: gen.dx,
-        box_size: gen.box_size,
-        ricci: RicciArg::Metric,
+        state: StateArgs {
+            input: state,
+            dx: gen.dx,
+            box_size: gen.box_size,
+            ricci: RicciArg::Metric,
+        },
         output: Some(npy),
     };
     let _report: ConstraintsReport = super::constraints::run(&cons, out)?;

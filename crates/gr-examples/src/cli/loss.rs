@@ -9,7 +9,7 @@ use clap::Args;
 use gr_core::loss::{self, LossOptions, LossReport, Reduction};
 use gr_core::npy;
 
-use super::constraints::{read_state, RicciArg};
+use super::constraints::{read_state, RicciArg, StateArgs};
 use super::{CliError, Result};
 
 /// The description of the loss and of the outputs, shown by `--help`.
@@ -34,18 +34,9 @@ Box b of it is dL_b/d(box b) divided by the number of boxes.";
 /// The arguments of `gr loss`.
 #[derive(Clone, Debug, Args)]
 pub struct LossArgs {
-    /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
-    #[arg(value_name = "INPUT.dat")]
-    pub input: PathBuf,
-    /// Grid spacing (the same along x, y and z).
-    #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
-    pub dx: f64,
-    /// Points per box edge N, ghost points included (the file stores boxes of N^3 points).
-    #[arg(long, value_name = "N", default_value_t = 16, value_parser = super::box_size)]
-    pub box_size: usize,
-    /// Which Γ^i the Ricci tensor of H uses.
-    #[arg(long, value_enum, default_value_t = RicciArg::Metric)]
-    pub ricci: RicciArg,
+    /// The state to read.
+    #[command(flatten)]
+    pub state: StateArgs,
     /// Write dL/d(input) of the total loss to this .npy file, shape (boxes, N, N, N, 25).
     #[arg(long, value_name = "G.npy")]
     pub grad_out: Option<PathBuf>,
@@ -137,16 +128,17 @@ impl fmt::Display for LossCliReport {
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
-    let boxes = read_state(&args.input, args.box_size)?;
-    let opts = LossOptions::new(args.ricci.into());
+    let boxes = read_state(&args.state.input, args.state.box_size)?;
+    let opts = LossOptions::new(args.state.ricci.into());
     let compute_err = |source| CliError::Compute {
-        path: args.input.clone(),
+        path: args.state.input.clone(),
         source,
     };
     let start = Instant::now();
     let (report, time) = if let Some(path) = &args.grad_out {
-        let (report, grad) = loss::loss_with_gradient(&boxes, args.dx, &opts, Reduction::Total)
-            .map_err(compute_err)?;
+        let (report, grad) =
+            loss::loss_with_gradient(&boxes, args.state.dx, &opts, Reduction::Total)
+                .map_err(compute_err)?;
         let time = start.elapsed();
         npy::write_gradient(path, &grad).map_err(|source| CliError::Write {
             path: path.clone(),
@@ -154,14 +146,14 @@ pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
         })?;
         (report, time)
     } else {
-        let report = loss::loss_report(&boxes, args.dx, &opts).map_err(compute_err)?;
+        let report = loss::loss_report(&boxes, args.state.dx, &opts).map_err(compute_err)?;
         (report, start.elapsed())
     };
     let report = LossCliReport {
-        input: args.input.clone(),
-        n: args.box_size,
-        dx: args.dx,
-        ricci: args.ricci,
+        input: args.state.input.clone(),
+        n: args.state.box_size,
+        dx: args.state.dx,
+        ricci: args.state.ricci,
         loss: report,
         grad_out: args.grad_out.clone(),
         time,
