@@ -6,9 +6,14 @@
 //!   (best of several interleaved runs, so that a load change on a shared machine hits both
 //!   alike) with the ratio (loss + gradient) / forward. `RAYON_NUM_THREADS=1` for one core.
 //! - `GR_ADJOINT_ONCE=12x16 target/release/deps/adjoint-<hash>`: computes the loss gradient of
-//!   the 12-box case once and exits (`1x64` for the 64³ box), printing the sizes of the input
-//!   and the gradient; run it under `/usr/bin/time -v` for the peak resident memory.
-//! - `GR_ADJOINT_TABLE_ONLY=1`: skips criterion, prints the table only.
+//!   the 12-box case (metric Ricci) once and exits (`1x64` for the 64³ box), printing the
+//!   sizes of the input and the gradient, a hash of the gradient's bits and the peak resident
+//!   memory (`VmHWM`) after the initial data and after the gradient; run it under
+//!   `/usr/bin/time -v` for the peak of the whole process. `GR_ADJOINT_REPEAT=k` computes it
+//!   `k` times more (for `perf record`), `GR_ADJOINT_DUMP=file` writes the gradient to `file`
+//!   (raw little-endian `f64`).
+//! - `GR_ADJOINT_TABLE_ONLY=1`: skips criterion, prints the table only (`GR_ADJOINT_CASE=1x64`
+//!   or `12x16`: of that case only).
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -76,29 +81,70 @@ fn criterion_benches(c: &mut Criterion) {
     }
 }
 
-/// Best time of `f` over `reps` runs (at least `min_total` in all).
-fn best_of(reps: usize, f: &mut impl FnMut()) -> Duration {
-    let mut best = Duration::MAX;
-    for _ in 0..reps {
-        let t = Instant::now();
-        f();
-        best = best.min(t.elapsed());
+/// CPU time of the whole process (all threads) so far: on a machine shared with other jobs it
+/// counts only the time this process ran. Linux only (zero elsewhere).
+#[cfg(target_os = "linux")]
+fn process_cpu_time() -> Duration {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
     }
-    best
+    extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid `struct timespec` (64-bit Linux layout) to write to.
+    let rc = unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime failed");
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
 }
 
-/// Forward and loss + gradient timed alternately, best of `rounds` rounds each.
-fn side_by_side<K: PointKernel>(boxes: &Boxes, rounds: usize) -> (Duration, Duration) {
-    let (mut tf, mut tg) = (Duration::MAX, Duration::MAX);
+#[cfg(not(target_os = "linux"))]
+fn process_cpu_time() -> Duration {
+    Duration::ZERO
+}
+
+/// Best wall time and best process CPU time of `f` over `reps` runs.
+fn best_of(reps: usize, f: &mut impl FnMut()) -> (Duration, Duration) {
+    let (mut wall, mut cpu) = (Duration::MAX, Duration::MAX);
+    for _ in 0..reps {
+        let (t, c) = (Instant::now(), process_cpu_time());
+        f();
+        cpu = cpu.min(process_cpu_time() - c);
+        wall = wall.min(t.elapsed());
+    }
+    (wall, cpu)
+}
+
+/// Forward and loss + gradient timed alternately (best of `rounds` rounds each): (forward,
+/// loss + gradient) as (wall, CPU) times.
+fn side_by_side<K: PointKernel>(
+    boxes: &Boxes,
+    rounds: usize,
+) -> ((Duration, Duration), (Duration, Duration)) {
+    let min2 = |a: (Duration, Duration), b: (Duration, Duration)| (a.0.min(b.0), a.1.min(b.1));
+    let mut tf = (Duration::MAX, Duration::MAX);
+    let mut tg = tf;
     // Warm-up (page faults of the result buffers, caches).
     black_box(loss_and_gradient::<K>(boxes));
     for _ in 0..rounds {
-        tf = tf.min(best_of(3, &mut || {
-            black_box(forward_only::<K>(black_box(boxes)));
-        }));
-        tg = tg.min(best_of(3, &mut || {
-            black_box(loss_and_gradient::<K>(black_box(boxes)));
-        }));
+        tf = min2(
+            tf,
+            best_of(3, &mut || {
+                black_box(forward_only::<K>(black_box(boxes)));
+            }),
+        );
+        tg = min2(
+            tg,
+            best_of(3, &mut || {
+                black_box(loss_and_gradient::<K>(black_box(boxes)));
+            }),
+        );
     }
     (tf, tg)
 }
@@ -120,20 +166,35 @@ fn table() {
             info.adjoint_ops
         );
     }
-    println!("\nside by side, best of interleaved runs, {threads} thread(s):");
     println!(
-        "{:<10} {:<8} {:>12} {:>14} {:>7}",
+        "\nside by side, best of interleaved runs, {threads} thread(s); wall time, and the \
+         process's CPU time (all threads) in brackets:"
+    );
+    println!(
+        "{:<10} {:<8} {:>20} {:>22} {:>14}",
         "case", "kernel", "forward ms", "loss+grad ms", "ratio"
     );
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let only = std::env::var("GR_ADJOINT_CASE").ok();
     for (label, n, nb) in CASES {
+        if only.as_deref().is_some_and(|c| !label.starts_with(c)) {
+            continue;
+        }
         let boxes = kerr_boxes(n, nb);
         let rounds = if n >= 64 { 5 } else { 10 };
         for (name, (tf, tg)) in [
             ("Metric", side_by_side::<Ccz4Metric>(&boxes, rounds)),
             ("Evolved", side_by_side::<Ccz4Evolved>(&boxes, rounds)),
         ] {
-            let (f, g) = (tf.as_secs_f64() * 1e3, tg.as_secs_f64() * 1e3);
-            println!("{label:<10} {name:<8} {f:>12.2} {g:>14.2} {:>7.2}", g / f);
+            println!(
+                "{label:<10} {name:<8} {:>10.2} [{:>7.2}] {:>12.2} [{:>7.2}] {:>5.2} [{:>5.2}]",
+                ms(tf.0),
+                ms(tf.1),
+                ms(tg.0),
+                ms(tg.1),
+                ms(tg.0) / ms(tf.0),
+                ms(tg.1) / ms(tf.1)
+            );
         }
     }
 }
@@ -146,21 +207,52 @@ fn once(case: &str) {
         other => panic!("GR_ADJOINT_ONCE must be 12x16 or 1x64, got {other}"),
     };
     let boxes = kerr_boxes(n, nb);
+    let hwm_data = peak_rss_kb();
     let (loss, grad) = loss_and_gradient::<Ccz4Metric>(&boxes);
+    let hwm_grad = peak_rss_kb();
+    // `GR_ADJOINT_DUMP=file`: the gradient's values as raw little-endian f64, to compare
+    // builds.
+    if let Ok(path) = std::env::var("GR_ADJOINT_DUMP") {
+        let bytes: Vec<u8> = grad.iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&path, bytes).unwrap();
+    }
     // For profiling: `GR_ADJOINT_REPEAT=k` computes it k times more.
     let repeat = std::env::var("GR_ADJOINT_REPEAT").map_or(0, |k| k.parse().unwrap());
     for _ in 0..repeat {
         black_box(loss_and_gradient::<Ccz4Metric>(black_box(&boxes)));
     }
     let mb = |a: &Array5<f64>| (a.len() * 8) as f64 / 1e6;
+    // FNV-1a of the bits of the gradient: equal hashes, bit-identical gradients.
+    let hash = grad.iter().fold(0xcbf2_9ce4_8422_2325_u64, |h, v| {
+        (h ^ v.to_bits()).wrapping_mul(0x0100_0000_01b3)
+    });
     println!(
-        "{case}: loss {loss:.6e}, |grad|_1 {:.6e}; input {:.2} MB, gradient {:.2} MB, \
-         4 x (input + gradient) = {:.2} MB",
+        "{case}: loss {loss:.6e}, |grad|_1 {:.6e}, hash {hash:016x}; input {:.2} MB, \
+         gradient {:.2} MB, 4 x (input + gradient) = {:.2} MB",
         grad.iter().map(|v| v.abs()).sum::<f64>(),
         mb(&boxes.data),
         mb(&grad),
         4.0 * (mb(&boxes.data) + mb(&grad))
     );
+    println!(
+        "peak resident memory (VmHWM): {:.2} MB after the initial data, {:.2} MB after the \
+         gradient",
+        hwm_data as f64 / 1e3,
+        hwm_grad as f64 / 1e3
+    );
+}
+
+/// The process's peak resident set size so far (`VmHWM` of `/proc/self/status`), in kB (0
+/// where there is no such file).
+fn peak_rss_kb() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmHWM:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        })
+        .unwrap_or(0)
 }
 
 fn main() {

@@ -4,22 +4,28 @@
 //! values and evaluates every first and second derivative the kernel reads straight from the
 //! grid, [`LANES`] consecutive points at a time in SIMD lanes ([`Lanes`]), into small per-task
 //! buffers, then calls the pointwise kernel and stores its outputs. No derivative array of a
-//! whole box is ever built. Work is spread over (box, x-plane) pairs with rayon.
+//! whole box is ever built. Work is spread with rayon over tasks of (box, block of rows along
+//! y) that walk x, so the planes the stencils read stay in cache.
 //!
-//! **Adjoint** ([`adjoint`]) runs per box in two steps:
-//! 1. pointwise: recompute `u`, `∂u`, `∂∂u` at every interior point (same chunks), call
-//!    [`PointKernel::adjoint`] with the output cotangents, add `ū` to the gradient and keep the
-//!    derivative cotangents in one per-box temporary (axes (x, slot, y, z) over the interior,
-//!    each row along `z` padded with `2g` zeros on both sides);
-//! 2. transposed stencils in gather form: every point `p` of the box (ghosts included)
-//!    accumulates, in registers, `Σ scale · w · slot_bar[p − g − offset]` over the taps of
-//!    every slot reading its variable whose source lies in the interior, and adds the sum to
-//!    the gradient. No point is written by two tasks, so the scheme needs no atomics (it maps
-//!    one-to-one onto a GPU thread per point) and the result does not depend on the number of
-//!    threads.
-//!
-//! Boxes are processed in parallel, and within a box the x-planes; the only memory besides the
-//! inputs and the gradient is one slot temporary per box in flight.
+//! **Adjoint** ([`adjoint`]) runs in tasks of (box, block of rows along y) that walk the
+//! interior x-planes, and within a plane the rows, so that everything they touch is a few rows
+//! or planes and stays in cache. For each interior row, the *pointwise* step recomputes `u`,
+//! `∂u`, `∂∂u` (same chunks as the forward pass), calls [`PointKernel::adjoint`] with the
+//! output cotangents, adds `ū` to the gradient and keeps the derivative cotangents (*slot
+//! cotangents*) in a ring of the last `2g + 1` rows of the plane (each row along `z` padded
+//! with `2g` zeros on both sides). Then the *gather* step does the transposed stencils for one
+//! gridpoint row `y` (ghosts included): it collects, in registers, `Σ scale · w · slot_bar`
+//! over the taps of every slot reading each variable whose source lies in the ring (rows
+//! `y − 2g ..= y` of the current plane `qx`), one sum for each x-offset of the taps, and adds
+//! the sum of offset `sx` to gridpoint row `(qx + sx, y)`. So the gradient planes
+//! `qx ..= qx + 2g` are the accumulators of the transposed x-stencils, and the memory besides
+//! the inputs and the gradient is one ring (`slots · (2g + 1) · (N + 2g)` values) per task in
+//! flight instead of the slot cotangents of whole boxes. A block of rows recomputes the
+//! pointwise adjoint of the `2g` interior rows before it that its gather reads; blocks are
+//! only made when there are fewer boxes than threads. Each gradient value is written by one
+//! task, in a fixed order, so the scheme needs no atomics (on a GPU it is one thread per
+//! gridpoint collecting from its neighbours) and the result depends neither on the blocks nor
+//! on the number of threads.
 //!
 //! Chunking along `z`: with `nz` interior points per row, chunks of [`LANES`] start at
 //! `0, 8, 16, …`; if `nz` is not a multiple of 8 the last chunk starts at `nz − 8` and overlaps
@@ -85,9 +91,12 @@ impl Chunk for Lanes {
         if skip == 0 {
             (old + self).store(dst);
         } else {
-            let mut sum = [0.0; LANES];
-            (old + self).store(&mut sum);
-            dst[skip..LANES].copy_from_slice(&sum[skip..]);
+            // Element by element: a `copy_from_slice` of a run-time length is a call to
+            // `memcpy`.
+            let sum = (old + self).to_array();
+            for (d, &v) in dst[..LANES].iter_mut().zip(&sum).skip(skip) {
+                *d = v;
+            }
         }
     }
 }
@@ -145,21 +154,9 @@ struct Plan {
     u_base: Vec<usize>,
     /// All derivative slots, d1 then d2.
     slots: Vec<Slot>,
-    /// Length of a row along `z` of the adjoint's slot temporary: the interior padded with
-    /// `2g` zeros on each side, `N + 2g`.
-    row: usize,
-    /// Values in one x-plane (slot, y, z) of the slot temporary, `slots · ni · row` (at least
-    /// 1); the temporary has the `ni` interior planes.
-    tplane: usize,
-    /// The gather taps of every variable, gridpoint row `y` and source plane shift `sx`:
-    /// range `(var · N + y) · (2g + 1) + sx` of [`Plan::gather_taps`] holds `(offset,
-    /// weight · scale)` for every tap with `ox + g = sx` of a slot reading `var` whose source
-    /// row `y − g − oy` lies in the interior. Gridpoint `(x, y, z)` gathers
-    /// `Σ c · T[(x − sx)·tplane + z + offset]` from the slot temporary `T`, for the `sx` with
-    /// `x − sx` in the interior.
-    gather_rows: Vec<std::ops::Range<usize>>,
-    /// See [`Plan::gather_rows`].
-    gather_taps: Vec<(usize, f64)>,
+    /// Per variable, the taps of every slot reading it: (slot, offset + g on each axis,
+    /// weight · scale), slots in order. The adjoint's gather tables are built from these.
+    var_taps: Vec<Vec<(usize, [usize; 3], f64)>>,
     /// The largest offset (from interior point (0, 0, 0)) of any value the stencils or `u`
     /// read.
     max_offset: usize,
@@ -249,10 +246,9 @@ impl Plan {
             stencils.push((check_input(d.input)?, st, kind));
         }
 
-        let (ni, row) = (n - 2 * g, n + 2 * g);
+        let ni = n - 2 * g;
         let mut slots = Vec::with_capacity(stencils.len());
         let mut max_tap = 0;
-        let tplane = (stencils.len() * ni * row).max(1);
         // Per variable: its slots' taps, (slot, shifted offset, weight · scale).
         let mut var_taps = vec![Vec::new(); nv];
         for (s, (var, st, kind)) in stencils.into_iter().enumerate() {
@@ -268,27 +264,6 @@ impl Plan {
                 base: var * n3 + centre,
             });
         }
-        // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): plane x − sx
-        // and row y − sy (both must be interior), padded z + 2g − sz.
-        let nsx = 2 * g + 1;
-        let mut gather_rows = Vec::with_capacity(nv * n * nsx);
-        let mut gather_taps = Vec::new();
-        for vt in &var_taps {
-            for y in 0..n {
-                for sx in 0..nsx {
-                    let first = gather_taps.len();
-                    for &(s, sh, c) in vt {
-                        if sh[0] != sx {
-                            continue;
-                        }
-                        if let Some(qy) = y.checked_sub(sh[1]).filter(|&q| q < ni) {
-                            gather_taps.push(((s * ni + qy) * row + 2 * g - sh[2], c));
-                        }
-                    }
-                    gather_rows.push(first..gather_taps.len());
-                }
-            }
-        }
         let max_offset = u_base.iter().copied().fold(max_tap, usize::max);
         Ok(Plan {
             order: info.order,
@@ -302,10 +277,7 @@ impl Plan {
             u_base,
             slots,
             max_offset,
-            row,
-            tplane,
-            gather_rows,
-            gather_taps,
+            var_taps,
         })
     }
 
@@ -387,32 +359,6 @@ unsafe fn load_unchecked<S: Chunk>(db: &[f64], i: usize) -> S {
     S::load(unsafe { db.get_unchecked(i..i + S::W) })
 }
 
-/// Adds `Σ w · db[pi + off ..]` over `taps` to two accumulators (alternating taps).
-///
-/// # Safety
-/// `pi + off + S::W <= db.len()` for every tap.
-#[inline(always)]
-unsafe fn tap_sum_acc<S: Chunk>(
-    db: &[f64],
-    pi: usize,
-    taps: &[(usize, f64)],
-    a0: &mut S,
-    a1: &mut S,
-) {
-    let mut pairs = taps.chunks_exact(2);
-    for p in &mut pairs {
-        // SAFETY: guaranteed by the caller.
-        unsafe {
-            *a0 = load_unchecked::<S>(db, pi + p[0].0).mul_add(S::from_f64(p[0].1), *a0);
-            *a1 = load_unchecked::<S>(db, pi + p[1].0).mul_add(S::from_f64(p[1].1), *a1);
-        }
-    }
-    for &(o, w) in pairs.remainder() {
-        // SAFETY: guaranteed by the caller.
-        *a0 = unsafe { load_unchecked::<S>(db, pi + o) }.mul_add(S::from_f64(w), *a0);
-    }
-}
-
 /// Per-task buffers of the pointwise calls.
 struct Buffers<S> {
     u: Vec<S>,
@@ -433,19 +379,6 @@ impl<S: Chunk> Buffers<S> {
             der_bar: vec![z; plan.slots.len()],
         }
     }
-}
-
-/// Splits the data of one box, axes (var, x, y, z) with `m` points per edge, into its
-/// x-planes: `planes[x][var]` is the `(y, z)` slab of `m²` values.
-fn split_planes(data: &mut [f64], m: usize) -> Vec<Vec<&mut [f64]>> {
-    let m2 = m * m;
-    let mut planes: Vec<Vec<&mut [f64]>> = (0..m).map(|_| Vec::new()).collect();
-    for var in data.chunks_mut(m2 * m) {
-        for (plane, slab) in planes.iter_mut().zip(var.chunks_mut(m2)) {
-            plane.push(slab);
-        }
-    }
-    planes
 }
 
 /// The slice of a standard-layout array (always `Some`; an error rather than a panic if not).
@@ -538,11 +471,12 @@ fn forward_run<K: PointKernel, S: Chunk>(
     );
 }
 
-/// The output buffer of [`forward_run`], written by several tasks at disjoint rows.
+/// The output buffer of [`forward_run`] (and the gradient of [`adjoint_run`]), written by
+/// several tasks at disjoint rows.
 #[derive(Clone, Copy)]
 struct SharedOut(*mut f64, usize);
 
-// SAFETY: tasks write disjoint rows only (see `forward_run`).
+// SAFETY: tasks write disjoint rows only (see `forward_run` and `adjoint_run`).
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 
@@ -551,11 +485,24 @@ impl SharedOut {
     ///
     /// # Safety
     /// `at + w <= len`, and no other task accesses these values at the same time.
+    #[inline(always)]
     #[allow(clippy::mut_from_ref)]
     unsafe fn row(&self, at: usize, w: usize) -> &mut [f64] {
         assert!(at + w <= self.1, "output row out of range");
         // SAFETY: in bounds (checked) and exclusive (guaranteed by the caller).
         unsafe { std::slice::from_raw_parts_mut(self.0.add(at), w) }
+    }
+
+    /// Writes zeros to the `w` values starting at `at`, which may be uninitialised.
+    ///
+    /// # Safety
+    /// `at + w <= len`, and no other task accesses these values at the same time.
+    #[inline(always)]
+    unsafe fn zero(&self, at: usize, w: usize) {
+        assert!(at + w <= self.1, "output row out of range");
+        // SAFETY: in bounds (checked) and exclusive (guaranteed by the caller); all-zero bytes
+        // are the f64 0.0.
+        unsafe { self.0.add(at).write_bytes(0, w) }
     }
 }
 
@@ -567,8 +514,9 @@ impl SharedOut {
 /// (ghost points included), for every variable of `boxes`: zero for the variables the kernel
 /// does not read.
 ///
-/// Memory besides the result: per box in flight, one temporary of the derivative cotangents,
-/// `(N − 2g)² · (N + 2g)` values per derivative slot of the kernel.
+/// Memory besides the result: per task in flight (a block of rows of one box, see the module
+/// documentation), the derivative cotangents of `2g + 1` rows along `z`, `(2g + 1)·(N + 2g)`
+/// values per derivative slot of the kernel (228 KB for the CCZ4 metric kernel at N = 64).
 ///
 /// # Errors
 /// As [`forward`], and [`GrError::Shape`] if `out_bar` does not have the shape of the forward
@@ -578,6 +526,18 @@ pub fn adjoint<K: PointKernel>(
     dx: f64,
     params: &[f64],
     out_bar: ArrayView5<f64>,
+) -> Result<Array5<f64>> {
+    adjoint_in_blocks::<K>(boxes, dx, params, out_bar, None)
+}
+
+/// [`adjoint`] with `blocks` blocks of rows per box (`None`: [`adjoint_blocks`]). The result
+/// does not depend on `blocks`.
+fn adjoint_in_blocks<K: PointKernel>(
+    boxes: &Boxes,
+    dx: f64,
+    params: &[f64],
+    out_bar: ArrayView5<f64>,
+    blocks: Option<usize>,
 ) -> Result<Array5<f64>> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
     let (nb, n, ni) = (boxes.n_boxes(), plan.n, plan.ni);
@@ -600,151 +560,487 @@ pub fn adjoint<K: PointKernel>(
     let ob = out_bar.as_standard_layout();
     let ob = contiguous(ob.as_slice(), "out_bar")?;
     let shape = [nb, plan.nv, n, n, n];
-    let mut grad = vec![0.0; shape.iter().product()];
-    if !grad.is_empty() {
+    let len = shape.iter().product();
+    // Not zeroed here: every task zeroes its own rows just before it first adds to them, while
+    // they are in cache (a zeroed allocation is a `memset` of the whole gradient).
+    let mut grad: Vec<f64> = Vec::with_capacity(len);
+    if len > 0 {
+        let blocks = blocks.unwrap_or_else(|| adjoint_blocks(nb, n, rayon::current_num_threads()));
+        let gather = Gather::new(&plan);
+        let grad_ptr = SharedOut(grad.as_mut_ptr(), len);
         if ni >= LANES {
-            adjoint_run::<K, Lanes>(&plan, data, ob, params, &mut grad);
+            adjoint_run::<K, Lanes>(&plan, &gather, blocks, data, ob, params, grad_ptr);
         } else {
-            adjoint_run::<K, f64>(&plan, data, ob, params, &mut grad);
+            adjoint_run::<K, f64>(&plan, &gather, blocks, data, ob, params, grad_ptr);
         }
+        // SAFETY: the tasks of `adjoint_run` cover every (box, row y) once, and each zeroes
+        // its rows of every variable and x-plane, so all `len` values are initialised.
+        unsafe { grad.set_len(len) };
     }
     into_array5(shape, grad, "adjoint output (box, var, x, y, z)")
 }
 
+/// Gridpoint rows per block of the adjoint should not be fewer than this (each block
+/// recomputes the pointwise adjoint of `2g` interior rows of the block before).
+const MIN_ADJOINT_ROWS: usize = 16;
+
+/// Blocks of gridpoint rows along y per box of the adjoint: one if there are at least as many
+/// boxes as threads, else enough to give every thread a task, but no block shorter than
+/// [`MIN_ADJOINT_ROWS`] rows. The blocks only decide which task computes what, not the values.
+fn adjoint_blocks(n_boxes: usize, n: usize, threads: usize) -> usize {
+    let want = threads.div_ceil(n_boxes.max(1));
+    want.clamp(1, (n / MIN_ADJOINT_ROWS).max(1))
+}
+
+/// The adjoint's gather tables.
+///
+/// A task keeps the slot cotangents of the interior x-plane `qx` it is on in a ring of `2g + 1`
+/// rows along y (interior row `qy` in ring row `qy mod (2g + 1)`; axes (slot, ring row, z
+/// padded by `2g` zeros on each side)): the taps of gridpoint row `y` read the interior rows
+/// `y − 2g ..= y` only.
+struct Gather {
+    /// Length of a ring row: the interior padded with `2g` zeros on each side, `N + 2g`.
+    row: usize,
+    /// The gather taps of every variable, gridpoint row `y` and source plane shift `sx`:
+    /// range `(var · N + y) · (2g + 1) + sx` of [`Gather::taps`] holds `(offset, weight ·
+    /// scale)` for every tap with `ox + g = sx` of a slot reading `var` whose source row
+    /// `y − g − oy` lies in the interior. Interior plane `qx` adds `Σ c · R[z + offset]`
+    /// over these taps, from its ring `R`, to gridpoint `(qx + sx, y, z)`.
+    rows: Vec<std::ops::Range<usize>>,
+    /// See [`Gather::rows`].
+    taps: Vec<(usize, f64)>,
+}
+
+impl Gather {
+    fn new(plan: &Plan) -> Self {
+        let (n, g, ni) = (plan.n, plan.g, plan.ni);
+        let row = n + 2 * g;
+        let nsx = 2 * g + 1;
+        // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): ring row
+        // (y − sy) mod (2g + 1) (y − sy must be interior) of plane x − sx, at padded
+        // z + 2g − sz.
+        let mut rows = Vec::with_capacity(plan.nv * n * nsx);
+        let mut taps = Vec::new();
+        for vt in &plan.var_taps {
+            for y in 0..n {
+                for sx in 0..nsx {
+                    let first = taps.len();
+                    for &(s, sh, c) in vt {
+                        if sh[0] != sx {
+                            continue;
+                        }
+                        if let Some(qy) = y.checked_sub(sh[1]).filter(|&q| q < ni) {
+                            taps.push(((s * nsx + qy % nsx) * row + 2 * g - sh[2], c));
+                        }
+                    }
+                    rows.push(first..taps.len());
+                }
+            }
+        }
+        Gather { row, rows, taps }
+    }
+
+    /// Values in the ring of one task.
+    fn ring_len(&self, plan: &Plan) -> usize {
+        plan.slots.len() * (2 * plan.g + 1) * self.row
+    }
+}
+
+/// Runs the adjoint in tasks of (box, block of gridpoint rows `y0..y1`).
+///
+/// A task owns rows `y0..y1` of every variable and x-plane of the gradient of its box. It
+/// walks the interior x-planes `qx` in order and, within a plane, the gridpoint rows `y`:
+/// first the pointwise adjoint of the interior rows `qy <= y` it has not done yet (from
+/// `max(y0 − 2g, 0)` on, so a block recomputes `2g` rows of the block before), which adds `ū`
+/// to gridpoint row `(qx + g, qy + g)` if that row is the task's and puts the slot cotangents
+/// in the ring; then gridpoint row `y` collects from the ring, for each shift `sx`, the taps
+/// with `ox + g = sx`, and adds them to gridpoint row `(qx + sx, y)`. Every gradient value
+/// thus gathers, from its neighbours and in a fixed order (by `qx`; `ū` before the taps), the
+/// contributions of every tap whose source is interior, and is written by one task only: the
+/// result depends neither on the blocks nor on the number of threads.
 fn adjoint_run<K: PointKernel, S: Chunk>(
     plan: &Plan,
+    gather: &Gather,
+    blocks: usize,
     data: &[f64],
     ob: &[f64],
     params: &[f64],
-    grad: &mut [f64],
+    grad: SharedOut,
 ) {
     let (n, g, ni) = (plan.n, plan.g, plan.ni);
     let box_len = plan.nv * n * n * n;
     let obox_len = plan.n_out * ni * ni * ni;
-    // The slot temporary: interior planes (slot, y, z), each row padded with 2g zeros on both
-    // sides; the padding is never written.
-    let tplane = plan.tplane;
-    grad.par_chunks_mut(box_len).enumerate().for_each_init(
-        || vec![0.0; ni * tplane],
-        |temps, (b, gb)| {
-            let db = &data[b * box_len..(b + 1) * box_len];
-            let obb = &ob[b * obox_len..(b + 1) * obox_len];
-            let mut planes = split_planes(gb, n);
-            // (1) Pointwise adjoint: writes every interior point of `temps`.
-            planes[g..g + ni]
-                .par_iter_mut()
-                .zip(temps.par_chunks_mut(tplane))
-                .enumerate()
-                .for_each_init(
-                    || Buffers::<S>::new(plan),
-                    |buf, (xi, (gpl, tpl))| {
-                        adjoint_plane::<K, S>(plan, db, obb, xi, gpl, tpl, params, buf);
-                    },
-                );
-            // (2) Transposed stencils, gathered by every point of the box.
-            if !plan.slots.is_empty() {
-                let temps = &*temps;
-                planes.par_iter_mut().enumerate().for_each(|(x, gpl)| {
-                    if n >= LANES {
-                        gather_plane::<Lanes>(plan, temps, x, gpl);
-                    } else {
-                        gather_plane::<f64>(plan, temps, x, gpl);
+    let yb = n.div_ceil(blocks.clamp(1, n));
+    let tasks: Vec<(usize, usize)> = (0..grad.1 / box_len)
+        .flat_map(|b| (0..n.div_ceil(yb)).map(move |j| (b, j)))
+        .collect();
+    let ring_len = gather.ring_len(plan);
+    tasks.into_par_iter().for_each_init(
+        || {
+            // The padding of the ring rows is never written, so it stays zero.
+            (Buffers::<S>::new(plan), vec![0.0; ring_len])
+        },
+        |(buf, ring), (b, j)| {
+            let task = Task {
+                plan,
+                gather,
+                db: &data[b * box_len..(b + 1) * box_len],
+                obb: &ob[b * obox_len..(b + 1) * obox_len],
+                grad,
+                gb: b * box_len,
+                y0: j * yb,
+                y1: ((j + 1) * yb).min(n),
+            };
+            let q0 = task.y0.saturating_sub(2 * g);
+            let q1 = task.y1.min(ni);
+            // Gridpoint plane x first receives from interior plane max(x − 2g, 0), and is
+            // zeroed just before.
+            for x in 0..=2 * g {
+                task.zero_plane(x);
+            }
+            for qx in 0..ni {
+                if qx > 0 && qx + 2 * g < n {
+                    task.zero_plane(qx + 2 * g);
+                }
+                let mut next = q0;
+                for y in task.y0..task.y1 {
+                    while next < q1 && next <= y {
+                        task.pointwise_row::<K, S>(qx, next, ring, params, buf);
+                        next += 1;
                     }
-                });
+                    if plan.slots.is_empty() {
+                        continue;
+                    }
+                    if n >= LANES {
+                        task.gather_row::<Lanes>(ring, qx, y);
+                    } else {
+                        task.gather_row::<f64>(ring, qx, y);
+                    }
+                }
             }
         },
     );
 }
 
-/// Pointwise adjoint over interior x-plane `xi` of one box: adds `ū` to the gradient plane
-/// `gpl[var]` (full `(y, z)` slabs of box plane `xi + g`) and stores the slot cotangents in
-/// `tpl` (axes (slot, y, z) over the interior, rows padded along `z` by `2g` each side).
-#[allow(clippy::too_many_arguments)]
-fn adjoint_plane<K: PointKernel, S: Chunk>(
-    plan: &Plan,
-    db: &[f64],
-    obb: &[f64],
-    xi: usize,
-    gpl: &mut [&mut [f64]],
-    tpl: &mut [f64],
-    params: &[f64],
-    buf: &mut Buffers<S>,
-) {
-    let (n, g, ni, row) = (plan.n, plan.g, plan.ni, plan.row);
-    let ni2 = ni * ni;
-    let ni3 = ni2 * ni;
-    let zero = S::from_f64(0.0);
-    let Buffers {
-        u,
-        der,
-        out: o_bar,
-        u_bar,
-        der_bar,
-    } = buf;
-    for yi in 0..ni {
+/// One task of the adjoint: block `y0..y1` of the gridpoint rows of one box (see
+/// [`adjoint_run`]).
+struct Task<'a> {
+    plan: &'a Plan,
+    gather: &'a Gather,
+    /// The box's data.
+    db: &'a [f64],
+    /// The box's output cotangents.
+    obb: &'a [f64],
+    /// The gradient of all boxes; this task writes the rows `y0..y1` of box `gb` only.
+    grad: SharedOut,
+    /// Offset of the box in `grad`.
+    gb: usize,
+    y0: usize,
+    y1: usize,
+}
+
+impl Task<'_> {
+    /// Zeroes the task's rows of box x-plane `x` of every variable.
+    fn zero_plane(&self, x: usize) {
+        let n = self.plan.n;
+        for var in 0..self.plan.nv {
+            let at = self.gb + ((var * n + x) * n + self.y0) * n;
+            // SAFETY: rows y0..y1 of this box belong to this task alone, and they lie in the
+            // gradient (`zero` checks the bounds).
+            unsafe { self.grad.zero(at, (self.y1 - self.y0) * n) };
+        }
+    }
+
+    /// The gradient's row `(var, x, y)` of the task's box from `z` on, `w` values.
+    ///
+    /// # Safety
+    /// `y0 <= y < y1`, `z + w <= N`, and the row has been zeroed.
+    #[inline(always)]
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn grad_row(&self, var: usize, x: usize, y: usize, z: usize, w: usize) -> &mut [f64] {
+        debug_assert!(self.y0 <= y && y < self.y1 && z + w <= self.plan.n);
+        let n = self.plan.n;
+        // SAFETY: rows y0..y1 of this box belong to this task alone (see `adjoint_run`); in
+        // bounds is checked by `row`.
+        unsafe { self.grad.row(self.gb + ((var * n + x) * n + y) * n + z, w) }
+    }
+
+    /// Pointwise adjoint over interior row `yi` of interior x-plane `xi`: adds `ū` to the
+    /// gradient if its gridpoint row `yi + g` is the task's, and stores the slot cotangents in
+    /// ring row `yi mod (2g + 1)`.
+    fn pointwise_row<K: PointKernel, S: Chunk>(
+        &self,
+        xi: usize,
+        yi: usize,
+        ring: &mut [f64],
+        params: &[f64],
+        buf: &mut Buffers<S>,
+    ) {
+        let plan = self.plan;
+        let (n, g, ni) = (plan.n, plan.g, plan.ni);
+        let (nsy, row) = (2 * g + 1, self.gather.row);
+        let ni2 = ni * ni;
+        let ni3 = ni2 * ni;
+        let zero = S::from_f64(0.0);
+        let Buffers {
+            u,
+            der,
+            out: o_bar,
+            u_bar,
+            der_bar,
+        } = buf;
+        let own = (self.y0..self.y1).contains(&(yi + g));
+        let ry = yi % nsy;
         for (zs, skip) in chunks(ni, S::W) {
-            plan.eval_point(db, xi * n * n + yi * n + zs, u, der);
+            plan.eval_point(self.db, xi * n * n + yi * n + zs, u, der);
             let base = xi * ni2 + yi * ni + zs;
             for (o, v) in o_bar.iter_mut().enumerate() {
                 let i = o * ni3 + base;
-                *v = S::load(&obb[i..i + S::W]);
+                *v = S::load(&self.obb[i..i + S::W]);
             }
             u_bar.fill(zero);
             der_bar.fill(zero);
             let (d1, d2) = der.split_at(plan.n_d1);
             let (d1_bar, d2_bar) = der_bar.split_at_mut(plan.n_d1);
             K::adjoint(u, d1, d2, params, o_bar, u_bar, d1_bar, d2_bar);
-            let p = (yi + g) * n + zs + g;
-            for (v, &var) in u_bar.iter().zip(&plan.input_var) {
-                v.add_from(&mut gpl[var][p..p + S::W], skip);
+            if own {
+                for (v, &var) in u_bar.iter().zip(&plan.input_var) {
+                    // SAFETY: row yi + g is the task's and zeroed (plane xi + g <= xi + 2g),
+                    // and zs + g + W <= ni + g <= N.
+                    let dst = unsafe { self.grad_row(var, xi + g, yi + g, zs + g, S::W) };
+                    v.add_from(dst, skip);
+                }
             }
             for (s, v) in der_bar.iter().enumerate() {
-                let i = (s * ni + yi) * row + 2 * g + zs;
+                let i = (s * nsy + ry) * row + 2 * g + zs;
                 // Lanes an earlier chunk did are overwritten with the same values (the
                 // arithmetic is lane-wise, so a point's results do not depend on its lane).
-                v.store(&mut tpl[i..i + S::W]);
+                v.store(&mut ring[i..i + S::W]);
+            }
+        }
+    }
+
+    /// Transposed stencils in gather form, the part of interior x-plane `qx`, for gridpoint row
+    /// `y` (one of the task's): for every shift `sx`,
+    /// `grad[var][qx + sx, y, z] += Σ scale · w · slot_bar[qx, y − g − oy, z − g − oz]` over
+    /// the taps with `ox + g = sx` of every slot reading `var` whose source is interior. The
+    /// rows are chosen by [`Gather::rows`], and the zero padding of the ring rows takes care
+    /// of `z`.
+    ///
+    /// # Panics
+    /// If `ring` does not have the size [`adjoint_run`] gives it (an internal error).
+    fn gather_row<S: Chunk>(&self, ring: &[f64], qx: usize, y: usize) {
+        let plan = self.plan;
+        let (n, g) = (plan.n, plan.g);
+        let gt = self.gather;
+        let nsx = 2 * g + 1;
+        // The size that makes every load below in bounds (see the SAFETY note).
+        assert!(
+            ring.len() == gt.ring_len(plan),
+            "slot ring of the wrong size"
+        );
+        let n_chunks = n.div_ceil(S::W);
+        let chunk = |c: usize| {
+            let z0 = c * S::W;
+            let start = z0.min(n - S::W);
+            (start, z0 - start)
+        };
+        for var in 0..plan.nv {
+            let rows = &gt.rows[(var * n + y) * nsx..][..nsx];
+            for (sx, taps) in rows.iter().enumerate() {
+                let taps = &gt.taps[taps.clone()];
+                if taps.is_empty() {
+                    continue;
+                }
+                let x = qx + sx;
+                // The chunks of the row in groups of up to 4, one pass over the taps each.
+                let mut c = 0;
+                while c < n_chunks {
+                    macro_rules! group {
+                        ($k:literal) => {{
+                            let z: [(usize, usize); $k] = std::array::from_fn(|i| chunk(c + i));
+                            // SAFETY: every tap offset is <= (slots·nsx − 1)·row + 2g and
+                            // z + W <= n = row − 2g, so z + offset + W <= ring.len().
+                            let sums = unsafe { gather_group::<S, $k>(ring, taps, z.map(|t| t.0)) };
+                            for (v, (z, skip)) in sums.into_iter().zip(z) {
+                                // SAFETY: row y is the task's and zeroed (x <= qx + 2g), and
+                                // z + W <= N.
+                                v.add_from(unsafe { self.grad_row(var, x, y, z, S::W) }, skip);
+                            }
+                            c += $k;
+                        }};
+                    }
+                    match n_chunks - c {
+                        1 => group!(1),
+                        2 => group!(2),
+                        3 => group!(3),
+                        _ => group!(4),
+                    }
+                }
             }
         }
     }
 }
 
-/// Transposed stencils in gather form for box x-plane `x`:
-/// `gpl[var][y, z] += Σ scale · w · slot_bar[x − g − ox, y − g − oy, z − g − oz]` over every
-/// slot reading `var` and every tap whose source lies in the interior: the planes are chosen
-/// here, the rows by [`Plan::gather_rows`], and the zero padding of the temporary takes care
-/// of `z`.
+/// The gather sums of `C` chunks of one gridpoint row, starting at `z[c]`: `Σ c ·
+/// ring[z + offset ..]` over the taps `(offset, c)`, in two accumulators per chunk (even taps
+/// in the first, odd ones in the second). One pass over the taps serves all `C` chunks.
 ///
-/// # Panics
-/// If `temps` does not have the size [`adjoint_run`] gives it (an internal error).
-fn gather_plane<S: Chunk>(plan: &Plan, temps: &[f64], x: usize, gpl: &mut [&mut [f64]]) {
-    let (n, g, ni, row, tplane) = (plan.n, plan.g, plan.ni, plan.row, plan.tplane);
-    // The size that makes every load below in bounds (see the SAFETY note).
-    assert!(
-        temps.len() == ni * tplane && tplane == plan.slots.len() * ni * row,
-        "slot temporary of the wrong size"
-    );
-    let nsx = 2 * g + 1;
-    // The source planes x − sx in the interior.
-    let sx_range = x.saturating_sub(ni - 1)..(x + 1).min(nsx);
-    let rows = plan.gather_rows.chunks_exact(n * nsx);
-    for (rows, dst) in rows.zip(gpl.iter_mut()) {
-        for (rows, dst) in rows.chunks_exact(nsx).zip(dst.chunks_exact_mut(n)) {
-            if rows.iter().all(|r| r.is_empty()) {
-                continue;
-            }
-            for (z, skip) in chunks(n, S::W) {
-                let (mut a0, mut a1) = (S::from_f64(0.0), S::from_f64(0.0));
-                for sx in sx_range.clone() {
-                    let taps = &plan.gather_taps[rows[sx].clone()];
-                    // SAFETY: x − sx <= ni − 1, off <= (slots·ni − 1)·row + 2g and
-                    // z + W <= n = row − 2g, so (x − sx)·tplane + z + off + W <= ni·tplane
-                    // = temps.len().
-                    unsafe {
-                        tap_sum_acc(temps, (x - sx) * tplane + z, taps, &mut a0, &mut a1);
-                    }
-                }
-                (a0 + a1).add_from(&mut dst[z..z + S::W], skip);
+/// # Safety
+/// `z[c] + offset + S::W <= ring.len()` for every tap and chunk.
+#[inline(always)]
+unsafe fn gather_group<S: Chunk, const C: usize>(
+    ring: &[f64],
+    taps: &[(usize, f64)],
+    z: [usize; C],
+) -> [S; C] {
+    let mut a0 = [S::from_f64(0.0); C];
+    let mut a1 = [S::from_f64(0.0); C];
+    let mut pairs = taps.chunks_exact(2);
+    for p in &mut pairs {
+        let ((o0, w0), (o1, w1)) = (p[0], p[1]);
+        let (w0, w1) = (S::from_f64(w0), S::from_f64(w1));
+        for c in 0..C {
+            // SAFETY: guaranteed by the caller.
+            unsafe {
+                a0[c] = load_unchecked::<S>(ring, z[c] + o0).mul_add(w0, a0[c]);
+                a1[c] = load_unchecked::<S>(ring, z[c] + o1).mul_add(w1, a1[c]);
             }
         }
+    }
+    for &(o, w) in pairs.remainder() {
+        let w = S::from_f64(w);
+        for c in 0..C {
+            // SAFETY: guaranteed by the caller.
+            a0[c] = unsafe { load_unchecked::<S>(ring, z[c] + o) }.mul_add(w, a0[c]);
+        }
+    }
+    std::array::from_fn(|c| a0[c] + a1[c])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel::{D1Slot, D2Slot, KernelInfo};
+    use ndarray::Array5;
+
+    /// o = a·d_x b + d_y d_z a + b·d_x d_x a + d_z a · d_x d_y b: every x-offset of the
+    /// transposed stencils and a mixed derivative in each plane.
+    struct Mix<const SIXTH: bool>;
+
+    impl<const SIXTH: bool> PointKernel for Mix<SIXTH> {
+        const INFO: KernelInfo = KernelInfo {
+            name: "Mix",
+            inputs: &["a", "b"],
+            outputs: &["o"],
+            params: &[],
+            d1: &[D1Slot { input: 1, axis: 0 }, D1Slot { input: 0, axis: 2 }],
+            d2: &[
+                D2Slot {
+                    input: 0,
+                    a: 1,
+                    b: 2,
+                },
+                D2Slot {
+                    input: 0,
+                    a: 0,
+                    b: 0,
+                },
+                D2Slot {
+                    input: 1,
+                    a: 0,
+                    b: 1,
+                },
+            ],
+            order: if SIXTH {
+                StencilOrder::Sixth
+            } else {
+                StencilOrder::Fourth
+            },
+            gamma_sources: &[],
+            forward_ops: 8,
+            adjoint_ops: 16,
+            wgsl_f64: Err("test kernel"),
+            wgsl_f32: Err("test kernel"),
+        };
+
+        fn forward<S: Real>(u: &[S], d1: &[S], d2: &[S], _: &[f64], out: &mut [S]) {
+            out[0] = u[0] * d1[0] + d2[0] + u[1] * d2[1] + d1[1] * d2[2];
+        }
+
+        fn adjoint<S: Real>(
+            u: &[S],
+            d1: &[S],
+            d2: &[S],
+            _: &[f64],
+            out_bar: &[S],
+            u_bar: &mut [S],
+            d1_bar: &mut [S],
+            d2_bar: &mut [S],
+        ) {
+            let o = out_bar[0];
+            u_bar[0] += o * d1[0];
+            u_bar[1] += o * d2[1];
+            d1_bar[0] += o * u[0];
+            d1_bar[1] += o * d2[2];
+            d2_bar[0] += o;
+            d2_bar[1] += o * u[1];
+            d2_bar[2] += o * d1[1];
+        }
+    }
+
+    fn pseudo_random(shape: [usize; 5], seed: u64) -> Array5<f64> {
+        let mut x = seed;
+        Array5::from_shape_simple_fn(shape, || {
+            x = x
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        })
+    }
+
+    /// Every block size, down to one row (less than the 2g rows a block recomputes), gives the
+    /// same gradient bit for bit, with SIMD lanes and in the scalar fallback.
+    fn check<const SIXTH: bool>(n: usize) {
+        let g = Mix::<SIXTH>::INFO.order.ghost();
+        let ni = n - 2 * g;
+        let boxes = Boxes::new(
+            pseudo_random([2, 3, n, n, n], 1 + n as u64),
+            vec!["b".into(), "x".into(), "a".into()],
+        )
+        .unwrap();
+        let w = pseudo_random([2, 1, ni, ni, ni], 2 + n as u64);
+        let adj = |blocks| {
+            adjoint_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], w.view(), Some(blocks)).unwrap()
+        };
+        let one = adj(1);
+        assert!(one.iter().all(|v| v.is_finite()));
+        assert!(one
+            .slice(ndarray::s![.., 1, .., .., ..])
+            .iter()
+            .all(|&v| v == 0.0));
+        for blocks in 2..=n {
+            assert_eq!(adj(blocks), one, "N = {n}, {blocks} blocks");
+        }
+    }
+
+    #[test]
+    fn every_block_size_gives_the_same_gradient() {
+        for n in [5, 9, 14, 21] {
+            check::<false>(n);
+        }
+        for n in [7, 10, 20] {
+            check::<true>(n);
+        }
+    }
+
+    #[test]
+    fn blocks_only_where_boxes_are_fewer_than_threads() {
+        assert_eq!(adjoint_blocks(12, 16, 2), 1);
+        assert_eq!(adjoint_blocks(1, 16, 2), 1);
+        assert_eq!(adjoint_blocks(1, 64, 2), 2);
+        assert_eq!(adjoint_blocks(1, 64, 16), 4);
+        assert_eq!(adjoint_blocks(3, 64, 8), 3);
+        assert_eq!(adjoint_blocks(0, 64, 8), 4);
     }
 }

@@ -299,6 +299,111 @@ macro_rules! test_kernel {
 test_kernel!(Toy4, StencilOrder::Fourth);
 test_kernel!(Toy6, StencilOrder::Sixth);
 
+macro_rules! full_kernel {
+    ($name:ident, $order:expr) => {
+        /// Reads every kind of derivative, with every x-offset of the transposed stencils:
+        /// o1 = p a d_x a + b d_y a + d_z a d_x b + d_xx a + a d_xy a + b d_xz a,
+        /// o2 = d_yy a d_yz a + b² d_zz a + a d_xz b + p.
+        struct $name;
+
+        impl PointKernel for $name {
+            const INFO: KernelInfo = KernelInfo {
+                name: stringify!($name),
+                inputs: &["a", "b"],
+                outputs: &["o1", "o2"],
+                params: &["p"],
+                d1: &[
+                    D1Slot { input: 0, axis: 0 },
+                    D1Slot { input: 0, axis: 1 },
+                    D1Slot { input: 0, axis: 2 },
+                    D1Slot { input: 1, axis: 0 },
+                ],
+                d2: &[
+                    D2Slot {
+                        input: 0,
+                        a: 0,
+                        b: 0,
+                    },
+                    D2Slot {
+                        input: 0,
+                        a: 0,
+                        b: 1,
+                    },
+                    D2Slot {
+                        input: 0,
+                        a: 0,
+                        b: 2,
+                    },
+                    D2Slot {
+                        input: 0,
+                        a: 1,
+                        b: 1,
+                    },
+                    D2Slot {
+                        input: 0,
+                        a: 1,
+                        b: 2,
+                    },
+                    D2Slot {
+                        input: 0,
+                        a: 2,
+                        b: 2,
+                    },
+                    D2Slot {
+                        input: 1,
+                        a: 0,
+                        b: 2,
+                    },
+                ],
+                order: $order,
+                gamma_sources: &[],
+                forward_ops: 22,
+                adjoint_ops: 40,
+                wgsl_f64: Err("a hand-written test kernel has no WGSL"),
+                wgsl_f32: Err("a hand-written test kernel has no WGSL"),
+            };
+
+            fn forward<S: Real>(u: &[S], d1: &[S], d2: &[S], params: &[f64], out: &mut [S]) {
+                let (a, b) = (u[0], u[1]);
+                let p = S::from_f64(params[0]);
+                out[0] = p * a * d1[0] + b * d1[1] + d1[2] * d1[3] + d2[0] + a * d2[1] + b * d2[2];
+                out[1] = d2[3] * d2[4] + b * b * d2[5] + a * d2[6] + p;
+            }
+
+            fn adjoint<S: Real>(
+                u: &[S],
+                d1: &[S],
+                d2: &[S],
+                params: &[f64],
+                out_bar: &[S],
+                u_bar: &mut [S],
+                d1_bar: &mut [S],
+                d2_bar: &mut [S],
+            ) {
+                let (a, b) = (u[0], u[1]);
+                let p = S::from_f64(params[0]);
+                let (o1, o2) = (out_bar[0], out_bar[1]);
+                u_bar[0] += o1 * (p * d1[0] + d2[1]) + o2 * d2[6];
+                u_bar[1] += o1 * (d1[1] + d2[2]) + o2 * S::from_f64(2.0) * b * d2[5];
+                d1_bar[0] += o1 * p * a;
+                d1_bar[1] += o1 * b;
+                d1_bar[2] += o1 * d1[3];
+                d1_bar[3] += o1 * d1[2];
+                d2_bar[0] += o1;
+                d2_bar[1] += o1 * a;
+                d2_bar[2] += o1 * b;
+                d2_bar[3] += o2 * d2[4];
+                d2_bar[4] += o2 * d2[3];
+                d2_bar[5] += o2 * b * b;
+                d2_bar[6] += o2 * a;
+            }
+        }
+    };
+}
+
+full_kernel!(Full4, StencilOrder::Fourth);
+full_kernel!(Full6, StencilOrder::Sixth);
+
 const P: [f64; 1] = [1.7];
 
 /// Boxes with the kernel's inputs and an unused variable in between: vars (b, c, a), a > 0.
@@ -549,6 +654,53 @@ fn chunk_overlap_and_scalar_fallback() {
     for (n, seed) in [(16, 20), (7, 21), (23, 22)] {
         check_forward_and_adjoint::<Toy6>(n, seed);
     }
+}
+
+#[test]
+fn every_derivative_kind_matches_naive_loops_and_duals() {
+    // Fourth order: interior 8 (one chunk), 15 (0, 7), 3 (scalar); sixth: 8, 17, 1.
+    for (n, seed) in [(12, 40), (19, 41), (7, 42)] {
+        check_forward_and_adjoint::<Full4>(n, seed);
+    }
+    for (n, seed) in [(14, 43), (23, 44), (7, 45)] {
+        check_forward_and_adjoint::<Full6>(n, seed);
+    }
+}
+
+/// One box under pools of 1, 2 and 3 threads: the adjoint splits it into 1, 2 and 3 blocks of
+/// rows, which recompute their neighbours' rows; the gradients must agree bit for bit, and
+/// with the naive loops.
+fn check_blocks<K: PointKernel>(n: usize, seed: u64) {
+    let mut rng = Rng(seed);
+    let dx = 0.11;
+    let boxes = toy_boxes(&mut rng, 1, n);
+    let ni = interior(K::INFO.order, n);
+    let w = rng.array5([1, 2, ni, ni, ni], -1.0, 1.0);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| cpu::adjoint::<K>(&boxes, dx, &P, w.view()).unwrap())
+    };
+    let g1 = run(1);
+    for threads in [2, 3] {
+        assert_eq!(
+            run(threads),
+            g1,
+            "{} N={n}: adjoint differs between 1 and {threads} threads",
+            K::INFO.name
+        );
+    }
+    let e = rel_err(&g1, &naive_adjoint::<K>(&boxes, dx, &P, w.view()));
+    assert!(e < 1e-14, "{} N={n}: adjoint vs naive {e:e}", K::INFO.name);
+}
+
+#[test]
+fn blocks_of_rows_do_not_change_the_adjoint() {
+    check_blocks::<Full4>(48, 50);
+    check_blocks::<Full6>(50, 51);
+    check_blocks::<Toy4>(49, 52);
 }
 
 #[test]
