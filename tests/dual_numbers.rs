@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
+use gr::core::rng::SplitMix64;
 use gr::core::{grtl, PointKernel, Stencil, StencilOrder};
 use num_dual::Dual64;
 
@@ -53,19 +54,10 @@ fn point_inputs<K: PointKernel>(p: [usize; 3]) -> (Vec<f64>, Vec<f64>, Vec<f64>)
     (u, d1, d2)
 }
 
-/// Deterministic pseudo-random numbers in [-1, 1) (splitmix64).
+/// Deterministic pseudo-random numbers in [-1, 1).
 fn noise(seed: u64, n: usize) -> Vec<f64> {
-    let mut s = seed;
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        })
-        .collect()
+    let mut r = SplitMix64(seed);
+    (0..n).map(|_| r.uniform(-1.0, 1.0)).collect()
 }
 
 fn eval<K: PointKernel>(u: &[f64], d1: &[f64], d2: &[f64]) -> Vec<f64> {

@@ -27,3 +27,4 @@ pub mod ccz4;
 pub mod loss;
 pub mod tape;
 pub use tape::{Gradients, Tape, Var};
+pub mod rng;

@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use gr_core::rng::SplitMix64 as Rng;
 use gr_core::tape::Tape;
 use gr_core::{cpu, grtl, Boxes, CCZ4_VARS};
 use gr_examples::scalar_field::{ScalarFieldMatter, FIELD_VARS};
@@ -12,22 +13,6 @@ use ndarray::{concatenate, Array5, Axis};
 const DX: f64 = 1.0 / 16.0;
 /// The field's mass (a non-zero potential, so that φ enters ρ undifferentiated too).
 const MASS: f64 = 0.8;
-
-/// splitmix64: a tiny deterministic PRNG.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n as u64) as usize
-    }
-}
 
 /// The shared random state (2 boxes of 16³, a strongly non-flat χ and h_ij) with a smooth
 /// scalar field φ, Π added after the 25 CCZ4 variables.
