@@ -21,30 +21,15 @@ use std::time::{Duration, Instant};
 use criterion::{BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
 use gr::core::cpu;
-use gr::core::initial_data::{
-    sample_boxes, BoxLayout, Excision, Gauge, KerrSchild, MetricInitialData,
-};
 use gr::core::{Boxes, PointKernel};
 use ndarray::Array5;
 
-const DX: f64 = 0.05;
+mod common;
+use common::{kerr_boxes, DX};
+
 const LAMBDA: [f64; 1] = [0.0];
 /// (label, points per edge, boxes).
 const CASES: [(&str, usize, usize); 2] = [("12x16^3", 16, 12), ("1x64^3", 64, 1)];
-
-/// `n_boxes` boxes of `n`³ points tiled along x, outside the horizon of a Kerr black hole.
-pub fn kerr_boxes(n: usize, n_boxes: usize) -> Boxes {
-    let st = KerrSchild::builder(1.0)
-        .spin(0.6)
-        .velocity([0.3, -0.1, 0.2])
-        .build()
-        .unwrap();
-    let data = MetricInitialData::new(st, Gauge::Metric);
-    let layout = BoxLayout::tiled([2.0, -0.4, 0.3], DX, n, 2, [n_boxes, 1, 1]).unwrap();
-    sample_boxes(&data, &layout, &Excision::none())
-        .unwrap()
-        .boxes
-}
 
 /// The loss `Σ out² / n` and its gradient with respect to every value of `boxes`.
 fn loss_and_gradient<K: PointKernel>(boxes: &Boxes) -> (f64, Array5<f64>) {

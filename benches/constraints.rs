@@ -1,30 +1,14 @@
-//! Throughput of the CCZ4 constraint kernels (grid points per second), forward alone and
-//! loss plus gradient, on 12 boxes of 16³ and on one 64³ box of a boosted, spinning
-//! Kerr–Schild black hole.
+//! Throughput of the CCZ4 constraint kernels' forward pass (grid points per second) on 12
+//! boxes of 16³ and on one 64³ box of a boosted, spinning Kerr–Schild black hole (the
+//! gradient is timed by `benches/adjoint.rs`).
 //!
 //! `cargo bench --bench constraints` (set `RAYON_NUM_THREADS=1` for one core).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{self, Ricci};
-use gr::core::initial_data::{
-    sample_boxes, BoxLayout, Excision, Gauge, KerrSchild, MetricInitialData,
-};
-use gr::core::Boxes;
 
-/// `n_boxes` boxes of `n`³ points tiled along x, outside the horizon of a Kerr black hole.
-pub fn kerr_boxes(n: usize, n_boxes: usize) -> Boxes {
-    let st = KerrSchild::builder(1.0)
-        .spin(0.6)
-        .velocity([0.3, -0.1, 0.2])
-        .build()
-        .unwrap();
-    let data = MetricInitialData::new(st, Gauge::Metric);
-    let dx = 0.05;
-    let layout = BoxLayout::tiled([2.0, -0.4, 0.3], dx, n, 2, [n_boxes, 1, 1]).unwrap();
-    sample_boxes(&data, &layout, &Excision::none())
-        .unwrap()
-        .boxes
-}
+mod common;
+use common::{kerr_boxes, DX};
 
 fn forward(c: &mut Criterion) {
     let mut g = c.benchmark_group("ccz4_forward");
@@ -36,7 +20,7 @@ fn forward(c: &mut Criterion) {
             g.bench_with_input(
                 BenchmarkId::new(format!("{ricci:?}"), label),
                 &boxes,
-                |b, boxes| b.iter(|| ccz4::constraints(boxes, 0.05, ricci, 0.0).unwrap()),
+                |b, boxes| b.iter(|| ccz4::constraints(boxes, DX, ricci, 0.0).unwrap()),
             );
         }
     }
