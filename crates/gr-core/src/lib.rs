@@ -26,5 +26,5 @@ pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spaceti
 pub mod ccz4;
 pub mod loss;
 pub mod tape;
-pub use tape::{Gradients, Tape, Var};
+pub use tape::{CustomBackward, Gradients, Tape, Var};
 pub mod rng;
