@@ -1,0 +1,175 @@
+//! Conv3d against a direct loop implementation, central finite differences of all three
+//! gradients, and the errors for bad shapes.
+
+mod common;
+
+use common::{fd_check, random, rel_err};
+use gr_core::tape::Tape;
+use gr_nn::{Conv3d, NnError, Padding};
+use ndarray::{ArrayD, IxDyn};
+
+/// The convolution by its definition: six nested loops with explicit zero padding.
+fn direct(conv: &Conv3d, x: &ArrayD<f64>, w: &ArrayD<f64>, b: Option<&ArrayD<f64>>) -> ArrayD<f64> {
+    let k = conv.kernel();
+    let p = match conv.padding() {
+        Padding::Same => (k - 1) / 2,
+        Padding::Valid => 0,
+    } as isize;
+    let s = x.shape();
+    let out = conv.output_shape(s).unwrap();
+    let mut y = ArrayD::zeros(IxDyn(&out));
+    for bi in 0..out[0] {
+        for o in 0..out[1] {
+            for i in 0..out[2] {
+                for j in 0..out[3] {
+                    for l in 0..out[4] {
+                        let mut acc = b.map_or(0.0, |b| b[[o]]);
+                        for c in 0..s[1] {
+                            for a in 0..k {
+                                for bb in 0..k {
+                                    for d in 0..k {
+                                        let (xi, xj, xl) = (
+                                            (i + a) as isize - p,
+                                            (j + bb) as isize - p,
+                                            (l + d) as isize - p,
+                                        );
+                                        let inside =
+                                            |v: isize, n: usize| v >= 0 && (v as usize) < n;
+                                        if inside(xi, s[2]) && inside(xj, s[3]) && inside(xl, s[4])
+                                        {
+                                            acc += w[[o, c, a, bb, d]]
+                                                * x[[bi, c, xi as usize, xj as usize, xl as usize]];
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        y[[bi, o, i, j, l]] = acc;
+                    }
+                }
+            }
+        }
+    }
+    y
+}
+
+/// The value of the convolution node.
+fn ours(conv: &Conv3d, x: &ArrayD<f64>, w: &ArrayD<f64>, b: Option<&ArrayD<f64>>) -> ArrayD<f64> {
+    let mut tape = Tape::new();
+    let xv = tape.constant(x.clone()).unwrap();
+    let wv = tape.constant(w.clone()).unwrap();
+    let bv = b.map(|b| tape.constant(b.clone()).unwrap());
+    let y = conv.apply(&mut tape, xv, wv, bv).unwrap();
+    tape.value(y).unwrap().to_owned()
+}
+
+#[test]
+fn forward_matches_the_definition() {
+    let cases = [
+        (3, 4, 3, Padding::Same, true, [2, 3, 6, 5, 7]),
+        (3, 4, 3, Padding::Valid, true, [2, 3, 6, 5, 7]),
+        (2, 5, 1, Padding::Same, false, [1, 2, 4, 3, 2]),
+        (2, 3, 5, Padding::Same, true, [1, 2, 6, 6, 6]),
+        (2, 3, 5, Padding::Valid, false, [2, 2, 5, 6, 7]),
+        (1, 1, 2, Padding::Valid, true, [1, 1, 3, 4, 2]),
+        // Many planes per work block (small x-y planes) and a block that ends inside the box.
+        (3, 2, 3, Padding::Same, true, [2, 3, 40, 3, 3]),
+    ];
+    for (seed, (cin, cout, k, pad, bias, shape)) in cases.into_iter().enumerate() {
+        let conv = Conv3d::new(cin, cout, k, pad, bias).unwrap();
+        let x = random(&shape, 10 + seed as u64);
+        let w = random(&conv.weight_shape(), 20 + seed as u64);
+        let b = bias.then(|| random(&[cout], 30 + seed as u64));
+        let want = direct(&conv, &x, &w, b.as_ref());
+        let got = ours(&conv, &x, &w, b.as_ref());
+        let e = rel_err(&got, &want);
+        assert!(
+            e < 1e-14,
+            "case {seed} ({cin}->{cout}, k={k}, {pad:?}, {shape:?}): error {e:e}"
+        );
+    }
+}
+
+/// Gradients of `L = Σ r·conv(x, w, b)` against central differences of every entry of x, w
+/// and b (L is linear in each, so the differences are exact up to rounding).
+fn check_gradients(padding: Padding) {
+    let conv = Conv3d::new(3, 4, 3, padding, true).unwrap();
+    let x = random(&[2, 3, 6, 6, 6], 1);
+    let w = random(&conv.weight_shape(), 2);
+    let b = random(&[4], 3);
+    let r = random(&conv.output_shape(x.shape()).unwrap(), 4);
+    let loss =
+        |x: &ArrayD<f64>, w: &ArrayD<f64>, b: &ArrayD<f64>| (ours(&conv, x, w, Some(b)) * &r).sum();
+    let mut tape = Tape::new();
+    let (xv, wv, bv) = (
+        tape.input(x.clone(), true).unwrap(),
+        tape.input(w.clone(), true).unwrap(),
+        tape.input(b.clone(), true).unwrap(),
+    );
+    let y = conv.apply(&mut tape, xv, wv, Some(bv)).unwrap();
+    let grads = tape.backward_with(y, r.clone()).unwrap();
+    let h = 1e-3;
+    let ex = fd_check(|x| loss(x, &w, &b), &x, grads.get(xv).unwrap(), h);
+    let ew = fd_check(|w| loss(&x, w, &b), &w, grads.get(wv).unwrap(), h);
+    let eb = fd_check(|b| loss(&x, &w, b), &b, grads.get(bv).unwrap(), h);
+    assert!(
+        ex < 1e-10 && ew < 1e-10 && eb < 1e-10,
+        "{padding:?}: x {ex:e}, w {ew:e}, b {eb:e}"
+    );
+}
+
+#[test]
+fn gradients_same_match_finite_differences() {
+    check_gradients(Padding::Same);
+}
+
+#[test]
+fn gradients_valid_match_finite_differences() {
+    check_gradients(Padding::Valid);
+}
+
+#[test]
+fn only_the_gradients_asked_for_are_returned() {
+    let conv = Conv3d::new(2, 2, 3, Padding::Same, true).unwrap();
+    let mut tape = Tape::new();
+    let x = tape.constant(random(&[1, 2, 4, 4, 4], 5)).unwrap();
+    let w = tape.input(random(&conv.weight_shape(), 6), true).unwrap();
+    let b = tape.constant(random(&[2], 7)).unwrap();
+    let y = conv.apply(&mut tape, x, w, Some(b)).unwrap();
+    let s = tape.sum(y).unwrap();
+    let g = tape.backward(s).unwrap();
+    assert_eq!(g.len(), 1);
+    assert!(g.get(w).is_some() && g.get(x).is_none());
+}
+
+#[test]
+fn bad_shapes_are_errors_that_say_what_was_expected() {
+    let conv = Conv3d::new(3, 4, 3, Padding::Same, true).unwrap();
+    let mut tape = Tape::new();
+    let x = tape.constant(random(&[1, 2, 4, 4, 4], 1)).unwrap();
+    let w = tape.constant(random(&conv.weight_shape(), 2)).unwrap();
+    let b = tape.constant(random(&[4], 3)).unwrap();
+    let e = conv.apply(&mut tape, x, w, Some(b)).unwrap_err();
+    assert!(matches!(e, NnError::Shape { .. }), "{e}");
+    assert!(
+        e.to_string().contains("(batch, 3, X, Y, Z)") && e.to_string().contains("[1, 2, 4, 4, 4]"),
+        "{e}"
+    );
+
+    let x = tape.constant(random(&[1, 3, 4, 4, 4], 1)).unwrap();
+    let w_bad = tape.constant(random(&[4, 3, 3, 3, 1], 2)).unwrap();
+    let e = conv.apply(&mut tape, x, w_bad, Some(b)).unwrap_err();
+    assert!(e.to_string().contains("[4, 3, 3, 3, 3]"), "{e}");
+    assert!(conv.apply(&mut tape, x, w, None).is_err());
+    let b_bad = tape.constant(random(&[3], 3)).unwrap();
+    assert!(conv.apply(&mut tape, x, w, Some(b_bad)).is_err());
+
+    let valid = Conv3d::new(3, 4, 5, Padding::Valid, false).unwrap();
+    let w5 = tape.constant(random(&valid.weight_shape(), 2)).unwrap();
+    assert!(matches!(
+        valid.apply(&mut tape, x, w5, None),
+        Err(NnError::Shape { .. })
+    ));
+    assert!(Conv3d::new(3, 4, 4, Padding::Same, true).is_err());
+    assert!(Conv3d::new(0, 4, 3, Padding::Same, true).is_err());
+}
