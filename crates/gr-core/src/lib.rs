@@ -28,3 +28,5 @@ pub mod loss;
 pub mod tape;
 pub use tape::{CustomBackward, Gradients, Tape, Var};
 pub mod rng;
+pub mod interp;
+pub use interp::Interp;
