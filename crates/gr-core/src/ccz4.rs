@@ -15,6 +15,7 @@ use ndarray::Array5;
 
 use crate::boxes::Boxes;
 use crate::cpu;
+use crate::device::Device;
 use crate::error::Result;
 use crate::kernel::PointKernel;
 
@@ -94,9 +95,23 @@ gr_macros::constraint! {
 /// # Errors
 /// If the boxes lack a CCZ4 variable, are smaller than 5³, or `dx` is not positive.
 pub fn constraints(boxes: &Boxes, dx: f64, ricci: Ricci, lambda: f64) -> Result<Array5<f64>> {
+    constraints_on(Device::Cpu, boxes, dx, ricci, lambda)
+}
+
+/// [`constraints`] on `device`.
+///
+/// # Errors
+/// As [`constraints`], and for the GPU those of [`Device::forward`].
+pub fn constraints_on(
+    device: Device,
+    boxes: &Boxes,
+    dx: f64,
+    ricci: Ricci,
+    lambda: f64,
+) -> Result<Array5<f64>> {
     match ricci {
-        Ricci::Metric => cpu::forward::<Ccz4Metric>(boxes, dx, &[lambda]),
-        Ricci::Evolved => cpu::forward::<Ccz4Evolved>(boxes, dx, &[lambda]),
+        Ricci::Metric => device.forward::<Ccz4Metric>(boxes, dx, &[lambda]),
+        Ricci::Evolved => device.forward::<Ccz4Evolved>(boxes, dx, &[lambda]),
     }
 }
 

@@ -108,6 +108,15 @@ pub enum GrError {
         /// What went wrong.
         message: String,
     },
+    /// The GPU executor cannot run: no adapter, no `f64` on it, a kernel without shaders of
+    /// the requested precision, or a failure of the device.
+    #[error("GPU executor: {problem}. To fix: {fix}")]
+    Gpu {
+        /// What is missing or went wrong.
+        problem: String,
+        /// What to install or change.
+        fix: String,
+    },
 }
 
 /// Result with [`GrError`].

@@ -20,6 +20,10 @@ pub use validate::{check_constraint_inputs, check_finite};
 pub mod stencil;
 pub use stencil::Stencil;
 pub mod cpu;
+pub mod device;
+pub use device::{Device, GpuOptions, Precision};
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod initial_data;
 pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
 

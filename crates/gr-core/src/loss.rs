@@ -15,7 +15,8 @@
 //! of the per-box losses. [`Reduction::PerBox`] gives each box its own loss `L_b` instead.
 //!
 //! The gradient `dL/d(input)` is computed by the generated adjoint of the constraint kernel
-//! ([`cpu::adjoint`]) with the output cotangents `2 w_H H / n_H` and `2 w_M M_i / n_M`; it has
+//! ([`cpu::adjoint`](crate::cpu::adjoint), or the GPU's with [`LossOptions::device`]) with the
+//! output cotangents `2 w_H H / n_H` and `2 w_M M_i / n_M`; it has
 //! the shape of the boxes, (box, variable, x, y, z), and covers every point, ghosts included
 //! (the stencils read the ghosts). The same loss is also available as a node graph on a
 //! [`Tape`] ([`constraint_loss_on_tape`]), to compose with other differentiable operations.
@@ -35,7 +36,7 @@ use ndarray::{s, Array5, Axis};
 
 use crate::boxes::Boxes;
 use crate::ccz4::{self, Ccz4Evolved, Ccz4Metric, Ricci};
-use crate::cpu;
+use crate::device::Device;
 use crate::error::{GrError, Result};
 use crate::tape::{Tape, Var};
 
@@ -64,6 +65,8 @@ pub struct LossOptions {
     pub weights: LossWeights,
     /// The cosmological constant Λ of the constraints (default 0).
     pub lambda: f64,
+    /// Where the constraint kernel and its adjoint run (default [`Device::Cpu`]).
+    pub device: Device,
 }
 
 impl LossOptions {
@@ -89,6 +92,12 @@ impl LossOptions {
     #[must_use]
     pub fn lambda(self, lambda: f64) -> Self {
         LossOptions { lambda, ..self }
+    }
+
+    /// Running on `device`.
+    #[must_use]
+    pub fn device(self, device: Device) -> Self {
+        LossOptions { device, ..self }
     }
 
     /// Checks that the weights are finite and `>= 0` and Λ is finite.
@@ -156,7 +165,7 @@ fn forward(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<Array5<f64>> {
             why: "there are no boxes: the means of the loss are over no points".into(),
         });
     }
-    ccz4::constraints(boxes, dx, opts.ricci, opts.lambda)
+    ccz4::constraints_on(opts.device, boxes, dx, opts.ricci, opts.lambda)
 }
 
 /// Sums of `H²` and of `M_i²` per box of constraints (box, [Ham, Mom1..3], x, y, z).
@@ -231,10 +240,10 @@ pub fn loss_with_gradient(
     out_bar
         .slice_mut(s![.., 1..4, .., .., ..])
         .mapv_inplace(|v| cm * v);
-    let p = [opts.lambda];
+    let (p, dev) = ([opts.lambda], opts.device);
     let grad = match opts.ricci {
-        Ricci::Metric => cpu::adjoint::<Ccz4Metric>(boxes, dx, &p, out_bar.view()),
-        Ricci::Evolved => cpu::adjoint::<Ccz4Evolved>(boxes, dx, &p, out_bar.view()),
+        Ricci::Metric => dev.adjoint::<Ccz4Metric>(boxes, dx, &p, out_bar.view()),
+        Ricci::Evolved => dev.adjoint::<Ccz4Evolved>(boxes, dx, &p, out_bar.view()),
     }?;
     Ok((rep, grad))
 }
@@ -293,8 +302,8 @@ pub fn constraint_loss_on_tape(
     opts.validate()?;
     let p = [opts.lambda];
     let c = match opts.ricci {
-        Ricci::Metric => tape.constraint::<Ccz4Metric>(boxes, dx, &p),
-        Ricci::Evolved => tape.constraint::<Ccz4Evolved>(boxes, dx, &p),
+        Ricci::Metric => tape.constraint_on::<Ccz4Metric>(opts.device, boxes, dx, &p),
+        Ricci::Evolved => tape.constraint_on::<Ccz4Evolved>(opts.device, boxes, dx, &p),
     }?;
     if c.shape()[0] == 0 {
         return Err(GrError::InvalidParameter {

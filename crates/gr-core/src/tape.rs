@@ -2,7 +2,7 @@
 //!
 //! A [`Tape`] records one node per *fused* operation on whole arrays: an elementwise sum, a
 //! square, a mean, or a complete generated constraint kernel ([`Tape::constraint`], whose
-//! forward is [`cpu::forward`] and whose backward is the generated adjoint [`cpu::adjoint`]).
+//! forward is [`cpu::forward`](crate::cpu::forward) and whose backward is the generated adjoint [`cpu::adjoint`](crate::cpu::adjoint)).
 //! Operations are methods of the tape and return [`Var`] handles; [`Tape::backward`] walks
 //! the nodes in reverse and returns the [`Gradients`] of the inputs that asked for one.
 //!
@@ -60,7 +60,7 @@
 //!
 //! The constraint node stores no intermediate of the kernel: its backward recomputes the
 //! field values and derivatives point by point and runs the generated adjoint
-//! ([`cpu::adjoint`]), whose only temporary is one array of derivative cotangents per box in
+//! ([`cpu::adjoint`](crate::cpu::adjoint)), whose only temporary is one array of derivative cotangents per box in
 //! flight. During [`Tape::backward`] a node's gradient buffer lives from the moment its first
 //! consumer has been processed until the node itself has been; gradients of intermediate
 //! results are then freed, and only those of inputs created with `requires_grad` are returned.
@@ -73,7 +73,7 @@ use std::sync::Arc;
 use ndarray::{Array, ArrayD, ArrayViewD, Axis, Dimension, Ix5, IxDyn, Slice};
 
 use crate::boxes::Boxes;
-use crate::cpu;
+use crate::device::Device;
 use crate::error::{GrError, Result};
 use crate::kernel::PointKernel;
 
@@ -799,8 +799,8 @@ impl Tape {
     }
 
     /// The generated kernel `K` on the interior of every box of `boxes`: one node whose
-    /// forward is [`cpu::forward::<K>`](cpu::forward) and whose backward is
-    /// [`cpu::adjoint::<K>`](cpu::adjoint) (the generated pointwise adjoint and the transposed
+    /// forward is [`cpu::forward::<K>`](crate::cpu::forward) and whose backward is
+    /// [`cpu::adjoint::<K>`](crate::cpu::adjoint) (the generated pointwise adjoint and the transposed
     /// stencils; the gradient covers every point of the boxes, ghosts included).
     ///
     /// `boxes` must carry variable names ([`Tape::input_boxes`], [`Tape::named`], or an
@@ -810,9 +810,25 @@ impl Tape {
     ///
     /// # Errors
     /// [`GrError::Tape`] for a variable of another tape or without variable names; the errors
-    /// of [`cpu::forward`] (a missing field, bad `dx` or parameters, boxes too small).
+    /// of [`cpu::forward`](crate::cpu::forward) (a missing field, bad `dx` or parameters, boxes too small).
     pub fn constraint<K: PointKernel>(
         &mut self,
+        boxes: Var,
+        dx: f64,
+        params: &[f64],
+    ) -> Result<Var> {
+        self.constraint_on::<K>(Device::Cpu, boxes, dx, params)
+    }
+
+    /// [`Tape::constraint`] on `device`: the node's forward is
+    /// [`Device::forward::<K>`](Device::forward) and its backward
+    /// [`Device::adjoint::<K>`](Device::adjoint), both on `device`.
+    ///
+    /// # Errors
+    /// As [`Tape::constraint`], and for the GPU those of [`Device::forward`].
+    pub fn constraint_on<K: PointKernel>(
+        &mut self,
+        device: Device,
         boxes: Var,
         dx: f64,
         params: &[f64],
@@ -829,12 +845,13 @@ impl Tape {
                 ),
             ));
         };
-        let out = cpu::forward::<K>(b, dx, params)?;
+        let out = device.forward::<K>(b, dx, params)?;
         let names = K::INFO.outputs.iter().map(|s| s.to_string()).collect();
         let value = Value::new(out.into_dyn(), Some(names));
         let params = params.to_vec();
         Ok(
             self.push("constraint", value, &[boxes], move || KernelBackward::<K> {
+                device,
                 dx,
                 params,
                 _kernel: std::marker::PhantomData,
@@ -1206,6 +1223,7 @@ impl Backward for Unstack {
 
 /// `constraint::<K>`: the generated adjoint.
 struct KernelBackward<K> {
+    device: Device,
     dx: f64,
     params: Vec<f64>,
     _kernel: std::marker::PhantomData<fn() -> K>,
@@ -1232,7 +1250,8 @@ impl<K: PointKernel> Backward for KernelBackward<K> {
                 expected: "(box, output, x, y, z)".into(),
                 got: e.to_string(),
             })?;
-        let g = cpu::adjoint::<K>(b, self.dx, &self.params, out_bar)?;
+        let (dev, dx) = (self.device, self.dx);
+        let g = dev.adjoint::<K>(b, dx, &self.params, out_bar)?;
         Ok(vec![Some(g.into_dyn())])
     }
 }
