@@ -37,6 +37,17 @@ pub fn write_gradient(path: &Path, gradient: &Array5<f64>) -> Result<()> {
     write_var_last(path, gradient)
 }
 
+/// Writes box data, given with axes (box, var, x, y, z) like [`Boxes::data`](crate::Boxes)
+/// (e.g. interpolated boxes), as a `.npy` file of shape (box, x, y, z, var) in C order.
+///
+/// The write is atomic (temporary file in the same folder, then rename).
+///
+/// # Errors
+/// [`GrError::Io`] or [`GrError::Npy`] naming `path` if the file cannot be written.
+pub fn write_boxes(path: &Path, data: &Array5<f64>) -> Result<()> {
+    write_var_last(path, data)
+}
+
 /// Reads a `.npy` file of float64 values of any shape (C or Fortran order, either byte order).
 ///
 /// # Errors

@@ -9,7 +9,10 @@
 //!   `.npy` file;
 //! * `gr generate schwarzschild -o OUT.dat ...` ([`generate`]): a GRTL file of a Schwarzschild
 //!   black hole in Kerr–Schild coordinates;
-//! * `gr demo` ([`demo`]): both of the above in one go.
+//! * `gr demo` ([`demo`]): both of the above in one go;
+//! * `gr interpolate INPUT.dat --factor F -o OUT.npy ...` ([`interpolate`]): the boxes of a
+//!   GRTL file on a grid 2 or 4 times finer (PyInterpX's least-squares stencils or 4-point
+//!   Lagrange), as a `.npy` file.
 //!
 //! [`main`] is the whole program: it parses the arguments (usage errors exit with code 2, as
 //! clap does; `--help` and `--version` exit with 0), runs the subcommand, and prints any
@@ -18,6 +21,7 @@
 pub mod constraints;
 pub mod demo;
 pub mod generate;
+pub mod interpolate;
 pub mod loss;
 
 use std::error::Error as StdError;
@@ -78,6 +82,14 @@ pub enum Command {
     /// the constraints exactly, so what is printed is the finite-difference truncation error.
     #[command(after_long_help = constraints::OUTPUT_HELP)]
     Demo(demo::DemoArgs),
+    /// Interpolate the boxes of a GRTL box file onto a grid 2 or 4 times finer.
+    ///
+    /// Reads INPUT (any real data: no CCZ4 validity checks, only finiteness), interpolates
+    /// every box and variable with PyInterpX's 6-point least-squares stencils (exact or
+    /// PyInterpX's float32 weights) or 4-point Lagrange, and writes a .npy file of shape
+    /// (boxes, n, n, n, 25), n = F*(N-5), axes (box, x, y, z, variable).
+    #[command(after_long_help = interpolate::OUTPUT_HELP)]
+    Interpolate(interpolate::InterpolateArgs),
 }
 
 /// Errors of the `gr` subcommands; each says what was being done, the cause is its source.
@@ -119,6 +131,15 @@ pub enum CliError {
         #[source]
         source: GrError,
     },
+    /// The input could not be interpolated (bad factor or box size, non-finite data).
+    #[error("cannot interpolate {path}")]
+    Interpolate {
+        /// The input file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: GrError,
+    },
     /// An output file could not be written.
     #[error("cannot write {path}")]
     Write {
@@ -155,6 +176,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
         Command::Loss(args) => loss::run(args, out).map(drop),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
+        Command::Interpolate(args) => interpolate::run(args, out).map(drop),
     }
 }
 

@@ -1,0 +1,210 @@
+//! `gr interpolate` end to end: the PyInterpX goldens of the shared random state
+//! (`../shared/data/README.md` §5) through the binary and the library function, the layout of
+//! the output file, the summary line and the errors.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use gr_core::interp::Method;
+use gr_core::npy;
+use gr_examples::cli::interpolate::{self, InterpolateArgs, MethodArg, WeightsArg};
+use ndarray::{s, ArrayD};
+
+/// Runs `gr interpolate ARGS`.
+fn gr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gr"))
+        .arg("interpolate")
+        .args(args)
+        .output()
+        .expect("cannot run the gr binary")
+}
+
+fn data_dir() -> PathBuf {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data")).to_path_buf()
+}
+
+fn random_state() -> PathBuf {
+    data_dir().join("random_state/random_state.dat")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-interp-{name}"));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The golden of box 0, (25, 22, 22, 22) with axes (var, x, y, z).
+fn golden(align: bool, exact: bool) -> ArrayD<f64> {
+    let name = format!(
+        "random_state/random_state_interp_f2_align{}{}.npy",
+        if align { "True" } else { "False" },
+        if exact { "_exactweights" } else { "" }
+    );
+    npy::read_f64(&data_dir().join(name)).unwrap()
+}
+
+/// max |a − b| / max |b|.
+fn rel_diff(a: &ArrayD<f64>, b: &ArrayD<f64>) -> f64 {
+    assert_eq!(a.shape(), b.shape());
+    let d = a
+        .iter()
+        .zip(b)
+        .fold(0.0_f64, |m, (x, y)| m.max((x - y).abs()));
+    d / b.iter().fold(0.0_f64, |m, y| m.max(y.abs()))
+}
+
+/// Box 0 of an output file (boxes, x, y, z, var) with its axes put in the golden's order
+/// (var, x, y, z).
+fn box0_var_first(out: &ArrayD<f64>) -> ArrayD<f64> {
+    out.slice(s![0, .., .., .., ..])
+        .permuted_axes([3, 0, 1, 2])
+        .to_owned()
+        .into_dyn()
+}
+
+#[test]
+fn binary_reproduces_the_goldens() {
+    let dir = scratch("goldens");
+    for align in [false, true] {
+        for (weights, exact, tol) in [("pyinterpx", false, 1e-14), ("exact", true, 1e-12)] {
+            let out = dir.join(format!("f2_{align}_{weights}.npy"));
+            let mut args = vec![
+                s(&random_state()).to_string(),
+                "--factor".into(),
+                "2".into(),
+                "--weights".into(),
+                weights.into(),
+                "-o".into(),
+                s(&out).into(),
+            ];
+            if align {
+                args.push("--align-corners".into());
+            }
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            let o = gr(&args);
+            let stdout = String::from_utf8_lossy(&o.stdout);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            assert_eq!(stdout.lines().count(), 1, "{stdout}");
+            assert!(
+                stdout.contains("2 box(es) of 16^3 -> 22^3 points")
+                    && stdout.contains("shape (2, 22, 22, 22, 25), axes (box, x, y, z, variable)"),
+                "{stdout}"
+            );
+            let a = npy::read_f64(&out).unwrap();
+            assert_eq!(a.shape(), &[2, 22, 22, 22, 25]);
+            let d = rel_diff(&box0_var_first(&a), &golden(align, exact));
+            assert!(d < tol, "align {align} {weights}: {d:e}");
+        }
+    }
+}
+
+#[test]
+fn library_function_and_other_methods() {
+    let dir = scratch("library");
+    let out = dir.join("lagrange4_f4.npy");
+    let args = InterpolateArgs {
+        input: random_state(),
+        factor: 4,
+        align_corners: true,
+        weights: None,
+        method: MethodArg::Lagrange4,
+        box_size: 16,
+        output: out.clone(),
+    };
+    let mut text = Vec::new();
+    let report = interpolate::run(&args, &mut text).unwrap();
+    assert_eq!(report.method, Method::Lagrange4);
+    assert_eq!((report.boxes, report.n, report.n_out), (2, 16, 44));
+    let a = npy::read_f64(&out).unwrap();
+    assert_eq!(a.shape(), &[2, 44, 44, 44, 25]);
+    // Lagrange weights at the coarse points are [0, 1, 0, 0]: the input comes back exactly.
+    let input = gr_core::grtl::read(&random_state(), 16).unwrap();
+    for v in [0, 7, 24] {
+        let fine = a.slice(s![.., ..;4, ..;4, ..;4, v]);
+        let coarse = input.data.slice(s![.., v, 2..13, 2..13, 2..13]);
+        assert_eq!(fine, coarse, "variable {v}");
+    }
+    assert!(String::from_utf8(text).unwrap().contains("lagrange4"));
+}
+
+fn expect_failure(args: &[&str], needles: &[&str]) {
+    let o = gr(args);
+    assert_eq!(o.status.code(), Some(1), "{args:?}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in\n{err}");
+    }
+}
+
+#[test]
+fn errors() {
+    let dir = scratch("errors");
+    let out = dir.join("out.npy");
+    let input = random_state();
+    let (i, o) = (s(&input), s(&out));
+    expect_failure(
+        &[i, "--factor", "3", "-o", o],
+        &[
+            "cannot interpolate",
+            i,
+            "3; the supported factors are 2 and 4",
+        ],
+    );
+    expect_failure(
+        &[i, "--factor", "2", "--box-size", "5", "-o", o],
+        &[
+            "cannot interpolate",
+            i,
+            "(boxes, variables, N, N, N) with N >= 6",
+        ],
+    );
+    expect_failure(
+        &[
+            i,
+            "--factor",
+            "2",
+            "--method",
+            "lagrange4",
+            "--weights",
+            "exact",
+            "-o",
+            o,
+        ],
+        &["--weights", "least-squares only"],
+    );
+    expect_failure(
+        &[i, "--factor", "2", "--box-size", "15", "-o", o],
+        &["cannot read the GRTL box file", "is --box-size right?"],
+    );
+    let missing = dir.join("missing/out.npy");
+    expect_failure(
+        &[i, "--factor", "2", "-o", s(&missing)],
+        &["cannot write", s(&missing)],
+    );
+    assert!(!out.exists(), "an output file was left behind");
+    // Usage errors exit with clap's code 2.
+    assert_eq!(gr(&[i, "--factor", "2"]).status.code(), Some(2));
+    assert_eq!(
+        gr(&[i, "--factor", "2", "--weights", "float32", "-o", o])
+            .status
+            .code(),
+        Some(2)
+    );
+    // `--weights pyinterpx` is the spelling.
+    let args = InterpolateArgs {
+        input: input.clone(),
+        factor: 2,
+        align_corners: false,
+        weights: Some(WeightsArg::PyInterpX),
+        method: MethodArg::LeastSquares,
+        box_size: 16,
+        output: out.clone(),
+    };
+    assert!(args.method().is_ok());
+}
