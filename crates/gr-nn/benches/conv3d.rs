@@ -1,1 +1,75 @@
-fn main() {}
+//! Conv3d 64→64 (k = 3, same) forward and forward+backward on 4 boxes of 22³, and the
+//! 6-layer super-resolution CNN (25→64→64→64→64→64→25, GELU) forward+backward.
+//! `conv3d_torch.py` beside this file times the same in PyTorch.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use gr_core::rng::SplitMix64;
+use gr_core::tape::Tape;
+use gr_nn::{Conv3d, Gelu, Module, Padding, Sequential};
+use ndarray::{ArrayD, IxDyn};
+
+fn random(shape: &[usize], seed: u64) -> ArrayD<f64> {
+    let mut r = SplitMix64(seed);
+    ArrayD::from_shape_simple_fn(IxDyn(shape), || r.uniform(-1.0, 1.0))
+}
+
+/// The super-resolution CNN: six convolutions with GELU between.
+fn cnn() -> Sequential {
+    let conv = |i, o| Conv3d::new(i, o, 3, Padding::Same, true).expect("valid conv");
+    let mut net = Sequential::new().push(conv(25, 64)).push(Gelu);
+    for _ in 0..4 {
+        net = net.push(conv(64, 64)).push(Gelu);
+    }
+    net.push(conv(64, 25))
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("conv3d");
+    g.sample_size(10);
+    let conv = Conv3d::new(64, 64, 3, Padding::Same, true).expect("valid conv");
+    let params = Sequential::new().push(conv.clone()).init_params(1);
+    let x = random(&[4, 64, 22, 22, 22], 2);
+    g.bench_function("64->64 k3 same 4x22^3 forward", |b| {
+        b.iter(|| {
+            let mut tape = Tape::new();
+            let xv = tape.constant(x.clone()).expect("input");
+            let w = tape
+                .constant(params.get("0.weight").expect("w").clone())
+                .expect("w");
+            let bias = tape
+                .constant(params.get("0.bias").expect("b").clone())
+                .expect("b");
+            conv.apply(&mut tape, xv, w, Some(bias)).expect("forward")
+        });
+    });
+    g.bench_function("64->64 k3 same 4x22^3 forward+backward", |b| {
+        b.iter(|| {
+            let mut tape = Tape::new();
+            let vars = params.record(&mut tape).expect("params");
+            let xv = tape.input(x.clone(), true).expect("input");
+            let y = conv.forward(&mut tape, xv, &vars).expect("forward");
+            let y2 = tape.square(y).expect("square");
+            let loss = tape.mean(y2).expect("mean");
+            tape.backward(loss).expect("backward")
+        });
+    });
+    let net = cnn();
+    let params = net.init_params(3);
+    let x = random(&[4, 25, 22, 22, 22], 4);
+    g.bench_function("cnn 6 layers gelu 4x22^3 forward+backward", |b| {
+        b.iter(|| {
+            let mut tape = Tape::new();
+            let vars = params.record(&mut tape).expect("params");
+            let xv = tape.constant(x.clone()).expect("input");
+            let y = net.forward(&mut tape, xv, &vars).expect("forward");
+            let y2 = tape.square(y).expect("square");
+            let loss = tape.mean(y2).expect("mean");
+            let grads = tape.backward(loss).expect("backward");
+            params.flat_gradient(&vars, &grads).expect("gradient")
+        });
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

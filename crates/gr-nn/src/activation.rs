@@ -47,22 +47,35 @@ impl Activation for Relu {
 }
 
 /// The exact GELU `x·Φ(x) = x/2·(1 + erf(x/√2))` (PyTorch's `approximate='none'`).
+///
+/// `Φ` is evaluated as `erfc(-x/√2)/2` for `x < 0`, which avoids the cancellation of
+/// `1 + erf` there (PyTorch's formula loses a few bits near `x ≈ -2`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Gelu;
+
+/// `1/√(2π)`.
+const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+/// The standard normal distribution function `Φ(x)`.
+fn normal_cdf(x: f64) -> f64 {
+    let z = x * std::f64::consts::FRAC_1_SQRT_2;
+    if x < 0.0 {
+        0.5 * libm::erfc(-z)
+    } else {
+        0.5 * (1.0 + libm::erf(z))
+    }
+}
 
 impl Activation for Gelu {
     const NAME: &'static str = "gelu";
 
     fn value(x: f64) -> f64 {
-        x * 0.5 * (1.0 + libm::erf(x * std::f64::consts::FRAC_1_SQRT_2))
+        x * normal_cdf(x)
     }
 
     fn derivative(x: f64) -> f64 {
         // Φ(x) + x·φ(x), φ(x) = exp(-x²/2)/√(2π).
-        let cdf = 0.5 * (1.0 + libm::erf(x * std::f64::consts::FRAC_1_SQRT_2));
-        let pdf = (-0.5 * x * x).exp()
-            * (std::f64::consts::FRAC_2_SQRT_PI * std::f64::consts::FRAC_1_SQRT_2 * 0.5);
-        cdf + x * pdf
+        normal_cdf(x) + x * ((-0.5 * x * x).exp() * FRAC_1_SQRT_2PI)
     }
 }
 

@@ -82,6 +82,21 @@ impl Adam {
         &self.config
     }
 
+    /// Changes the learning rate (for a schedule), keeping the moments.
+    ///
+    /// # Errors
+    /// [`NnError::InvalidParameter`] for a negative or non-finite rate.
+    pub fn set_lr(&mut self, lr: f64) -> Result<()> {
+        if !(lr.is_finite() && lr >= 0.0) {
+            return Err(NnError::invalid(
+                "Adam lr",
+                format!("{lr}: must be finite and >= 0"),
+            ));
+        }
+        self.config.lr = lr;
+        Ok(())
+    }
+
     /// Steps taken.
     #[must_use]
     pub fn steps(&self) -> u64 {

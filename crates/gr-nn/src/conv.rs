@@ -72,7 +72,7 @@ impl Conv3d {
                 format!("in {in_channels}, out {out_channels}: both must be at least 1"),
             ));
         }
-        if kernel == 0 || (padding == Padding::Same && kernel % 2 == 0) {
+        if kernel == 0 || (padding == Padding::Same && kernel.is_multiple_of(2)) {
             return Err(NnError::invalid(
                 "Conv3d kernel size",
                 format!("{kernel}: must be at least 1, and odd for padding 'same'"),

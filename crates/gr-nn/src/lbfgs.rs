@@ -361,11 +361,10 @@ impl Lbfgs {
                         .for_each(|(q, y)| *q += -al[i] * y);
                 }
                 let mut r: Vec<f64> = q.iter().map(|q| q * st.h_diag).collect();
-                for i in 0..num_old {
-                    let be_i = dot(&st.old_dirs[i], &r) * st.ro[i];
-                    r.iter_mut()
-                        .zip(&st.old_stps[i])
-                        .for_each(|(r, s)| *r += (al[i] - be_i) * s);
+                for (((y, s), ro), al) in st.old_dirs.iter().zip(&st.old_stps).zip(&st.ro).zip(&al)
+                {
+                    let be_i = dot(y, &r) * ro;
+                    r.iter_mut().zip(s).for_each(|(r, s)| *r += (al - be_i) * s);
                 }
                 st.d = r;
             }

@@ -1,11 +1,15 @@
 //! [`Params`]: named parameter arrays in a fixed order, recorded on a tape each step and
 //! flattened to one vector for the optimisers.
 
+use std::collections::BTreeMap;
+use std::path::Path;
+
 use gr_core::tape::{Gradients, Tape, Var};
-use ndarray::{ArrayD, IxDyn};
+use ndarray::{ArrayD, ArrayViewD, IxDyn};
 
 use crate::error::{NnError, Result};
 use crate::module::ParamSpec;
+use crate::safetensors;
 
 /// Named `f64` arrays in a fixed order (PyTorch `state_dict` order for a
 /// [`Sequential`](crate::Sequential)). The flat vector of [`Params::to_flat`] concatenates
@@ -185,5 +189,29 @@ impl Params {
             at += len;
         }
         Ok(())
+    }
+
+    /// Writes the parameters to a safetensors file (atomically), readable by
+    /// `safetensors.torch.load_file` and so by `nn.Module.load_state_dict`.
+    ///
+    /// # Errors
+    /// [`NnError::Io`] naming the file.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let views: Vec<(&str, ArrayViewD<'_, f64>)> = self
+            .entries
+            .iter()
+            .map(|(n, a)| (n.as_str(), a.view()))
+            .collect();
+        safetensors::save(path, &views, &BTreeMap::new())
+    }
+
+    /// Reads parameters written by [`Params::save`] (or by PyTorch's `save_file` of a
+    /// float64 `state_dict`), in file order; check them against a module with
+    /// [`Params::check`].
+    ///
+    /// # Errors
+    /// As [`safetensors::load`].
+    pub fn load(path: &Path) -> Result<Params> {
+        Ok(Params::from_ordered(safetensors::load(path)?.tensors))
     }
 }
