@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use gr_core::ccz4::{self, Ricci};
-use gr_core::{grtl, npy, validate, Boxes};
+use gr_core::{grtl, npy, validate, Boxes, Device, GrError, Precision};
 use ndarray::{Array5, Axis};
 
 use super::{CliError, Result};
@@ -21,7 +21,8 @@ points on each face have no value). This is the layout of the shared reference f
 *_constraints_{metric,evolved}.npy.
 
 Summary (stdout): per box, the rms = sqrt(mean of squares over the (N-4)^3 interior points)
-and the max |.| of H, M1, M2, M3, then a line
+and the max |.| of H, M1, M2, M3, the device (for --device gpu the adapter: name, backend,
+device type, f64), then a line
   kernel: <points> points in <seconds> s = <rate> points/s
 timing the constraint kernel alone (not the file I/O or the checks).
 
@@ -58,8 +59,29 @@ impl RicciArg {
     }
 }
 
-/// The input arguments shared by `gr constraints` and `gr loss`: a GRTL file, its layout
-/// and the Ricci variant.
+/// Where the kernels run (the command-line form of [`Device`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    /// The CPU executor (f64, all cores).
+    #[default]
+    Cpu,
+    /// The GPU executor: wgpu on Vulkan (without a GPU, Mesa's lavapipe runs it on the CPU:
+    /// `apt-get install mesa-vulkan-drivers libvulkan1`).
+    Gpu,
+}
+
+/// Precision of the GPU shaders (the command-line form of [`Precision`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum PrecisionArg {
+    /// 64-bit floats (the adapter needs SHADER_F64): the CPU's results to a few ulps.
+    #[default]
+    F64,
+    /// 32-bit floats: faster on most GPUs, about 5 significant digits of the constraints.
+    F32,
+}
+
+/// The input arguments shared by `gr constraints` and `gr loss`: a GRTL file, its layout,
+/// the Ricci variant and the device.
 #[derive(Clone, Debug, Args)]
 pub struct StateArgs {
     /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
@@ -74,6 +96,54 @@ pub struct StateArgs {
     /// Which Γ^i the Ricci tensor of H uses.
     #[arg(long, value_enum, default_value_t = RicciArg::Metric)]
     pub ricci: RicciArg,
+    /// Where the kernels run. With gpu, the adapter is printed (name, backend, device type,
+    /// f64); no adapter, or no f64 on it when f64 is asked for, is an error (never a silent
+    /// fallback to the CPU). WGPU_BACKEND and WGPU_ADAPTER_NAME choose the adapter.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
+    /// Precision of the GPU shaders (--device gpu only; the CPU computes in f64) [default: f64].
+    #[arg(long, value_enum, value_name = "PRECISION")]
+    pub precision: Option<PrecisionArg>,
+}
+
+impl StateArgs {
+    /// The [`Device`] of `--device` and `--precision`.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] for `--precision f32` on the CPU, which computes in f64
+    /// only.
+    pub fn device(&self) -> std::result::Result<Device, GrError> {
+        let precision = match self.precision.unwrap_or_default() {
+            PrecisionArg::F64 => Precision::F64,
+            PrecisionArg::F32 => Precision::F32,
+        };
+        match (self.device, self.precision) {
+            (DeviceArg::Cpu, Some(PrecisionArg::F32)) => Err(GrError::InvalidParameter {
+                name: "--precision".into(),
+                why: "f32 is a precision of the GPU shaders (--device gpu); the CPU computes in \
+                      f64"
+                .into(),
+            }),
+            (DeviceArg::Cpu, _) => Ok(Device::Cpu),
+            (DeviceArg::Gpu, _) => Ok(Device::gpu(precision)),
+        }
+    }
+
+    /// Opens the device of `--device` and `--precision` and returns its description (for the
+    /// GPU the adapter line), before any file is read.
+    ///
+    /// # Errors
+    /// [`CliError::Compute`] with the [`GrError`] of [`StateArgs::device`] or
+    /// [`Device::open`] (what is missing and how to install it).
+    pub fn open_device(&self) -> Result<(Device, String)> {
+        let err = |source| CliError::Compute {
+            path: self.input.clone(),
+            source,
+        };
+        let device = self.device().map_err(err)?;
+        let line = device.open().map_err(err)?;
+        Ok((device, line))
+    }
 }
 
 /// The arguments of `gr constraints`.
@@ -117,6 +187,8 @@ pub struct ConstraintsReport {
     pub kernel_time: Duration,
     /// Worker threads of the kernel (rayon's global pool: `RAYON_NUM_THREADS` or all cores).
     pub threads: usize,
+    /// Where the kernel ran, as [`Device::open`] describes it (for the GPU: the adapter).
+    pub device: String,
     /// The `.npy` file written, if any.
     pub output: Option<PathBuf>,
 }
@@ -186,6 +258,7 @@ impl fmt::Display for ConstraintsReport {
                 self.per_box.len()
             )?;
         }
+        writeln!(f, "device: {}", self.device)?;
         writeln!(f, "threads: {}", self.threads)?;
         writeln!(f, "{}", self.kernel_line())
     }
@@ -255,17 +328,18 @@ pub fn read_state(path: &Path, n: usize) -> Result<Boxes> {
     Ok(boxes)
 }
 
-/// Runs `gr constraints`: reads and validates the input, computes H and M_i with
-/// [`ccz4::constraints`] (timed alone), writes the `.npy` file if asked, and writes the
-/// summary to `out`.
+/// Runs `gr constraints`: opens the device, reads and validates the input, computes H and
+/// M_i with [`ccz4::constraints_on`] (timed alone), writes the `.npy` file if asked, and
+/// writes the summary to `out`.
 ///
 /// # Errors
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
+    let (device, device_line) = args.state.open_device()?;
     let boxes = read_state(&args.state.input, args.state.box_size)?;
     let start = Instant::now();
-    let c = ccz4::constraints(&boxes, args.state.dx, args.state.ricci.into(), 0.0);
+    let c = ccz4::constraints_on(device, &boxes, args.state.dx, args.state.ricci.into(), 0.0);
     let kernel_time = start.elapsed();
     let c = c.map_err(|source| CliError::Compute {
         path: args.state.input.clone(),
@@ -289,6 +363,7 @@ pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsRep
         points: s[0] * s[2] * s[3] * s[4],
         kernel_time,
         threads: rayon::current_num_threads(),
+        device: device_line,
         output: args.output.clone(),
     };
     write!(out, "{report}").map_err(CliError::Report)?;

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::constraints::{ConstraintsArgs, ConstraintsReport, RicciArg, StateArgs};
+use super::constraints::{ConstraintsArgs, ConstraintsReport, DeviceArg, RicciArg, StateArgs};
 use super::generate::SchwarzschildArgs;
 use super::{CliError, Result};
 
@@ -56,6 +56,8 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> Result<()> {
             dx: gen.dx,
             box_size: gen.box_size,
             ricci: RicciArg::Metric,
+            device: DeviceArg::Cpu,
+            precision: None,
         },
         output: Some(npy),
     };

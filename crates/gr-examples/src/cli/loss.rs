@@ -23,6 +23,7 @@ Summary (stdout): per box b, its own loss L_b with mean(H^2) and mean(M^2), then
   total: L = <value>
 which is the loss of all boxes together: the means run over every interior point of every box
 (for boxes of one size, the mean of the per-box L_b). Numbers are printed to full precision.
+A line `device: ...` says where the kernels ran (for --device gpu the adapter).
 
 Gradient (--grad-out G.npy): dL/d(input) of the total L, a NumPy .npy file of float64
 (little-endian, C order) of shape (boxes, N, N, N, 25) with axes (box, x, y, z, variable),
@@ -61,6 +62,9 @@ pub struct LossCliReport {
     pub time: Duration,
     /// Worker threads (rayon's global pool: `RAYON_NUM_THREADS` or all cores).
     pub threads: usize,
+    /// Where the kernels ran, as [`gr_core::Device::open`] describes it (for the GPU: the
+    /// adapter).
+    pub device: String,
 }
 
 impl fmt::Display for LossCliReport {
@@ -110,6 +114,7 @@ impl fmt::Display for LossCliReport {
                 n = self.n
             )?;
         }
+        writeln!(f, "device: {}", self.device)?;
         writeln!(f, "threads: {}", self.threads)?;
         let what = if self.grad_out.is_some() {
             "loss and gradient"
@@ -120,7 +125,7 @@ impl fmt::Display for LossCliReport {
     }
 }
 
-/// Runs `gr loss`: reads and validates the input, computes the loss per box and in total
+/// Runs `gr loss`: opens the device, reads and validates the input, computes the loss per box and in total
 /// (and, with `--grad-out`, the gradient of the total by the generated adjoint, written as
 /// `.npy`), and writes the summary to `out`.
 ///
@@ -128,8 +133,9 @@ impl fmt::Display for LossCliReport {
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
+    let (device, device_line) = args.state.open_device()?;
     let boxes = read_state(&args.state.input, args.state.box_size)?;
-    let opts = LossOptions::new(args.state.ricci.into());
+    let opts = LossOptions::new(args.state.ricci.into()).device(device);
     let compute_err = |source| CliError::Compute {
         path: args.state.input.clone(),
         source,
@@ -158,6 +164,7 @@ pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
         grad_out: args.grad_out.clone(),
         time,
         threads: rayon::current_num_threads(),
+        device: device_line,
     };
     write!(out, "{report}").map_err(CliError::Report)?;
     Ok(report)
