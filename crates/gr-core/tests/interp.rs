@@ -7,7 +7,9 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use gr_core::ccz4::Ricci;
 use gr_core::interp::{Interp, Method, Weights};
+use gr_core::loss::{constraint_loss_on_tape, LossOptions};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
 use gr_core::{grtl, npy, Boxes, GrError};
@@ -494,6 +496,58 @@ fn tape_node_in_a_composed_loss() {
     let rhs = it.apply_array(x0.view()).unwrap() * a + it.apply_array(u.view()).unwrap() * b;
     let d = rel_diff(&lhs.into_dyn(), &rhs.into_dyn());
     assert!(d < 1e-14, "{d:e}");
+}
+
+/// The super-resolution composition of DESIGN.md: coarse box → interpolate → constraint loss
+/// on the fine grid (spacing dx/2); the tape's gradient with respect to the coarse box
+/// against central differences.
+#[test]
+fn tape_node_under_the_constraint_loss() {
+    let coarse = random_box0();
+    let it = interp(LS_EXACT, 2, false);
+    let dx = 1.0 / 16.0;
+    let opts = LossOptions::new(Ricci::Evolved);
+    let loss = |b: &Boxes, grad: bool| {
+        let mut tape = Tape::new();
+        let x = tape.input_boxes(b.clone(), grad).unwrap();
+        let y = it.record(&mut tape, x).unwrap();
+        let l = constraint_loss_on_tape(&mut tape, y, it.output_dx(dx), &opts).unwrap();
+        let g = grad.then(|| tape.backward(l).unwrap().remove(x).unwrap());
+        (tape.scalar(l).unwrap(), g)
+    };
+    let (_, g) = loss(&coarse, true);
+    let g = g.unwrap();
+    let gmax = g.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+    let mut rng = SplitMix64(5);
+    // The largest entry and a few random ones.
+    let largest = g
+        .indexed_iter()
+        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        .map(|(i, _)| [i[0], i[1], i[2], i[3], i[4]])
+        .unwrap();
+    let mut picks = vec![largest];
+    for _ in 0..5 {
+        picks.push([
+            0,
+            rng.below(25),
+            rng.below(16),
+            rng.below(16),
+            rng.below(16),
+        ]);
+    }
+    let h = 1e-6;
+    for idx in picks {
+        let mut bp = coarse.clone();
+        bp.data[idx] += h;
+        let mut bm = coarse.clone();
+        bm.data[idx] -= h;
+        let fd = (loss(&bp, false).0 - loss(&bm, false).0) / (2.0 * h);
+        let ad = g[idx.as_slice()];
+        assert!(
+            (fd - ad).abs() < 1e-6 * gmax,
+            "{idx:?}: fd {fd} vs tape {ad} (max {gmax})"
+        );
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -56,12 +56,13 @@
 //!
 //!   It is **not** Chombo's `FourthOrderFineInterp`, which GRChombo's `GRAMRLevel` uses to
 //!   fill new fine cells on regrid (and `FourthOrderFillPatch`, for fine ghost cells): that
-//!   operator treats the data as *cell averages*, fits a polynomial of *total* degree ≤ 3 on
-//!   33 coarse cells (the 3³ neighbourhood plus the cells at ±2 along each axis) by least
-//!   squares constrained to reproduce the centre cell's average exactly, and returns the
-//!   polynomial's averages over the fine cells (`FourthOrderInterpStencil`,
-//!   `FORT_GETCOARSEFINEINTERPMATRIX`); it is conservative, not separable, and on point values
-//!   differs from point interpolation by O(dx²). GRChombo's grid is cell-centred (its
+//!   operator treats the data as *cell averages*: in `FourthOrderInterpStencil` (away from
+//!   domain boundaries) it fits a polynomial of *total* degree ≤ 3 to the averages of 33
+//!   coarse cells (the 3³ neighbourhood plus the cells at ±2 along each axis) by a
+//!   constrained least-squares solve (`FORT_GETCOARSEFINEINTERPMATRIX`; the centre cell's
+//!   average is matched exactly) and returns the polynomial's averages over the fine cells. It
+//!   is conservative and not separable, and read as point values its output differs from point
+//!   interpolation by O(dx²) (a cell average differs from the centre value by dx²/24·∇²u). GRChombo's grid is cell-centred (its
 //!   `Coordinates` put point `i` at `(i + ½)·dx`), so its fine points of refinement 2 lie at
 //!   the coarse points ±dx/4: the `align_corners = false` geometry; `align_corners = true` is
 //!   the vertex-centred one, with the coarse points among the fine ones.
@@ -71,8 +72,9 @@
 //! * [`Weights::Exact`]: the 1-D weights are computed exactly in rational arithmetic. The
 //!   3-D kernel of sub-position `r` ([`Interp::kernel`]) is the exact product rounded once to
 //!   f64; the map is applied separably (three 1-D passes with the 1-D weights rounded once),
-//!   which equals the kernel's application up to rounding (~1e-16 relative). The kernel sums
-//!   are 1 to 2.2e-16 and cubic polynomials are reproduced to rounding.
+//!   which equals the kernel's application up to rounding (5e-16 and 7e-16 of max |value|
+//!   against the `_exactweights` goldens, which apply the kernels). The kernel sums are 1 to
+//!   2.2e-16 and polynomials of degree ≤ 3 in each variable are reproduced to rounding.
 //! * [`Weights::PyInterpX`]: what PyInterpX applies. It computes the 3-D weights in f64
 //!   (normal equations and `numpy.linalg.inv`, within 1.1e-12 of the exact ones), zeroes
 //!   those below 1e-10 in magnitude (none here), and then `torch.tensor(list)` rounds them to
