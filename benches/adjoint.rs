@@ -1,6 +1,7 @@
-//! Cost of the gradient: forward alone against loss plus gradient (forward, the loss
-//! `Σ out² / n` and the adjoint with `out_bar = 2·out/n`) of the CCZ4 constraint kernels, on 12
-//! boxes of 16³ and on one 64³ box of a boosted, spinning Kerr–Schild black hole.
+//! Cost of the gradient: forward alone against loss plus gradient (the loss `Σ out² / n` and
+//! its gradient in one pass, `cpu::squares_and_gradient`: the adjoint computes the outputs and
+//! seeds `out_bar = 2·out/n` itself) of the CCZ4 constraint kernels, on 12 boxes of 16³ and on
+//! one 64³ box of a boosted, spinning Kerr–Schild black hole.
 //!
 //! - `cargo bench --bench adjoint`: criterion timings of both, then a side-by-side table
 //!   (best of several interleaved runs, so that a load change on a shared machine hits both
@@ -31,14 +32,14 @@ const LAMBDA: [f64; 1] = [0.0];
 /// (label, points per edge, boxes).
 const CASES: [(&str, usize, usize); 2] = [("12x16^3", 16, 12), ("1x64^3", 64, 1)];
 
-/// The loss `Σ out² / n` and its gradient with respect to every value of `boxes`.
+/// The loss `Σ out² / n` and its gradient with respect to every value of `boxes`, in one pass
+/// (the outputs computed by the adjoint itself, as `gr_core::loss` does).
 fn loss_and_gradient<K: PointKernel>(boxes: &Boxes) -> (f64, Array5<f64>) {
-    let out = cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap();
-    let n = out.len() as f64;
-    let loss = out.iter().map(|v| v * v).sum::<f64>() / n;
-    let out_bar = out.mapv(|v| 2.0 * v / n);
-    let grad = cpu::adjoint::<K>(boxes, DX, &LAMBDA, out_bar.view()).unwrap();
-    (loss, grad)
+    let ni = boxes.n() - 2 * K::INFO.order.ghost();
+    let n = (boxes.n_boxes() * K::INFO.outputs.len() * ni.pow(3)) as f64;
+    let weights = vec![2.0 / n; K::INFO.outputs.len()];
+    let (squares, grad) = cpu::squares_and_gradient::<K>(boxes, DX, &LAMBDA, &weights).unwrap();
+    (squares.sum() / n, grad)
 }
 
 fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {

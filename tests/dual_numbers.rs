@@ -120,13 +120,39 @@ fn check_kernel<K: PointKernel>() {
             );
         }
 
-        // Reverse mode: <grad, v> = directional derivative for a random output cotangent w.
+        // Reverse mode: <grad, v> = directional derivative of Σ w_k o_k + ½ Σ c_k o_k² for a
+        // random output cotangent w and random output weights c (the cotangent of o_k is
+        // w_k + c_k o_k).
         let w = noise(40 + k as u64, out.len());
+        let c = noise(50 + k as u64, out.len());
         let (mut gu, mut g1, mut g2) =
             (vec![0.0; u.len()], vec![0.0; d1.len()], vec![0.0; d2.len()]);
-        K::adjoint(&u, &d1, &d2, &[0.0], &w, &mut gu, &mut g1, &mut g2);
+        let mut values = vec![0.0; out.len()];
+        K::adjoint(
+            &u,
+            &d1,
+            &d2,
+            &[0.0],
+            &w,
+            &c,
+            &mut values,
+            &mut gu,
+            &mut g1,
+            &mut g2,
+        );
+        // The same DAG, emitted with other multiply-add fusions: equal to rounding.
+        let big = out.iter().map(|o| o.re.abs()).fold(0.0, f64::max);
+        for (v, o) in values.iter().zip(&out) {
+            assert!(
+                (v - o.re).abs() <= 1e-13 * big,
+                "{}: adjoint's output {v} vs forward {}",
+                K::INFO.name,
+                o.re
+            );
+        }
+        let seed: Vec<f64> = (0..out.len()).map(|k| w[k] + c[k] * out[k].re).collect();
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let lhs = dot(&w, &out.iter().map(|o| o.eps).collect::<Vec<_>>());
+        let lhs = dot(&seed, &out.iter().map(|o| o.eps).collect::<Vec<_>>());
         let rhs = dot(&gu, &vu) + dot(&g1, &v1) + dot(&g2, &v2);
         assert!(
             ((lhs - rhs) / rhs).abs() < 1e-12,

@@ -35,7 +35,7 @@
 //! blend. (Masking `out_bar` to zero instead would turn a `0 · ∞` partial into NaN.) If
 //! `nz < 8` the executor runs one point at a time in `f64`.
 
-use ndarray::{Array5, ArrayView5};
+use ndarray::{Array2, Array5, ArrayView5};
 use rayon::prelude::*;
 
 use crate::boxes::Boxes;
@@ -55,6 +55,8 @@ trait Chunk: Real {
     fn store(self, dst: &mut [f64]);
     /// `dst[k] += self[k]` for `k` in `skip..W` (`dst.len() == W`).
     fn add_from(self, dst: &mut [f64], skip: usize);
+    /// `Σ self[k]²` over `k` in `skip..W`.
+    fn sum_squares_from(self, skip: usize) -> f64;
 }
 
 impl Chunk for f64 {
@@ -71,6 +73,14 @@ impl Chunk for f64 {
     fn add_from(self, dst: &mut [f64], skip: usize) {
         if skip == 0 {
             dst[0] += self;
+        }
+    }
+    #[inline(always)]
+    fn sum_squares_from(self, skip: usize) -> f64 {
+        if skip == 0 {
+            self * self
+        } else {
+            0.0
         }
     }
 }
@@ -98,6 +108,10 @@ impl Chunk for Lanes {
                 *d = v;
             }
         }
+    }
+    #[inline(always)]
+    fn sum_squares_from(self, skip: usize) -> f64 {
+        self.to_array()[skip..].iter().map(|v| v * v).sum()
     }
 }
 
@@ -146,6 +160,8 @@ struct Plan {
     nv: usize,
     /// Kernel outputs.
     n_out: usize,
+    /// `n_out` zeros: the output weights of an adjoint with given cotangents.
+    zero_weights: Vec<f64>,
     /// First-derivative slots (the first `n_d1` of `slots`).
     n_d1: usize,
     /// Variable of each kernel input.
@@ -272,6 +288,7 @@ impl Plan {
             ni,
             nv,
             n_out: info.outputs.len(),
+            zero_weights: vec![0.0; info.outputs.len()],
             n_d1: info.d1.len(),
             input_var,
             u_base,
@@ -364,6 +381,7 @@ struct Buffers<S> {
     u: Vec<S>,
     der: Vec<S>,
     out: Vec<S>,
+    out_bar: Vec<S>,
     u_bar: Vec<S>,
     der_bar: Vec<S>,
 }
@@ -375,6 +393,7 @@ impl<S: Chunk> Buffers<S> {
             u: vec![z; plan.u_base.len()],
             der: vec![z; plan.slots.len()],
             out: vec![z; plan.n_out],
+            out_bar: vec![z; plan.n_out],
             u_bar: vec![z; plan.u_base.len()],
             der_bar: vec![z; plan.slots.len()],
         }
@@ -530,6 +549,75 @@ pub fn adjoint<K: PointKernel>(
     adjoint_in_blocks::<K>(boxes, dx, params, out_bar, None)
 }
 
+/// The sums of squares of the outputs and the gradient of a weighted sum of them, in one
+/// pass: the pointwise adjoint computes the outputs and seeds their cotangents from them.
+///
+/// Returns `squares`, axes (box, output), with `squares[[b, k]] = Σ out_k²` over the interior
+/// points of box `b`, and the gradient of `½ Σ_k weights[k] Σ_{b, points} out_k²` with
+/// respect to every value of `boxes` (shape and axes as [`adjoint`]'s result). For a loss
+/// `Σ_k c_k Σ out_k²` pass `weights[k] = 2 c_k`. The time is that of [`adjoint`] alone: no
+/// separate [`forward`] pass and no array of outputs.
+///
+/// # Errors
+/// As [`forward`], and [`GrError::InvalidParameter`] if `weights` does not have one finite
+/// entry per output of `K`.
+pub fn squares_and_gradient<K: PointKernel>(
+    boxes: &Boxes,
+    dx: f64,
+    params: &[f64],
+    weights: &[f64],
+) -> Result<(Array2<f64>, Array5<f64>)> {
+    squares_and_gradient_in_blocks::<K>(boxes, dx, params, weights, None)
+}
+
+/// [`squares_and_gradient`] with `blocks` blocks of rows per box (`None`:
+/// [`adjoint_blocks`]). The results do not depend on `blocks`.
+fn squares_and_gradient_in_blocks<K: PointKernel>(
+    boxes: &Boxes,
+    dx: f64,
+    params: &[f64],
+    weights: &[f64],
+    blocks: Option<usize>,
+) -> Result<(Array2<f64>, Array5<f64>)> {
+    let plan = Plan::new::<K>(boxes, dx, params)?;
+    if weights.len() != plan.n_out || weights.iter().any(|w| !w.is_finite()) {
+        return Err(GrError::InvalidParameter {
+            name: format!("output weights of kernel {}", K::INFO.name),
+            why: format!(
+                "expected {} finite weights (outputs {}), got {weights:?}",
+                plan.n_out,
+                K::INFO.outputs.join(", ")
+            ),
+        });
+    }
+    let (nb, ni) = (boxes.n_boxes(), plan.ni);
+    // Per (box, interior row y, output): each row's sum is written by the one task that owns
+    // it, and the rows are added up in a fixed order below.
+    let mut rows = vec![0.0; nb * ni * plan.n_out];
+    let seed = Seed::Quadratic {
+        weights,
+        squares: SharedOut(rows.as_mut_ptr(), rows.len()),
+    };
+    let grad = run_adjoint::<K>(&plan, boxes, params, seed, blocks)?;
+    let squares = Array2::from_shape_fn((nb, plan.n_out), |(b, k)| {
+        (0..ni).map(|y| rows[(b * ni + y) * plan.n_out + k]).sum()
+    });
+    Ok((squares, grad))
+}
+
+/// Where the pointwise adjoint's output cotangents come from.
+#[derive(Clone, Copy)]
+enum Seed<'a> {
+    /// Given at every interior point, axes (box, output, x, y, z).
+    Given(&'a [f64]),
+    /// `weights[k] · out_k`; the sums of `out_k²` over each interior row are written to
+    /// `squares`, axes (box, interior row y, output).
+    Quadratic {
+        weights: &'a [f64],
+        squares: SharedOut,
+    },
+}
+
 /// [`adjoint`] with `blocks` blocks of rows per box (`None`: [`adjoint_blocks`]). The result
 /// does not depend on `blocks`.
 fn adjoint_in_blocks<K: PointKernel>(
@@ -555,10 +643,23 @@ fn adjoint_in_blocks<K: PointKernel>(
             got: format!("{:?}", out_bar.shape()),
         });
     }
-    let data = boxes.data.as_standard_layout();
-    let data = contiguous(data.as_slice(), "box data")?;
     let ob = out_bar.as_standard_layout();
     let ob = contiguous(ob.as_slice(), "out_bar")?;
+    run_adjoint::<K>(&plan, boxes, params, Seed::Given(ob), blocks)
+}
+
+/// The gradient of [`adjoint`] and [`squares_and_gradient`] for the output cotangents of
+/// `seed`.
+fn run_adjoint<K: PointKernel>(
+    plan: &Plan,
+    boxes: &Boxes,
+    params: &[f64],
+    seed: Seed<'_>,
+    blocks: Option<usize>,
+) -> Result<Array5<f64>> {
+    let (nb, n, ni) = (boxes.n_boxes(), plan.n, plan.ni);
+    let data = boxes.data.as_standard_layout();
+    let data = contiguous(data.as_slice(), "box data")?;
     let shape = [nb, plan.nv, n, n, n];
     let len = shape.iter().product();
     // Not zeroed here: every task zeroes its own rows just before it first adds to them, while
@@ -566,12 +667,12 @@ fn adjoint_in_blocks<K: PointKernel>(
     let mut grad: Vec<f64> = Vec::with_capacity(len);
     if len > 0 {
         let blocks = blocks.unwrap_or_else(|| adjoint_blocks(nb, n, rayon::current_num_threads()));
-        let gather = Gather::new(&plan);
+        let gather = Gather::new(plan);
         let grad_ptr = SharedOut(grad.as_mut_ptr(), len);
         if ni >= LANES {
-            adjoint_run::<K, Lanes>(&plan, &gather, blocks, data, ob, params, grad_ptr);
+            adjoint_run::<K, Lanes>(plan, &gather, blocks, data, seed, params, grad_ptr);
         } else {
-            adjoint_run::<K, f64>(&plan, &gather, blocks, data, ob, params, grad_ptr);
+            adjoint_run::<K, f64>(plan, &gather, blocks, data, seed, params, grad_ptr);
         }
         // SAFETY: the tasks of `adjoint_run` cover every (box, row y) once, and each zeroes
         // its rows of every variable and x-plane, so all `len` values are initialised.
@@ -592,14 +693,41 @@ fn adjoint_blocks(n_boxes: usize, n: usize, threads: usize) -> usize {
     want.clamp(1, (n / MIN_ADJOINT_ROWS).max(1))
 }
 
+/// Values starting at a multiple of 64 bytes (a cache line, and the alignment of one
+/// [`Lanes`] on AVX-512), initially zero.
+struct AlignedZeros(Vec<CacheLine>);
+
+/// One cache line of values.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct CacheLine([f64; 8]);
+
+impl AlignedZeros {
+    /// `len` zeros (rounded up to a whole cache line).
+    fn new(len: usize) -> Self {
+        AlignedZeros(vec![CacheLine([0.0; 8]); len.div_ceil(8)])
+    }
+
+    /// The values.
+    fn values_mut(&mut self) -> &mut [f64] {
+        // SAFETY: `CacheLine` is `repr(C)` with eight `f64` and no padding (size 64 = 8 · 8),
+        // so the lines are `8 · len` contiguous, initialised `f64`, borrowed mutably here.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr().cast(), self.0.len() * 8) }
+    }
+}
+
 /// The adjoint's gather tables.
 ///
 /// A task keeps the slot cotangents of the interior x-plane `qx` it is on in a ring of `2g + 1`
 /// rows along y (interior row `qy` in ring row `qy mod (2g + 1)`; axes (slot, ring row, z
-/// padded by `2g` zeros on each side)): the taps of gridpoint row `y` read the interior rows
-/// `y − 2g ..= y` only.
+/// padded with zeros: [`Gather::pad`] before the interior, at least `2g` after it)): the taps
+/// of gridpoint row `y` read the interior rows `y − 2g ..= y` only. The ring is aligned to
+/// and its rows are a multiple of [`LANES`] values, so that most stores of slot cotangents
+/// are aligned (an unaligned store of [`Lanes`] writes two cache lines).
 struct Gather {
-    /// Length of a ring row: the interior padded with `2g` zeros on each side, `N + 2g`.
+    /// Zeros before the interior in a ring row: [`LANES`] (at least `2g`).
+    pad: usize,
+    /// Length of a ring row: `pad + (N − 2g) + 2g` rounded up to a multiple of [`LANES`].
     row: usize,
     /// The gather taps of every variable, gridpoint row `y` and source plane shift `sx`:
     /// range `(var · N + y) · (2g + 1) + sx` of [`Gather::taps`] holds `(offset, weight ·
@@ -614,7 +742,8 @@ struct Gather {
 impl Gather {
     fn new(plan: &Plan) -> Self {
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
-        let row = n + 2 * g;
+        let pad = LANES.max(2 * g);
+        let row = (pad + n).next_multiple_of(LANES);
         let nsx = 2 * g + 1;
         // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): ring row
         // (y − sy) mod (2g + 1) (y − sy must be interior) of plane x − sx, at padded
@@ -630,14 +759,19 @@ impl Gather {
                             continue;
                         }
                         if let Some(qy) = y.checked_sub(sh[1]).filter(|&q| q < ni) {
-                            taps.push(((s * nsx + qy % nsx) * row + 2 * g - sh[2], c));
+                            taps.push(((s * nsx + qy % nsx) * row + pad - sh[2], c));
                         }
                     }
                     rows.push(first..taps.len());
                 }
             }
         }
-        Gather { row, rows, taps }
+        Gather {
+            pad,
+            row,
+            rows,
+            taps,
+        }
     }
 
     /// Values in the ring of one task.
@@ -663,7 +797,7 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
     gather: &Gather,
     blocks: usize,
     data: &[f64],
-    ob: &[f64],
+    seed: Seed<'_>,
     params: &[f64],
     grad: SharedOut,
 ) {
@@ -678,14 +812,22 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
     tasks.into_par_iter().for_each_init(
         || {
             // The padding of the ring rows is never written, so it stays zero.
-            (Buffers::<S>::new(plan), vec![0.0; ring_len])
+            (Buffers::<S>::new(plan), AlignedZeros::new(ring_len))
         },
         |(buf, ring), (b, j)| {
+            let ring = ring.values_mut();
             let task = Task {
                 plan,
                 gather,
                 db: &data[b * box_len..(b + 1) * box_len],
-                obb: &ob[b * obox_len..(b + 1) * obox_len],
+                seed: match seed {
+                    Seed::Given(ob) => BoxSeed::Given(&ob[b * obox_len..(b + 1) * obox_len]),
+                    Seed::Quadratic { weights, squares } => BoxSeed::Quadratic {
+                        weights,
+                        squares,
+                        at: b * ni * plan.n_out,
+                    },
+                },
                 grad,
                 gb: b * box_len,
                 y0: j * yb,
@@ -730,13 +872,26 @@ struct Task<'a> {
     /// The box's data.
     db: &'a [f64],
     /// The box's output cotangents.
-    obb: &'a [f64],
+    seed: BoxSeed<'a>,
     /// The gradient of all boxes; this task writes the rows `y0..y1` of box `gb` only.
     grad: SharedOut,
     /// Offset of the box in `grad`.
     gb: usize,
     y0: usize,
     y1: usize,
+}
+
+/// [`Seed`] for one box.
+#[derive(Clone, Copy)]
+enum BoxSeed<'a> {
+    /// The box's output cotangents, axes (output, x, y, z).
+    Given(&'a [f64]),
+    /// As [`Seed::Quadratic`]; the box's row sums start at `squares[at]`.
+    Quadratic {
+        weights: &'a [f64],
+        squares: SharedOut,
+        at: usize,
+    },
 }
 
 impl Task<'_> {
@@ -766,8 +921,9 @@ impl Task<'_> {
     }
 
     /// Pointwise adjoint over interior row `yi` of interior x-plane `xi`: adds `ū` to the
-    /// gradient if its gridpoint row `yi + g` is the task's, and stores the slot cotangents in
-    /// ring row `yi mod (2g + 1)`.
+    /// gradient (and, for [`BoxSeed::Quadratic`], the outputs' squares to the row sums) if its
+    /// gridpoint row `yi + g` is the task's, and stores the slot cotangents in ring row
+    /// `yi mod (2g + 1)`.
     fn pointwise_row<K: PointKernel, S: Chunk>(
         &self,
         xi: usize,
@@ -778,31 +934,49 @@ impl Task<'_> {
     ) {
         let plan = self.plan;
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
-        let (nsy, row) = (2 * g + 1, self.gather.row);
+        let (nsy, row, pad) = (2 * g + 1, self.gather.row, self.gather.pad);
         let ni2 = ni * ni;
         let ni3 = ni2 * ni;
         let zero = S::from_f64(0.0);
         let Buffers {
             u,
             der,
-            out: o_bar,
+            out,
+            out_bar,
             u_bar,
             der_bar,
         } = buf;
         let own = (self.y0..self.y1).contains(&(yi + g));
         let ry = yi % nsy;
+        let out_weight = match self.seed {
+            BoxSeed::Given(_) => &plan.zero_weights[..],
+            BoxSeed::Quadratic { weights, .. } => {
+                out_bar.fill(zero);
+                weights
+            }
+        };
         for (zs, skip) in chunks(ni, S::W) {
             plan.eval_point(self.db, xi * n * n + yi * n + zs, u, der);
-            let base = xi * ni2 + yi * ni + zs;
-            for (o, v) in o_bar.iter_mut().enumerate() {
-                let i = o * ni3 + base;
-                *v = S::load(&self.obb[i..i + S::W]);
+            if let BoxSeed::Given(obb) = self.seed {
+                let base = xi * ni2 + yi * ni + zs;
+                for (o, v) in out_bar.iter_mut().enumerate() {
+                    let i = o * ni3 + base;
+                    *v = S::load(&obb[i..i + S::W]);
+                }
             }
-            u_bar.fill(zero);
-            der_bar.fill(zero);
             let (d1, d2) = der.split_at(plan.n_d1);
             let (d1_bar, d2_bar) = der_bar.split_at_mut(plan.n_d1);
-            K::adjoint(u, d1, d2, params, o_bar, u_bar, d1_bar, d2_bar);
+            K::adjoint(
+                u, d1, d2, params, out_bar, out_weight, out, u_bar, d1_bar, d2_bar,
+            );
+            if let (true, BoxSeed::Quadratic { squares, at, .. }) = (own, self.seed) {
+                // SAFETY: row yi of this box is the task's (`own`), and lies in `squares`
+                // (`row` checks the bounds).
+                let sums = unsafe { squares.row(at + yi * plan.n_out, plan.n_out) };
+                for (sum, v) in sums.iter_mut().zip(out.iter()) {
+                    *sum += v.sum_squares_from(skip);
+                }
+            }
             if own {
                 for (v, &var) in u_bar.iter().zip(&plan.input_var) {
                     // SAFETY: row yi + g is the task's and zeroed (plane xi + g <= xi + 2g),
@@ -812,7 +986,7 @@ impl Task<'_> {
                 }
             }
             for (s, v) in der_bar.iter().enumerate() {
-                let i = (s * nsy + ry) * row + 2 * g + zs;
+                let i = (s * nsy + ry) * row + pad + zs;
                 // Lanes an earlier chunk did are overwritten with the same values (the
                 // arithmetic is lane-wise, so a point's results do not depend on its lane).
                 v.store(&mut ring[i..i + S::W]);
@@ -859,8 +1033,8 @@ impl Task<'_> {
                     macro_rules! group {
                         ($k:literal) => {{
                             let z: [(usize, usize); $k] = std::array::from_fn(|i| chunk(c + i));
-                            // SAFETY: every tap offset is <= (slots·nsx − 1)·row + 2g and
-                            // z + W <= n = row − 2g, so z + offset + W <= ring.len().
+                            // SAFETY: every tap offset is <= (slots·nsx − 1)·row + pad and
+                            // z + W <= n <= row − pad, so z + offset + W <= ring.len().
                             let sums = unsafe { gather_group::<S, $k>(ring, taps, z.map(|t| t.0)) };
                             for (v, (z, skip)) in sums.into_iter().zip(z) {
                                 // SAFETY: row y is the task's and zeroed (x <= qx + 2g), and
@@ -972,20 +1146,23 @@ mod tests {
             u: &[S],
             d1: &[S],
             d2: &[S],
-            _: &[f64],
+            params: &[f64],
             out_bar: &[S],
+            out_weight: &[f64],
+            out: &mut [S],
             u_bar: &mut [S],
             d1_bar: &mut [S],
             d2_bar: &mut [S],
         ) {
-            let o = out_bar[0];
-            u_bar[0] += o * d1[0];
-            u_bar[1] += o * d2[1];
-            d1_bar[0] += o * u[0];
-            d1_bar[1] += o * d2[2];
-            d2_bar[0] += o;
-            d2_bar[1] += o * u[1];
-            d2_bar[2] += o * d1[1];
+            Self::forward(u, d1, d2, params, out);
+            let o = out_bar[0] + S::from_f64(out_weight[0]) * out[0];
+            u_bar[0] = o * d1[0];
+            u_bar[1] = o * d2[1];
+            d1_bar[0] = o * u[0];
+            d1_bar[1] = o * d2[2];
+            d2_bar[0] = o;
+            d2_bar[1] = o * u[1];
+            d2_bar[2] = o * d1[1];
         }
     }
 
@@ -1021,6 +1198,37 @@ mod tests {
             .all(|&v| v == 0.0));
         for blocks in 2..=n {
             assert_eq!(adj(blocks), one, "N = {n}, {blocks} blocks");
+        }
+
+        // The one-pass loss gradient: the sums of squares of the forward's outputs, and the
+        // adjoint seeded with weight · output; independent of the blocks too.
+        let weight = 0.7;
+        let out = forward::<Mix<SIXTH>>(&boxes, 0.3, &[]).unwrap();
+        let seeded = out.mapv(|v| weight * v);
+        let want_grad =
+            adjoint_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], seeded.view(), Some(1)).unwrap();
+        let want_sq: Vec<f64> = out
+            .outer_iter()
+            .map(|b| b.iter().map(|v| v * v).sum())
+            .collect();
+        let fused = |blocks| {
+            squares_and_gradient_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], &[weight], Some(blocks))
+                .unwrap()
+        };
+        let (sq, grad) = fused(1);
+        let big = want_grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in grad.iter().zip(&want_grad) {
+            assert!((a - b).abs() <= 1e-14 * big, "N = {n}: gradient {a} vs {b}");
+        }
+        for (a, b) in sq.iter().zip(&want_sq) {
+            assert!(((a - b) / b).abs() < 1e-14, "N = {n}: squares {a} vs {b}");
+        }
+        for blocks in 2..=n {
+            assert_eq!(
+                fused(blocks),
+                (sq.clone(), grad.clone()),
+                "N = {n}, {blocks} blocks"
+            );
         }
     }
 

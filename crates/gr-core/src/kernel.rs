@@ -105,8 +105,15 @@ pub trait PointKernel: Send + Sync + 'static {
     /// Evaluates the outputs at one point (or one set of SIMD lanes).
     fn forward<S: Real>(u: &[S], d1: &[S], d2: &[S], params: &[f64], out: &mut [S]);
 
-    /// Reverse mode: given the cotangents `out_bar` of the outputs, **adds** the cotangents of
-    /// the inputs to `u_bar`, `d1_bar` and `d2_bar`.
+    /// Reverse mode of a linear plus quadratic function of the outputs,
+    /// `Σ_k out_bar[k] · out_k + ½ Σ_k out_weight[k] · out_k²`: the cotangent of output `k` is
+    /// `out_bar[k] + out_weight[k] · out_k`. Writes the outputs to `out` (as
+    /// [`PointKernel::forward`]) and the cotangents of the inputs to `u_bar`, `d1_bar` and
+    /// `d2_bar` (every entry: 0 for what the outputs do not depend on).
+    ///
+    /// With `out_weight` zero this is the vector–Jacobian product with given cotangents; with
+    /// `out_bar` zero and `out_weight[k] = 2 c_k` it is the gradient of the loss
+    /// `Σ_k c_k out_k²`, computed in the same pass as the outputs.
     #[allow(clippy::too_many_arguments)]
     fn adjoint<S: Real>(
         u: &[S],
@@ -114,6 +121,8 @@ pub trait PointKernel: Send + Sync + 'static {
         d2: &[S],
         params: &[f64],
         out_bar: &[S],
+        out_weight: &[f64],
+        out: &mut [S],
         u_bar: &mut [S],
         d1_bar: &mut [S],
         d2_bar: &mut [S],

@@ -37,6 +37,7 @@ use crate::boxes::Boxes;
 use crate::ccz4::{self, Ccz4Evolved, Ccz4Metric, Ricci};
 use crate::cpu;
 use crate::error::{GrError, Result};
+use crate::kernel::PointKernel;
 use crate::tape::{Tape, Var};
 
 /// The weights `w_H` and `w_M` of the two terms of the loss.
@@ -147,8 +148,8 @@ pub struct LossReport {
     pub interior_points: usize,
 }
 
-/// The two constraint kernels' forward, for one Ricci variant.
-fn forward(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<Array5<f64>> {
+/// Checks the options and that there are boxes.
+fn check(boxes: &Boxes, opts: &LossOptions) -> Result<()> {
     opts.validate()?;
     if boxes.n_boxes() == 0 {
         return Err(GrError::InvalidParameter {
@@ -156,7 +157,7 @@ fn forward(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<Array5<f64>> {
             why: "there are no boxes: the means of the loss are over no points".into(),
         });
     }
-    ccz4::constraints(boxes, dx, opts.ricci, opts.lambda)
+    Ok(())
 }
 
 /// Sums of `H²` and of `M_i²` per box of constraints (box, [Ham, Mom1..3], x, y, z).
@@ -179,9 +180,9 @@ fn terms(sh: f64, sm: f64, points: usize, w: LossWeights) -> LossTerms {
     }
 }
 
-fn report(c: &Array5<f64>, w: LossWeights) -> LossReport {
-    let points: usize = c.shape()[2..].iter().product();
-    let sums = box_sums(c);
+/// The report from the sums of `H²` and of `M_i²` of every box, with `points` interior
+/// points per box.
+fn report(sums: &[(f64, f64)], points: usize, w: LossWeights) -> LossReport {
     let per_box = sums.iter().map(|&(h, m)| terms(h, m, points, w)).collect();
     let (sh, sm) = sums
         .iter()
@@ -200,7 +201,10 @@ fn report(c: &Array5<f64>, w: LossWeights) -> LossReport {
 /// or a bad `dx`; the errors of [`ccz4::constraints`] (a missing CCZ4 variable, boxes smaller
 /// than 5³).
 pub fn loss_report(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<LossReport> {
-    Ok(report(&forward(boxes, dx, opts)?, opts.weights))
+    check(boxes, opts)?;
+    let c = ccz4::constraints(boxes, dx, opts.ricci, opts.lambda)?;
+    let points = c.shape()[2..].iter().product();
+    Ok(report(&box_sums(&c), points, opts.weights))
 }
 
 /// The loss and its gradient with respect to every value of `boxes`, axes (box, variable,
@@ -215,28 +219,31 @@ pub fn loss_with_gradient(
     opts: &LossOptions,
     reduction: Reduction,
 ) -> Result<(LossReport, Array5<f64>)> {
-    let c = forward(boxes, dx, opts)?;
-    let rep = report(&c, opts.weights);
-    let points = match reduction {
-        Reduction::Total => rep.interior_points * boxes.n_boxes(),
-        Reduction::PerBox => rep.interior_points,
-    };
+    check(boxes, opts)?;
+    // Both kernels have the same stencils; boxes without an interior are rejected by the
+    // kernel (hence the `max(1)`, which only keeps the weights finite until then).
+    let ni = boxes.n().saturating_sub(2 * Ccz4Metric::INFO.order.ghost());
+    let points = ni * ni * ni;
+    let n = match reduction {
+        Reduction::Total => points * boxes.n_boxes(),
+        Reduction::PerBox => points,
+    }
+    .max(1);
     // d/dH (w_H Σ H² / n_H) = 2 w_H H / n_H, and likewise for M_i with n_M = 3 n_H.
-    let ch = 2.0 * opts.weights.h / points as f64;
-    let cm = 2.0 * opts.weights.m / (3 * points) as f64;
-    let mut out_bar = c;
-    out_bar
-        .slice_mut(s![.., 0..1, .., .., ..])
-        .mapv_inplace(|v| ch * v);
-    out_bar
-        .slice_mut(s![.., 1..4, .., .., ..])
-        .mapv_inplace(|v| cm * v);
+    let ch = 2.0 * opts.weights.h / n as f64;
+    let cm = 2.0 * opts.weights.m / (3 * n) as f64;
+    let weights = [ch, cm, cm, cm];
     let p = [opts.lambda];
-    let grad = match opts.ricci {
-        Ricci::Metric => cpu::adjoint::<Ccz4Metric>(boxes, dx, &p, out_bar.view()),
-        Ricci::Evolved => cpu::adjoint::<Ccz4Evolved>(boxes, dx, &p, out_bar.view()),
+    let (squares, grad) = match opts.ricci {
+        Ricci::Metric => cpu::squares_and_gradient::<Ccz4Metric>(boxes, dx, &p, &weights),
+        Ricci::Evolved => cpu::squares_and_gradient::<Ccz4Evolved>(boxes, dx, &p, &weights),
     }?;
-    Ok((rep, grad))
+    let sums: Vec<(f64, f64)> = squares
+        .rows()
+        .into_iter()
+        .map(|r| (r[0], r[1] + r[2] + r[3]))
+        .collect();
+    Ok((report(&sums, points, opts.weights), grad))
 }
 
 /// The loss of all boxes together with weights 1 and Λ = 0, and its gradient `dL/d(input)`,

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use gr_core::ccz4::{self, Ccz4Evolved, Ccz4Metric, Ricci};
 use gr_core::loss::{
     self, constraint_loss_on_tape, loss_report, loss_with_gradient, normalised_loss, per_box_loss,
-    LossOptions, Reduction,
+    LossOptions, LossReport, Reduction,
 };
 use gr_core::tape::{Tape, Var, MAX_NDIM};
 use gr_core::{grtl, npy, Boxes, GrError, PointKernel, Stencil, CCZ4_VARS};
@@ -300,6 +300,26 @@ fn directional_derivative_by_dual_numbers_equals_gradient_dot_direction() {
 // ---------------------------------------------------------------------------------------------
 // The loss: reductions, options, the tape, the normalised form
 
+/// `a` and `b` agree to 1e-14 relative in every term.
+fn assert_reports_close(a: &LossReport, b: &LossReport) {
+    assert_eq!(a.interior_points, b.interior_points);
+    assert_eq!(a.per_box.len(), b.per_box.len());
+    for (x, y) in a
+        .per_box
+        .iter()
+        .chain([&a.total])
+        .zip(b.per_box.iter().chain([&b.total]))
+    {
+        for (p, q) in [
+            (x.mean_h2, y.mean_h2),
+            (x.mean_m2, y.mean_m2),
+            (x.loss, y.loss),
+        ] {
+            assert!(((p - q) / q).abs() < 1e-14, "{a:?}\nvs\n{b:?}");
+        }
+    }
+}
+
 #[test]
 fn total_and_per_box_losses_are_consistent() {
     let boxes = random_state();
@@ -311,8 +331,10 @@ fn total_and_per_box_losses_are_consistent() {
     assert!(((rep.total.loss - mean) / mean).abs() < 1e-15);
     let (lt, gt) = loss_with_gradient(&boxes, DX, &opts, Reduction::Total).unwrap();
     let (lp, gp) = loss_with_gradient(&boxes, DX, &opts, Reduction::PerBox).unwrap();
-    assert_eq!(lt, rep);
-    assert_eq!(lp, rep);
+    // The gradient pass computes H and M in the adjoint's code (other multiply-add fusions)
+    // and sums them row by row: the same numbers to rounding.
+    assert_reports_close(&lt, &rep);
+    assert_reports_close(&lp, &rep);
     // Each box's loss depends on that box only, and the total is their mean.
     let rel = rel_max(&gt.mapv(|v| 2.0 * v), &gp);
     assert!(rel < 1e-15, "{rel:e}");

@@ -277,20 +277,24 @@ macro_rules! test_kernel {
                 d2: &[S],
                 params: &[f64],
                 out_bar: &[S],
+                out_weight: &[f64],
+                out: &mut [S],
                 u_bar: &mut [S],
                 d1_bar: &mut [S],
                 d2_bar: &mut [S],
             ) {
+                Self::forward(u, d1, d2, params, out);
                 let (a, b) = (u[0], u[1]);
                 let p = S::from_f64(params[0]);
-                let (o1, o2) = (out_bar[0], out_bar[1]);
+                let o1 = out_bar[0] + S::from_f64(out_weight[0]) * out[0];
+                let o2 = out_bar[1] + S::from_f64(out_weight[1]) * out[1];
                 let sa = a.sqrt();
-                u_bar[0] += o1 * p * d1[0] + o2 * d1[1] * S::from_f64(0.5) / sa;
-                u_bar[1] += o2 * S::from_f64(2.0) * b * d2[1];
-                d1_bar[0] += o1 * p * a;
-                d1_bar[1] += o2 * sa;
-                d2_bar[0] += o1;
-                d2_bar[1] += o2 * b * b;
+                u_bar[0] = o1 * p * d1[0] + o2 * d1[1] * S::from_f64(0.5) / sa;
+                u_bar[1] = o2 * S::from_f64(2.0) * b * d2[1];
+                d1_bar[0] = o1 * p * a;
+                d1_bar[1] = o2 * sa;
+                d2_bar[0] = o1;
+                d2_bar[1] = o2 * b * b;
             }
         }
     };
@@ -376,26 +380,30 @@ macro_rules! full_kernel {
                 d2: &[S],
                 params: &[f64],
                 out_bar: &[S],
+                out_weight: &[f64],
+                out: &mut [S],
                 u_bar: &mut [S],
                 d1_bar: &mut [S],
                 d2_bar: &mut [S],
             ) {
+                Self::forward(u, d1, d2, params, out);
                 let (a, b) = (u[0], u[1]);
                 let p = S::from_f64(params[0]);
-                let (o1, o2) = (out_bar[0], out_bar[1]);
-                u_bar[0] += o1 * (p * d1[0] + d2[1]) + o2 * d2[6];
-                u_bar[1] += o1 * (d1[1] + d2[2]) + o2 * S::from_f64(2.0) * b * d2[5];
-                d1_bar[0] += o1 * p * a;
-                d1_bar[1] += o1 * b;
-                d1_bar[2] += o1 * d1[3];
-                d1_bar[3] += o1 * d1[2];
-                d2_bar[0] += o1;
-                d2_bar[1] += o1 * a;
-                d2_bar[2] += o1 * b;
-                d2_bar[3] += o2 * d2[4];
-                d2_bar[4] += o2 * d2[3];
-                d2_bar[5] += o2 * b * b;
-                d2_bar[6] += o2 * a;
+                let o1 = out_bar[0] + S::from_f64(out_weight[0]) * out[0];
+                let o2 = out_bar[1] + S::from_f64(out_weight[1]) * out[1];
+                u_bar[0] = o1 * (p * d1[0] + d2[1]) + o2 * d2[6];
+                u_bar[1] = o1 * (d1[1] + d2[2]) + o2 * S::from_f64(2.0) * b * d2[5];
+                d1_bar[0] = o1 * p * a;
+                d1_bar[1] = o1 * b;
+                d1_bar[2] = o1 * d1[3];
+                d1_bar[3] = o1 * d1[2];
+                d2_bar[0] = o1;
+                d2_bar[1] = o1 * a;
+                d2_bar[2] = o1 * b;
+                d2_bar[3] = o2 * d2[4];
+                d2_bar[4] = o2 * d2[3];
+                d2_bar[5] = o2 * b * b;
+                d2_bar[6] = o2 * a;
             }
         }
     };
@@ -511,7 +519,19 @@ fn naive_adjoint<K: PointKernel>(
             let mut ub = vec![0.0; u.len()];
             let mut db = vec![0.0; d.len()];
             let (d1b, d2b) = db.split_at_mut(n1);
-            K::adjoint(&u, &d[..n1], &d[n1..], params, &ob, &mut ub, d1b, d2b);
+            let (no, mut out) = (info.outputs.len(), vec![0.0; info.outputs.len()]);
+            K::adjoint(
+                &u,
+                &d[..n1],
+                &d[n1..],
+                params,
+                &ob,
+                &vec![0.0; no],
+                &mut out,
+                &mut ub,
+                d1b,
+                d2b,
+            );
             for (&v, x) in vars.iter().zip(ub) {
                 grad[[b, v, i + g, j + g, k + g]] += x;
             }

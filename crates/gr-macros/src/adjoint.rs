@@ -17,12 +17,39 @@ pub struct AdjointRoots {
     pub d2: Vec<Option<N>>,
 }
 
-/// Builds the adjoint of `outputs` (seeded with `OutBar(k)` for output `k`).
-pub fn adjoint(dag: &mut Dag, outputs: &[N], n_u: usize, n_d1: usize, n_d2: usize) -> AdjointRoots {
+/// The plain seeds: output `k` has the cotangent `OutBar(k)`.
+pub fn plain_seeds(dag: &mut Dag, n_out: usize) -> Vec<N> {
+    (0..n_out).map(|k| dag.leaf(Op::OutBar(k as u16))).collect()
+}
+
+/// The seeds of a linear plus quadratic function of the outputs, `Σ OutBar(k) · o_k + ½ Σ
+/// OutWeight(k) · o_k²`: output `k` has the cotangent `OutBar(k) + OutWeight(k) · o_k`.
+pub fn quadratic_seeds(dag: &mut Dag, outputs: &[N]) -> Vec<N> {
+    outputs
+        .iter()
+        .enumerate()
+        .map(|(k, &o)| {
+            let bar = dag.leaf(Op::OutBar(k as u16));
+            let w = dag.leaf(Op::OutWeight(k as u16));
+            let wo = dag.mul(w, o);
+            dag.add(bar, wo)
+        })
+        .collect()
+}
+
+/// Builds the adjoint of `outputs`, output `k` seeded with the cotangent `seeds[k]` (a node
+/// that is held constant: no cotangent flows through it).
+pub fn adjoint(
+    dag: &mut Dag,
+    outputs: &[N],
+    seeds: &[N],
+    n_u: usize,
+    n_d1: usize,
+    n_d2: usize,
+) -> AdjointRoots {
     let n_fwd = dag.ops.len();
     let mut contrib: Vec<Vec<N>> = vec![Vec::new(); n_fwd];
-    for (k, &o) in outputs.iter().enumerate() {
-        let seed = dag.leaf(Op::OutBar(k as u16));
+    for (&o, &seed) in outputs.iter().zip(seeds) {
         contrib[o as usize].push(seed);
     }
     let mut roots = AdjointRoots {
@@ -47,7 +74,7 @@ pub fn adjoint(dag: &mut Dag, outputs: &[N], n_u: usize, n_d1: usize, n_d2: usiz
             let _ = dag;
         };
         match dag.ops[n] {
-            Op::Const(_) | Op::Param(_) | Op::OutBar(_) => {}
+            Op::Const(_) | Op::Param(_) | Op::OutBar(_) | Op::OutWeight(_) => {}
             Op::Input(i) => roots.u[i as usize] = Some(bar),
             Op::D1(s) => roots.d1[s as usize] = Some(bar),
             Op::D2(s) => roots.d2[s as usize] = Some(bar),

@@ -21,6 +21,9 @@ pub enum Op {
     Param(u16),
     /// Cotangent of output `o` (only in adjoint DAGs).
     OutBar(u16),
+    /// Run-time weight of output `o` in the quadratic part of the adjoint's seed (only in
+    /// adjoint DAGs).
+    OutWeight(u16),
     /// `a + b`.
     Add(N, N),
     /// `a − b`.
@@ -51,7 +54,13 @@ impl Op {
     /// The operands of the operation.
     pub fn args(&self) -> Vec<N> {
         match *self {
-            Op::Const(_) | Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => {
+            Op::Const(_)
+            | Op::Input(_)
+            | Op::D1(_)
+            | Op::D2(_)
+            | Op::Param(_)
+            | Op::OutBar(_)
+            | Op::OutWeight(_) => {
                 vec![]
             }
             Op::Recip(a)

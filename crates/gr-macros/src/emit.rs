@@ -6,14 +6,12 @@ use std::fmt::Write;
 
 use crate::dag::{Dag, Op, N};
 
-/// Where a root value goes: `target = value` or `target += value`.
+/// Where a root value goes: `target = value`.
 pub struct Sink {
     /// The place, e.g. `out[3]`.
     pub target: String,
     /// The value.
     pub node: N,
-    /// Add into the target instead of assigning.
-    pub accumulate: bool,
 }
 
 /// Straight-line code and its floating-point operation count (an FMA counts 2).
@@ -37,7 +35,7 @@ pub trait Dialect {
 }
 
 /// Rust, generic over `S: gr_core::Real`, reading the slices `u`, `d1`, `d2`, `params`,
-/// `out_bar`.
+/// `out_bar`, `out_weight`.
 pub struct Rust;
 
 impl Dialect for Rust {
@@ -51,6 +49,7 @@ impl Dialect for Rust {
             Op::D2(k) => format!("d2[{k}]"),
             Op::Param(k) => format!("<S as ::gr_core::Real>::from_f64(params[{k}])"),
             Op::OutBar(k) => format!("out_bar[{k}]"),
+            Op::OutWeight(k) => format!("<S as ::gr_core::Real>::from_f64(out_weight[{k}])"),
             _ => unreachable!("not a leaf"),
         }
     }
@@ -132,9 +131,12 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
         } else {
             match *op {
                 Op::Const(b) => (d.konst(f64::from_bits(b)), 0),
-                Op::Input(_) | Op::D1(_) | Op::D2(_) | Op::Param(_) | Op::OutBar(_) => {
-                    (d.leaf(op), 0)
-                }
+                Op::Input(_)
+                | Op::D1(_)
+                | Op::D2(_)
+                | Op::Param(_)
+                | Op::OutBar(_)
+                | Op::OutWeight(_) => (d.leaf(op), 0),
                 Op::Add(a, b) => (format!("{} + {}", v(a), v(b)), 1),
                 Op::Sub(a, b) => (format!("{} - {}", v(a), v(b)), 1),
                 Op::Mul(a, b) => (format!("{} * {}", v(a), v(b)), 1),
@@ -153,13 +155,7 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
         let _ = writeln!(code, "let v{i} = {expr};");
     }
     for s in sinks {
-        let _ = writeln!(
-            code,
-            "{} {} v{};",
-            s.target,
-            if s.accumulate { "+=" } else { "=" },
-            s.node
-        );
+        let _ = writeln!(code, "{} = v{};", s.target, s.node);
     }
     Body { code, flops }
 }

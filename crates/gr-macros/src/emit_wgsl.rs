@@ -226,7 +226,6 @@ pub fn forward(p: Precision, l: &Layout, name: &str, dag: &Dag, outputs: &[N]) -
         .map(|(k, &o)| Sink {
             target: format!("out[(b * {}u + {k}u) * ni3 + r]", l.n_out),
             node: o,
-            accumulate: false,
         })
         .collect();
     s.push_str(&indent(&emit(dag, &sinks, &Wgsl(p)).code));
@@ -267,18 +266,13 @@ pub fn adjoint(
             sinks.push(Sink {
                 target: format!("grad[c{k}]"),
                 node: *n,
-                accumulate: false,
             });
         }
     }
     for (s_, r) in d1.iter().chain(d2).enumerate() {
         let target = format!("slot_bar[({s_}u * nb + b) * ni3 + r]");
         match r {
-            Some(n) => sinks.push(Sink {
-                target,
-                node: *n,
-                accumulate: false,
-            }),
+            Some(n) => sinks.push(Sink { target, node: *n }),
             None => {
                 let _ = writeln!(zeros, "    {target} = {};", Wgsl(p).lit(0.0));
             }

@@ -3,7 +3,7 @@
 use proc_macro2::TokenStream;
 use syn::{Error, Result};
 
-use crate::adjoint::adjoint;
+use crate::adjoint::{adjoint, plain_seeds, quadratic_seeds};
 use crate::dag::N;
 use crate::emit::{emit, Rust, Sink};
 use crate::emit_wgsl::{self, Layout, Precision};
@@ -70,26 +70,40 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
         .map(|(k, o)| Sink {
             target: format!("out[{k}]"),
             node: o.1,
-            accumulate: false,
         })
         .collect();
     let fwd = emit(&ex.dag, &fwd_sinks, &Rust);
 
-    let roots = adjoint(&mut ex.dag, &out_nodes, nu, nd1, nd2);
-    let mut adj_sinks = Vec::new();
+    // The shaders' adjoint takes the output cotangents as given; the Rust one also has the
+    // quadratic seeds (a loss of the outputs in the same pass as their values).
+    let plain = plain_seeds(&mut ex.dag, no);
+    let wgsl_roots = adjoint(&mut ex.dag, &out_nodes, &plain, nu, nd1, nd2);
+    let seeds = quadratic_seeds(&mut ex.dag, &out_nodes);
+    let roots = adjoint(&mut ex.dag, &out_nodes, &seeds, nu, nd1, nd2);
+    let mut adj_sinks: Vec<Sink> = outputs
+        .iter()
+        .enumerate()
+        .map(|(k, o)| Sink {
+            target: format!("out[{k}]"),
+            node: o.1,
+        })
+        .collect();
     for (name, list) in [
         ("u_bar", &roots.u),
         ("d1_bar", &roots.d1),
         ("d2_bar", &roots.d2),
     ] {
+        // Every entry is written (a structurally zero cotangent as 0), so the caller needs
+        // no zeroing.
         for (k, r) in list.iter().enumerate() {
-            if let Some(n) = r {
-                adj_sinks.push(Sink {
-                    target: format!("{name}[{k}]"),
-                    node: *n,
-                    accumulate: true,
-                });
-            }
+            let node = match r {
+                Some(n) => *n,
+                None => ex.dag.c(0.0),
+            };
+            adj_sinks.push(Sink {
+                target: format!("{name}[{k}]"),
+                node,
+            });
         }
     }
     let adj = emit(&ex.dag, &adj_sinks, &Rust);
@@ -106,7 +120,15 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
         format!(
             "::gr_core::WgslShaders {{ forward: {:?}, adjoint: {:?}, gather: {:?} }}",
             emit_wgsl::forward(p, &layout, &name, &ex.dag, &out_nodes),
-            emit_wgsl::adjoint(p, &layout, &name, &ex.dag, &roots.u, &roots.d1, &roots.d2),
+            emit_wgsl::adjoint(
+                p,
+                &layout,
+                &name,
+                &ex.dag,
+                &wgsl_roots.u,
+                &wgsl_roots.d1,
+                &wgsl_roots.d2,
+            ),
             emit_wgsl::gather(p, &layout, &name),
         )
     };
@@ -173,10 +195,10 @@ impl ::gr_core::PointKernel for {name} {{
 {fcode}    }}
 
     fn adjoint<S: ::gr_core::Real>(
-        u: &[S], d1: &[S], d2: &[S], params: &[f64], out_bar: &[S],
-        u_bar: &mut [S], d1_bar: &mut [S], d2_bar: &mut [S],
+        u: &[S], d1: &[S], d2: &[S], params: &[f64], out_bar: &[S], out_weight: &[f64],
+        out: &mut [S], u_bar: &mut [S], d1_bar: &mut [S], d2_bar: &mut [S],
     ) {{
-        let (u, d1, d2, params, out_bar) = (&u[..{nu}], &d1[..{nd1}], &d2[..{nd2}], &params[..{np}], &out_bar[..{no}]);
+        let (u, d1, d2, params, out_bar, out_weight, out) = (&u[..{nu}], &d1[..{nd1}], &d2[..{nd2}], &params[..{np}], &out_bar[..{no}], &out_weight[..{no}], &mut out[..{no}]);
         let (u_bar, d1_bar, d2_bar) = (&mut u_bar[..{nu}], &mut d1_bar[..{nd1}], &mut d2_bar[..{nd2}]);
 {acode}    }}
 }}
