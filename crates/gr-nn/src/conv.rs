@@ -18,6 +18,18 @@
 //! the output gradient, zero-padded by `k-1` on the low side of each axis, with the
 //! transposed and flipped taps; the weight gradient is `Σ_q gout[o, q] · in[c, q + off]`, one
 //! GEMM per tap and block, summed over blocks.
+//!
+//! # The AVX-512 path
+//!
+//! Where the CPU has AVX-512F (checked at run time) the same sums run in the register-blocked
+//! kernels of `conv_avx512` instead of `matrixmultiply`: a tile of 8 output channels × 24
+//! flat points accumulates all `k³·C` products in registers (the taps are pointer offsets
+//! into the padded input, so there is no im2col copy and no round trip of the output per
+//! tap), and each output row is tiled separately so the cropped flat points between rows are
+//! skipped. The weight gradient contracts a channels-last copy of the output gradient with
+//! the padded input in tiles of 12 columns `(c, tap)` × 16 output channels; the workers own
+//! disjoint columns, so there are no per-worker copies to reduce. The matrixmultiply path
+//! stays for other CPUs (and for tests, by `force_portable`).
 
 use std::ops::Range;
 
@@ -29,6 +41,12 @@ use ndarray::{
 };
 use rayon::prelude::*;
 
+use crate::conv_avx512::{self as simd, MR, NQ, WC, WO};
+
+/// Makes every [`Conv3d`] take the portable (matrixmultiply) path even on an AVX-512 CPU
+/// (`true`), or the fastest one the CPU has (`false`, the default); for tests.
+#[doc(hidden)]
+pub use crate::conv_avx512::force_portable;
 use crate::error::{NnError, Result};
 use crate::module::{Module, ParamSpec};
 
@@ -362,6 +380,25 @@ impl Geom {
         let mut out = Array5::zeros(self.out_shape());
         let per_box = self.cin * plen;
         let blocks = plane_blocks(&mut out, self.planes_per_block());
+        if simd::available() {
+            let a = simd::pack_taps(w, (taps.rs, taps.cs, false), self.cout, self.cin, self.k3());
+            blocks.into_par_iter().for_each(|(bi, planes, dst)| {
+                shift_tiles(
+                    &a,
+                    self.cout,
+                    self.cin,
+                    &inpad[bi * per_box..],
+                    plen,
+                    &offsets,
+                    0,
+                    (sx, self.np[2]),
+                    planes,
+                    b,
+                    dst,
+                );
+            });
+            return out;
+        }
         blocks.into_par_iter().for_each(|(bi, planes, dst)| {
             let src = &inpad[bi * per_box..(bi + 1) * per_box];
             shift_gemm(
@@ -395,6 +432,25 @@ impl Geom {
         let per_box = self.cout * glen;
         let base = p * (sx + zp + 1);
         let blocks = plane_blocks(&mut gx, self.planes_per_block());
+        if simd::available() {
+            let a = simd::pack_taps(w, (taps.rs, taps.cs, true), self.cin, self.cout, self.k3());
+            blocks.into_par_iter().for_each(|(bi, planes, dst)| {
+                shift_tiles(
+                    &a,
+                    self.cin,
+                    self.cout,
+                    &gbuf[bi * per_box..],
+                    glen,
+                    &offsets,
+                    base,
+                    (sx, zp),
+                    planes,
+                    None,
+                    dst,
+                );
+            });
+            return gx;
+        }
         blocks.into_par_iter().for_each(|(bi, planes, dst)| {
             let src = &gbuf[bi * per_box..(bi + 1) * per_box];
             shift_gemm(
@@ -412,6 +468,106 @@ impl Geom {
             );
         });
         gx
+    }
+
+    /// [`Geom::weight_grad`] by the AVX-512 tiles of [`simd::wgrad_tile`], from the output
+    /// gradient `gout` (batch, out, x, y, z) itself: it is copied channels-last, and the
+    /// columns `(c, tap)` of the weight gradient are split over the workers (each owns its
+    /// columns, so there is nothing to reduce), each running over every box and x-plane.
+    fn weight_grad_simd(&self, gout: &[f64], x: &[f64]) -> Vec<f64> {
+        let (plen, sx, sy) = (self.plen(), self.sx(), self.np[2]);
+        let (k3, cin, cout, no) = (self.k3(), self.cin, self.cout, self.no);
+        let inpad = pad_rows(x, self.n, self.pad, self.np, plen);
+        let offsets = self.offsets();
+        let nq = no[0] * no[1] * no[2];
+        let op = cout.div_ceil(WO) * WO;
+        let mut gc = vec![0.0; self.batch * nq * op];
+        gc.par_chunks_exact_mut(nq * op)
+            .zip(gout.par_chunks_exact(cout * nq))
+            .for_each(|(dst, src)| {
+                for (o, row) in src.chunks_exact(nq).enumerate() {
+                    for (d, &v) in dst[o..].iter_mut().step_by(op).zip(row) {
+                        *d = v;
+                    }
+                }
+            });
+        let ncols = cin * k3;
+        let ntiles = ncols.div_ceil(WC);
+        let per_group = ntiles.div_ceil(12);
+        let tile_len = (op / WO) * WC * WO;
+        let rows_of = |xp: usize| -> Vec<(usize, usize)> {
+            (0..no[1])
+                .map(|y| (xp * sx + y * sy, (xp * no[1] + y) * no[2]))
+                .collect()
+        };
+        assert!(inpad.len() >= self.batch * cin * plen);
+        assert!(
+            (no[0] - 1) * sx + (no[1] - 1) * sy + no[2] + offsets[k3 - 1] <= plen,
+            "every tap of every output point lies in the padded box"
+        );
+        let groups: Vec<(usize, Vec<f64>)> = (0..ntiles)
+            .step_by(per_group)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|t0| {
+                let t1 = (t0 + per_group).min(ntiles);
+                let mut acc = vec![0.0; (t1 - t0) * tile_len];
+                for bi in 0..self.batch {
+                    for xp in 0..no[0] {
+                        let rows = rows_of(xp);
+                        for (t, acc_t) in (t0..t1).zip(acc.chunks_exact_mut(tile_len)) {
+                            let cols: [usize; WC] = std::array::from_fn(|j| {
+                                let col = (t * WC + j).min(ncols - 1);
+                                (bi * cin + col / k3) * plen + offsets[col % k3]
+                            });
+                            for (ot, acc_o) in acc_t.chunks_exact_mut(WC * WO).enumerate() {
+                                let acc_o: &mut [f64; WC * WO] = acc_o
+                                    .try_into()
+                                    .unwrap_or_else(|_| unreachable!("tile length"));
+                                // SAFETY: `available()` checked AVX-512F before this path was
+                                // taken; the tile reads `inpad[cols[j] + row + z]` with `row
+                                // + z ≤ (no0-1)·sx + (no1-1)·sy + no2 - 1`, inside box `bi`
+                                // and channel `c` by the assertions, and `gc[(bi·nq + grow +
+                                // z)·op + ot·WO + o]` for `o < WO`, `grow + z < nq`, `ot·WO +
+                                // WO ≤ op`: in `gc` (length batch·nq·op).
+                                unsafe {
+                                    simd::wgrad_tile(
+                                        inpad.as_ptr(),
+                                        &cols,
+                                        gc.as_ptr().add(bi * nq * op + ot * WO),
+                                        op,
+                                        &rows,
+                                        no[2],
+                                        acc_o,
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+                (t0, acc)
+            })
+            .collect();
+        let mut gw = vec![0.0; cout * ncols];
+        for (t0, acc) in groups {
+            for (ti, acc_t) in acc.chunks_exact(tile_len).enumerate() {
+                for (ot, acc_o) in acc_t.chunks_exact(WC * WO).enumerate() {
+                    for j in 0..WC {
+                        let col = (t0 + ti) * WC + j;
+                        if col >= ncols {
+                            break;
+                        }
+                        for oi in 0..WO {
+                            let o = ot * WO + oi;
+                            if o < cout {
+                                gw[o * ncols + col] = acc_o[j * WO + oi];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        gw
     }
 
     /// The gradient of `Σ gout · out` with respect to the weight, in weight layout.
@@ -473,6 +629,72 @@ impl Geom {
     }
 }
 
+/// [`shift_gemm`] by the AVX-512 tiles of [`simd::shift_tile`]: `a` is the taps packed by
+/// [`simd::pack_taps`]; `src` starts at the box and runs on to its allocation's end (the
+/// tiles read up to `NQ - 1` points past the last one kept). Each output row `(i, y)` is
+/// cut into tiles of `NQ` points along z, so the cropped flat points between rows cost
+/// nothing past the rounding of `nz` up to `NQ`.
+#[allow(clippy::too_many_arguments)]
+fn shift_tiles(
+    a: &[f64],
+    m: usize,
+    kdim: usize,
+    src: &[f64],
+    src_row: usize,
+    offsets: &[usize],
+    base: usize,
+    (sx, sy): (usize, usize),
+    planes: Range<usize>,
+    bias: Option<&[f64]>,
+    mut dst: ArrayViewMut4<'_, f64>,
+) {
+    let (nplanes, ny, nz) = (dst.shape()[1], dst.shape()[2], dst.shape()[3]);
+    let k3 = offsets.len();
+    let max_off = offsets.iter().copied().max().unwrap_or(0);
+    let panel = k3 * kdim * MR;
+    let last_z0 = (nz - 1) / NQ * NQ;
+    let last_q = base + (planes.start + nplanes - 1) * sx + (ny - 1) * sy + last_z0;
+    assert!(kdim >= 1 && (kdim - 1) * src_row + last_q + max_off + NQ <= src.len());
+    assert_eq!(a.len(), m.div_ceil(MR) * panel);
+    assert!(bias.is_none_or(|b| b.len() >= m));
+    let mut tile = [0.0; MR * NQ];
+    for i in 0..nplanes {
+        for y in 0..ny {
+            for z0 in (0..nz).step_by(NQ) {
+                let q = base + (planes.start + i) * sx + y * sy + z0;
+                let w = NQ.min(nz - z0);
+                for (t, ap) in a.chunks_exact(panel).enumerate() {
+                    // SAFETY: `available()` checked AVX-512F before this path was taken;
+                    // `ap` holds `k3·kdim·MR` values; the tile reads `src[c·src_row + q +
+                    // off + j]` for `c < kdim`, `j < NQ`, at most `(kdim-1)·src_row +
+                    // last_q + max_off + NQ - 1`, in bounds by the assertion.
+                    unsafe {
+                        simd::shift_tile(
+                            ap.as_ptr(),
+                            kdim,
+                            offsets,
+                            src.as_ptr().add(q),
+                            src_row,
+                            &mut tile,
+                        );
+                    }
+                    for (r, vals) in tile.chunks_exact(NQ).enumerate() {
+                        let o = t * MR + r;
+                        if o >= m {
+                            break;
+                        }
+                        let b = bias.map_or(0.0, |b| b[o]);
+                        dst.slice_mut(s![o, i, y, z0..z0 + w])
+                            .iter_mut()
+                            .zip(vals)
+                            .for_each(|(d, &v)| *d = v + b);
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The blocks of work over an array (batch, rows, x, y, z): (box, x-planes, the view of those
 /// planes of that box).
 fn plane_blocks(
@@ -495,13 +717,15 @@ fn plane_blocks(
 
 /// Rows of `n`-shaped boxes (`src`, contiguous, one box per row) zero-padded: each row is
 /// placed at `(lo, lo, lo)` of a box of extent `np` and stride pattern `(np[1]·np[2],
-/// np[2], 1)`, in rows of `row_len ≥ np[0]·np[1]·np[2]` entries.
+/// np[2], 1)`, in rows of `row_len ≥ np[0]·np[1]·np[2]` entries, followed by `NQ` zeros.
 fn pad_rows(src: &[f64], n: [usize; 3], lo: usize, np: [usize; 3], row_len: usize) -> Vec<f64> {
     let nlen = n[0] * n[1] * n[2];
     let rows = src.len() / nlen;
-    let mut dst = vec![0.0; rows * row_len];
+    // `NQ` zeros past the last row: the AVX-512 tiles read up to `NQ - 1` points past the
+    // last point they keep.
+    let mut dst = vec![0.0; rows * row_len + NQ];
     let (sx, sy) = (np[1] * np[2], np[2]);
-    dst.par_chunks_mut(row_len)
+    dst.par_chunks_exact_mut(row_len)
         .zip(src.par_chunks(nlen))
         .for_each(|(d, s)| {
             for (i, plane) in s.chunks(n[1] * n[2]).enumerate() {
@@ -604,27 +828,30 @@ impl CustomBackward for ConvBackward {
         let gout = grad
             .as_slice()
             .unwrap_or_else(|| unreachable!("standard layout"));
-        let gbuf = (need(0) || need(1)).then(|| pad_rows(gout, g.no, g.k - 1, g.np, g.glen()));
+        let simd = simd::available();
+        let gbuf =
+            (need(0) || (need(1) && !simd)).then(|| pad_rows(gout, g.no, g.k - 1, g.np, g.glen()));
         let mut result = vec![None; inputs.len()];
-        if let Some(gbuf) = &gbuf {
-            if need(0) {
-                let ws = w.as_standard_layout();
-                let ws = ws
-                    .as_slice()
-                    .unwrap_or_else(|| unreachable!("standard layout"));
-                result[0] = Some(g.input_grad(gbuf, ws).into_dyn());
-            }
-            if need(1) {
-                let xs = x.as_standard_layout();
-                let xs = xs
-                    .as_slice()
-                    .unwrap_or_else(|| unreachable!("standard layout"));
-                let gw = g.weight_grad(gbuf, xs);
-                result[1] = Some(
-                    ArrayD::from_shape_vec(IxDyn(w.shape()), gw)
-                        .unwrap_or_else(|e| unreachable!("weight gradient shape: {e}")),
-                );
-            }
+        if let (true, Some(gbuf)) = (need(0), &gbuf) {
+            let ws = w.as_standard_layout();
+            let ws = ws
+                .as_slice()
+                .unwrap_or_else(|| unreachable!("standard layout"));
+            result[0] = Some(g.input_grad(gbuf, ws).into_dyn());
+        }
+        if need(1) {
+            let xs = x.as_standard_layout();
+            let xs = xs
+                .as_slice()
+                .unwrap_or_else(|| unreachable!("standard layout"));
+            let gw = match &gbuf {
+                Some(gbuf) if !simd => g.weight_grad(gbuf, xs),
+                _ => g.weight_grad_simd(gout, xs),
+            };
+            result[1] = Some(
+                ArrayD::from_shape_vec(IxDyn(w.shape()), gw)
+                    .unwrap_or_else(|e| unreachable!("weight gradient shape: {e}")),
+            );
         }
         if inputs.len() == 3 && need(2) {
             let gb: Array1<f64> = grad.axis_iter(Axis(1)).map(|c| c.sum()).collect();

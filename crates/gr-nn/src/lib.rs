@@ -34,6 +34,7 @@
 pub mod activation;
 pub mod adam;
 pub mod conv;
+mod conv_avx512;
 pub mod error;
 pub mod lbfgs;
 pub mod module;

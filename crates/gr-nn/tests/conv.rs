@@ -74,6 +74,9 @@ fn forward_matches_the_definition() {
         (1, 1, 2, Padding::Valid, true, [1, 1, 3, 4, 2]),
         // Many planes per work block (small x-y planes) and a block that ends inside the box.
         (3, 2, 3, Padding::Same, true, [2, 3, 40, 3, 3]),
+        // Rows longer than one AVX-512 tile along z, channel counts off the tile sizes.
+        (5, 19, 3, Padding::Same, true, [1, 5, 3, 4, 53]),
+        (17, 9, 3, Padding::Valid, true, [1, 17, 4, 3, 30]),
     ];
     for (seed, (cin, cout, k, pad, bias, shape)) in cases.into_iter().enumerate() {
         let conv = Conv3d::new(cin, cout, k, pad, bias).unwrap();
@@ -126,6 +129,56 @@ fn gradients_same_match_finite_differences() {
 #[test]
 fn gradients_valid_match_finite_differences() {
     check_gradients(Padding::Valid);
+}
+
+/// The value and the three gradients of the AVX-512 kernels (where the CPU has them) against
+/// the portable matrixmultiply path, on shapes off the tile sizes.
+#[test]
+fn simd_and_portable_paths_agree() {
+    let run =
+        |conv: &Conv3d, x: &ArrayD<f64>, w: &ArrayD<f64>, b: &ArrayD<f64>, r: &ArrayD<f64>| {
+            let mut tape = Tape::new();
+            let (xv, wv, bv) = (
+                tape.input(x.clone(), true).unwrap(),
+                tape.input(w.clone(), true).unwrap(),
+                tape.input(b.clone(), true).unwrap(),
+            );
+            let y = conv.apply(&mut tape, xv, wv, Some(bv)).unwrap();
+            let value = tape.value(y).unwrap().to_owned();
+            let g = tape.backward_with(y, r.clone()).unwrap();
+            [
+                value,
+                g.get(xv).unwrap().clone(),
+                g.get(wv).unwrap().clone(),
+                g.get(bv).unwrap().clone(),
+            ]
+        };
+    for (seed, (cin, cout, pad, shape)) in [
+        (5, 19, Padding::Same, [2, 5, 4, 5, 29]),
+        (17, 9, Padding::Valid, [1, 17, 5, 4, 31]),
+        (25, 64, Padding::Same, [1, 25, 3, 6, 22]),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let conv = Conv3d::new(cin, cout, 3, pad, true).unwrap();
+        let s = 40 + 10 * seed as u64;
+        let x = random(&shape, s);
+        let w = random(&conv.weight_shape(), s + 1);
+        let b = random(&[cout], s + 2);
+        let r = random(&conv.output_shape(&shape).unwrap(), s + 3);
+        gr_nn::conv::force_portable(true);
+        let portable = run(&conv, &x, &w, &b, &r);
+        gr_nn::conv::force_portable(false);
+        let fast = run(&conv, &x, &w, &b, &r);
+        for (what, (a, b)) in ["value", "x", "weight", "bias"]
+            .iter()
+            .zip(fast.iter().zip(&portable))
+        {
+            let e = rel_err(a, b);
+            assert!(e < 1e-13, "case {seed}, {what}: error {e:e}");
+        }
+    }
 }
 
 #[test]
