@@ -1,6 +1,13 @@
-//! Conv3d 64→64 (k = 3, same) forward and forward+backward on 4 boxes of 22³, and the
-//! 6-layer super-resolution CNN (25→64→64→64→64→64→25, GELU) forward+backward.
-//! `conv3d_torch.py` beside this file times the same in PyTorch.
+//! Conv3d 64→64 (k = 3, same, bias) forward and forward+backward (gradients of input, weight
+//! and bias of `mean(y²)`) on 4 boxes × 64 channels × 22³, f64, and the 6-layer
+//! super-resolution CNN (25→64→64→64→64→64→25, GELU between; input 4 × 25 × 22³, a
+//! constant) forward+backward to the flat parameter gradient (~135 GFlop). Each runs on the
+//! path the CPU selects (the AVX-512 kernels where it has AVX-512F); the CNN is also timed on
+//! the portable matrixmultiply path (`force_portable`), for a before/after in one run.
+//! Wall time on all of rayon's threads (`RAYON_NUM_THREADS` to change).
+//! `conv3d_torch.py` beside this file times the same in PyTorch (f64, 2 threads).
+//!
+//! Run: `cargo bench -p gr-nn --bench conv3d` (append `-- cnn` for the CNN only).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use gr_core::rng::SplitMix64;
@@ -56,18 +63,28 @@ fn bench(c: &mut Criterion) {
     let net = cnn();
     let params = net.init_params(3);
     let x = random(&[4, 25, 22, 22, 22], 4);
-    g.bench_function("cnn 6 layers gelu 4x22^3 forward+backward", |b| {
-        b.iter(|| {
-            let mut tape = Tape::new();
-            let vars = params.record(&mut tape).expect("params");
-            let xv = tape.constant(x.clone()).expect("input");
-            let y = net.forward(&mut tape, xv, &vars).expect("forward");
-            let y2 = tape.square(y).expect("square");
-            let loss = tape.mean(y2).expect("mean");
-            let grads = tape.backward(loss).expect("backward");
-            params.flat_gradient(&vars, &grads).expect("gradient")
+    for (name, portable) in [
+        ("cnn 6 layers gelu 4x22^3 forward+backward", false),
+        (
+            "cnn 6 layers gelu 4x22^3 forward+backward (portable path)",
+            true,
+        ),
+    ] {
+        gr_nn::conv::force_portable(portable);
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut tape = Tape::new();
+                let vars = params.record(&mut tape).expect("params");
+                let xv = tape.constant(x.clone()).expect("input");
+                let y = net.forward(&mut tape, xv, &vars).expect("forward");
+                let y2 = tape.square(y).expect("square");
+                let loss = tape.mean(y2).expect("mean");
+                let grads = tape.backward(loss).expect("backward");
+                params.flat_gradient(&vars, &grads).expect("gradient")
+            });
         });
-    });
+    }
+    gr_nn::conv::force_portable(false);
     g.finish();
 }
 

@@ -663,6 +663,7 @@ fn shift_tiles(
             for z0 in (0..nz).step_by(NQ) {
                 let q = base + (planes.start + i) * sx + y * sy + z0;
                 let w = NQ.min(nz - z0);
+                let mut drow = dst.slice_mut(s![.., i, y, z0..z0 + w]);
                 for (t, ap) in a.chunks_exact(panel).enumerate() {
                     // SAFETY: `available()` checked AVX-512F before this path was taken;
                     // `ap` holds `k3·kdim·MR` values; the tile reads `src[c·src_row + q +
@@ -684,7 +685,7 @@ fn shift_tiles(
                             break;
                         }
                         let b = bias.map_or(0.0, |b| b[o]);
-                        dst.slice_mut(s![o, i, y, z0..z0 + w])
+                        drow.row_mut(o)
                             .iter_mut()
                             .zip(vals)
                             .for_each(|(d, &v)| *d = v + b);
