@@ -71,7 +71,7 @@ fn comparable(summary: &str, digits: usize) -> Vec<String> {
         })
         .map(|l| {
             l.split_whitespace()
-                .map(|w| match w.trim_end_matches(',').parse::<f64>() {
+                .map(|w| match w.trim_matches(['(', ')', ',']).parse::<f64>() {
                     Ok(v) if w.contains('e') => format!("{v:.*e}", digits - 1),
                     _ => w.to_string(),
                 })
