@@ -31,6 +31,6 @@ pub mod ccz4;
 pub mod loss;
 pub mod tape;
 pub use tape::{CustomBackward, Gradients, Tape, Var};
-pub mod rng;
 pub mod interp;
+pub mod rng;
 pub use interp::Interp;
