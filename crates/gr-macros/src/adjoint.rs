@@ -74,7 +74,7 @@ pub fn adjoint(
             let _ = dag;
         };
         match dag.ops[n] {
-            Op::Const(_) | Op::Param(_) | Op::OutBar(_) | Op::OutWeight(_) => {}
+            Op::Const(_) | Op::Param(_) | Op::OutBar(_) | Op::OutWeight(_) | Op::Var(_) => {}
             Op::Input(i) => roots.u[i as usize] = Some(bar),
             Op::D1(s) => roots.d1[s as usize] = Some(bar),
             Op::D2(s) => roots.d2[s as usize] = Some(bar),

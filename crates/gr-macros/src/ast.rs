@@ -128,6 +128,27 @@ pub struct Assign {
     pub is_let: bool,
 }
 
+/// A user function `fn name(a, b) = expr;`: a scalar expression of its scalar arguments (and
+/// of the parameters and constants), inlined at every call.
+#[derive(Clone, Debug)]
+pub struct FnDef {
+    /// Its name.
+    pub name: Ident,
+    /// Its arguments, in call order.
+    pub args: Vec<Ident>,
+    /// The body.
+    pub body: Expr,
+}
+
+/// One statement of a kernel, in source order.
+#[derive(Clone, Debug)]
+pub enum Stmt {
+    /// An intermediate (`let`) or an output.
+    Assign(Assign),
+    /// A user function.
+    Fn(FnDef),
+}
+
 /// A whole kernel definition.
 pub struct KernelDef {
     /// Attributes (doc comments) and visibility of the generated type.
@@ -143,5 +164,5 @@ pub struct KernelDef {
     /// Run-time scalar parameters.
     pub params: Vec<Ident>,
     /// Statements in order.
-    pub stmts: Vec<Assign>,
+    pub stmts: Vec<Stmt>,
 }

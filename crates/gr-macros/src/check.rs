@@ -15,6 +15,8 @@ pub enum SymKind {
     Field { decl: Vec<Pos> },
     /// A scalar parameter or constant.
     Scalar,
+    /// A scalar argument of the user function whose body is being checked.
+    Arg,
     /// An intermediate or built-in tensor with declared positions.
     Tensor { decl: Vec<Pos> },
 }
@@ -135,7 +137,7 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
         Expr::Num { .. } => Vec::new(),
         Expr::Ref { name, idx } => {
             let decl = match scope.lookup(&name.to_string(), name.span())? {
-                SymKind::Scalar => Vec::new(),
+                SymKind::Scalar | SymKind::Arg => Vec::new(),
                 SymKind::Field { decl } | SymKind::Tensor { decl } => decl,
             };
             if decl.len() != idx.len() {
@@ -169,6 +171,7 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
                 kind => {
                     let what = match kind {
                         SymKind::Scalar => "a parameter or constant",
+                        SymKind::Arg => "a function argument",
                         _ => "an intermediate (`let`) or built-in",
                     };
                     return Err(Error::new(
@@ -201,6 +204,9 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
         Expr::Call { func, args, idx } if func == "abs" && idx.is_empty() && args.len() == 1 => {
             // `abs` acts on each component: its free indices are those of its argument.
             check(&args[0], scope, free)?
+        }
+        Expr::Call { func, args, idx } if func == "diff" => {
+            check_diff(func, args, idx, scope, free)?
         }
         Expr::Call { func, args, idx } => {
             let decl = scope.call(&func.to_string(), args, func.span())?;
@@ -276,6 +282,52 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
     };
     free.insert(key(e), f.clone());
     Ok(f)
+}
+
+/// Checks `diff(expr, x)`: `x` must be a scalar name; the result has the free indices of
+/// `expr`.
+fn check_diff(
+    func: &proc_macro2::Ident,
+    args: &[Expr],
+    idx: &[Idx],
+    scope: &dyn Scope,
+    free: &mut FreeMap,
+) -> Result<Vec<Idx>> {
+    let [e, var] = args else {
+        return Err(Error::new(
+            func.span(),
+            format!(
+                "`diff` takes 2 arguments, `diff(expression, variable)`, got {}",
+                args.len()
+            ),
+        ));
+    };
+    if let Some(i) = idx.first() {
+        return Err(Error::new(
+            i.span,
+            "`diff(..)` takes no indices: its result has the free indices of the expression it differentiates",
+        ));
+    }
+    let Expr::Ref { name, idx: vidx } = var else {
+        return Err(Error::new(
+            var.span(),
+            "the variable of `diff` must be a name: a scalar field, parameter, intermediate (`let`) or function argument",
+        ));
+    };
+    let kind = scope.lookup(&name.to_string(), name.span())?;
+    if let SymKind::Field { decl } | SymKind::Tensor { decl } = &kind {
+        if !decl.is_empty() || !vidx.is_empty() {
+            return Err(Error::new(
+                name.span(),
+                format!("`diff` differentiates with respect to a scalar, but `{name}` is a tensor: differentiate with respect to a scalar intermediate (`let x = ...;`) instead"),
+            ));
+        }
+    }
+    if !vidx.is_empty() {
+        return Err(rank_error(&name.to_string(), &[], vidx, name.span()));
+    }
+    check(var, scope, free)?;
+    check(e, scope, free)
 }
 
 /// The factors of a chain of products `a b c ...` (divisions and other nodes end a chain).

@@ -24,6 +24,9 @@ pub enum Op {
     /// Run-time weight of output `o` in the quadratic part of the adjoint's seed (only in
     /// adjoint DAGs).
     OutWeight(u16),
+    /// Variable `k` of a `diff(expr, x)`: stands for `x` while `expr` is expanded, and is
+    /// replaced by the value of `x` once `expr` is differentiated (never emitted).
+    Var(u32),
     /// `a + b`.
     Add(N, N),
     /// `a − b`.
@@ -60,7 +63,8 @@ impl Op {
             | Op::D2(_)
             | Op::Param(_)
             | Op::OutBar(_)
-            | Op::OutWeight(_) => {
+            | Op::OutWeight(_)
+            | Op::Var(_) => {
                 vec![]
             }
             Op::Recip(a)
@@ -314,6 +318,116 @@ impl Dag {
                 }
             }
         }
+    }
+
+    /// The nodes `root` depends on (itself included), in topological (index) order.
+    fn cone(&self, root: N) -> Vec<N> {
+        let mut seen = vec![false; self.ops.len()];
+        let mut stack = vec![root];
+        let mut out = Vec::new();
+        while let Some(x) = stack.pop() {
+            if !std::mem::replace(&mut seen[x as usize], true) {
+                out.push(x);
+                stack.extend(self.ops[x as usize].args());
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
+    /// `op` with its operands replaced by `a`, through the simplifying constructors.
+    fn apply(&mut self, op: Op, a: &[N]) -> N {
+        match op {
+            Op::Add(..) => self.add(a[0], a[1]),
+            Op::Sub(..) => self.sub(a[0], a[1]),
+            Op::Mul(..) => self.mul(a[0], a[1]),
+            Op::Max(..) => self.max(a[0], a[1]),
+            Op::Ge01(..) => self.ge01(a[0], a[1]),
+            Op::Recip(_) => self.recip(a[0]),
+            Op::Neg(_) => self.neg(a[0]),
+            Op::Sqrt(_) => self.unary(Op::Sqrt, a[0]),
+            Op::Abs(_) => self.unary(Op::Abs, a[0]),
+            Op::Exp(_) => self.unary(Op::Exp, a[0]),
+            Op::Ln(_) => self.unary(Op::Ln, a[0]),
+            Op::Sign(_) => self.unary(Op::Sign, a[0]),
+            leaf => self.leaf(leaf),
+        }
+    }
+
+    /// The derivative of `root` with respect to the leaf `var` (forward mode over the nodes
+    /// `root` depends on; every other leaf is held fixed). Subgradients as in the adjoint:
+    /// `|a|′ = sign(a)`, `max(a, b)` follows `a` where `a ≥ b`.
+    pub fn tangent(&mut self, root: N, var: N) -> N {
+        let zero = self.c(0.0);
+        let mut t: HashMap<N, N> = HashMap::new();
+        for n in self.cone(root) {
+            let op = self.ops[n as usize];
+            let ta: Vec<N> = op.args().iter().map(|a| t[a]).collect();
+            let d = if n == var {
+                self.c(1.0)
+            } else if ta.iter().all(|&x| x == zero) {
+                zero
+            } else {
+                match op {
+                    Op::Add(..) => self.add(ta[0], ta[1]),
+                    Op::Sub(..) => self.sub(ta[0], ta[1]),
+                    Op::Mul(a, b) => {
+                        let p = self.mul(ta[0], b);
+                        let q = self.mul(a, ta[1]);
+                        self.add(p, q)
+                    }
+                    Op::Recip(_) => {
+                        // d(1/a) = −(1/a)² da
+                        let r2 = self.mul(n, n);
+                        let m = self.mul(ta[0], r2);
+                        self.neg(m)
+                    }
+                    Op::Neg(_) => self.neg(ta[0]),
+                    Op::Sqrt(_) => {
+                        let two = self.add(n, n);
+                        self.div(ta[0], two)
+                    }
+                    Op::Abs(a) => {
+                        let s = self.unary(Op::Sign, a);
+                        self.mul(s, ta[0])
+                    }
+                    Op::Max(a, b) => {
+                        let ga = self.ge01(a, b);
+                        let p = self.mul(ga, ta[0]);
+                        let one = self.c(1.0);
+                        let gb = self.sub(one, ga);
+                        let q = self.mul(gb, ta[1]);
+                        self.add(p, q)
+                    }
+                    Op::Exp(_) => self.mul(ta[0], n),
+                    Op::Ln(a) => self.div(ta[0], a),
+                    // Piecewise constant (and leaves other than `var`).
+                    _ => zero,
+                }
+            };
+            t.insert(n, d);
+        }
+        t[&root]
+    }
+
+    /// `root` with the leaf `var` replaced by the node `value` (rebuilt through the
+    /// simplifying constructors, so the result is hash-consed with the rest of the DAG).
+    pub fn subst(&mut self, root: N, var: N, value: N) -> N {
+        let mut m: HashMap<N, N> = HashMap::new();
+        for n in self.cone(root) {
+            let op = self.ops[n as usize];
+            let args = op.args();
+            let mapped: Vec<N> = args.iter().map(|a| m[a]).collect();
+            let r = if n == var {
+                value
+            } else if mapped == args {
+                n
+            } else {
+                self.apply(op, &mapped)
+            };
+            m.insert(n, r);
+        }
+        m[&root]
     }
 
     /// Sum of many nodes, as a balanced tree (shorter dependency chains than a left fold).

@@ -136,7 +136,8 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
                 | Op::D2(_)
                 | Op::Param(_)
                 | Op::OutBar(_)
-                | Op::OutWeight(_) => (d.leaf(op), 0),
+                | Op::OutWeight(_)
+                | Op::Var(_) => (d.leaf(op), 0),
                 Op::Add(a, b) => (format!("{} + {}", v(a), v(b)), 1),
                 Op::Sub(a, b) => (format!("{} - {}", v(a), v(b)), 1),
                 Op::Mul(a, b) => (format!("{} * {}", v(a), v(b)), 1),

@@ -3,11 +3,12 @@
 //! indices moved with the declared metric.
 
 use std::collections::HashMap;
+use std::rc::Rc;
 
 use proc_macro2::Span;
 use syn::{Error, Result};
 
-use crate::ast::{Expr, FieldDecl, Idx, KernelDef, Pos};
+use crate::ast::{Expr, FieldDecl, FnDef, Idx, KernelDef, Pos};
 use crate::check::{self, key, FreeMap, Scope, SymKind};
 use crate::dag::{Dag, Op, N};
 use crate::geometry;
@@ -91,7 +92,21 @@ enum Sym {
     Param(u16),
     Const(f64),
     Let(Table),
+    Fn(Rc<FnDef>),
 }
+
+/// The functions the DSL defines itself (no user function may take their names).
+const BUILTIN_FUNCTIONS: [&str; 9] = [
+    "sqrt",
+    "abs",
+    "exp",
+    "ln",
+    "max",
+    "min",
+    "ricci",
+    "ricci_scalar",
+    "diff",
+];
 
 /// One term of a product over summed indices: (expander, env of the left factor, env of the
 /// right factor, metric weight) → node.
@@ -129,6 +144,16 @@ pub struct Expander {
     ginv: Option<[[N; 3]; 3]>,
     cache: HashMap<String, Table>,
     free: FreeMap,
+    /// Free indices of the nodes of the user functions' bodies.
+    fn_free: FreeMap,
+    /// The arguments of the function body being expanded, bound to their nodes (a new frame
+    /// per call: a body sees only its own arguments).
+    locals: HashMap<String, N>,
+    /// Fields, parameters and intermediates bound to the variable of an enclosing `diff`
+    /// (seen inside function bodies too, unless an argument shadows them).
+    bound: HashMap<String, N>,
+    /// Number of `diff` variables created so far.
+    n_vars: u32,
 }
 
 impl Expander {
@@ -146,6 +171,10 @@ impl Expander {
             ginv: None,
             cache: HashMap::new(),
             free: FreeMap::new(),
+            fn_free: FreeMap::new(),
+            locals: HashMap::new(),
+            bound: HashMap::new(),
+            n_vars: 0,
         };
         let mut first = 0u16;
         for f in &def.fields {
@@ -208,6 +237,7 @@ impl Expander {
                 Sym::Param(_) => "a parameter",
                 Sym::Let(_) => "an intermediate (`let`)",
                 Sym::Const(_) => "a built-in constant",
+                Sym::Fn(_) => "a function",
             };
             return Err(Error::new(
                 span,
@@ -260,8 +290,88 @@ impl Expander {
         Ok(t)
     }
 
+    /// Checks a user function's body and makes the function callable by the statements
+    /// after it.
+    pub fn function(&mut self, f: &FnDef) -> Result<()> {
+        let name = f.name.to_string();
+        if BUILTIN_FUNCTIONS.contains(&name.as_str()) {
+            return Err(Error::new(
+                f.name.span(),
+                format!("`{name}` is a built-in function and cannot be redefined"),
+            ));
+        }
+        self.declare(&name, f.name.span())?;
+        let f = Rc::new(f.clone());
+        let mut free = FreeMap::new();
+        check::check(
+            &f.body,
+            &FnScope {
+                ex: self,
+                args: &f.args,
+            },
+            &mut free,
+        )?;
+        self.fn_free.extend(free);
+        self.syms.insert(name, Sym::Fn(f));
+        Ok(())
+    }
+
+    /// The node a scalar name is bound to by a function frame or a `diff`, if any.
+    fn local(&self, name: &str) -> Option<N> {
+        self.locals
+            .get(name)
+            .or_else(|| self.bound.get(name))
+            .copied()
+    }
+
     fn free_of(&self, e: &Expr) -> &[Idx] {
-        &self.free[&key(e)]
+        let k = key(e);
+        self.free
+            .get(&k)
+            .or_else(|| self.fn_free.get(&k))
+            .expect("checked: every node has its free indices")
+    }
+
+    /// Expands a call of the user function `def` with the argument values `values`, in a
+    /// frame of its own arguments.
+    fn call_fn(&mut self, def: &FnDef, values: Vec<N>) -> Result<N> {
+        let frame = def.args.iter().map(|a| a.to_string()).zip(values).collect();
+        let caller = std::mem::replace(&mut self.locals, frame);
+        let r = self.eval(&def.body, &[0; 128]);
+        self.locals = caller;
+        r
+    }
+
+    /// `diff(e, var)` at the index values `env`: `e` is expanded with `var` bound to a fresh
+    /// variable leaf, differentiated with respect to it, and the leaf replaced by the value
+    /// of `var`.
+    fn diff(&mut self, e: &Expr, var: &Expr, env: &[u8; 128]) -> Result<N> {
+        let Expr::Ref { name, .. } = var else {
+            unreachable!("checked: the variable of diff is a name")
+        };
+        let value = self.eval(var, env)?;
+        let leaf = self.dag.leaf(Op::Var(self.n_vars));
+        self.n_vars += 1;
+        let name = name.to_string();
+        // A function argument is bound in the current frame; any other name in `bound`.
+        let map = if self.locals.contains_key(&name) {
+            &mut self.locals
+        } else {
+            &mut self.bound
+        };
+        let old = map.insert(name.clone(), leaf);
+        let r = self.eval(e, env);
+        let map = if self.locals.contains_key(&name) {
+            &mut self.locals
+        } else {
+            &mut self.bound
+        };
+        match old {
+            Some(v) => map.insert(name, v),
+            None => map.remove(&name),
+        };
+        let t = self.dag.tangent(r?, leaf);
+        Ok(self.dag.subst(t, leaf, value))
     }
 
     /// The metric component g_ab (a field input).
@@ -513,6 +623,11 @@ impl Expander {
                 )?;
                 self.dag.sum(&terms)
             }
+            Expr::Ref { name, idx }
+                if idx.is_empty() && self.local(&name.to_string()).is_some() =>
+            {
+                self.local(&name.to_string()).expect("matched")
+            }
             Expr::Ref { name, idx } => {
                 let name_s = name.to_string();
                 match self.syms.get(&name_s) {
@@ -544,6 +659,7 @@ impl Expander {
                         let t = t.clone();
                         self.eval_indexed(&t.pos, idx, env, &mut |_, vals| t.at(vals))?
                     }
+                    Some(Sym::Fn(_)) => unreachable!("checked: a function is only called"),
                     None => {
                         let t = self.builtin_table(&name_s, name.span())?;
                         self.eval_indexed(&t.pos, idx, env, &mut |_, vals| t.at(vals))?
@@ -586,6 +702,18 @@ impl Expander {
                             let chi = self.chi_node();
                             self.dag.mul(chi, tr)
                         }
+                    }
+                    "diff" => self.diff(&args[0], &args[1], env)?,
+                    _ if matches!(self.syms.get(&f), Some(Sym::Fn(_))) => {
+                        let Some(Sym::Fn(def)) = self.syms.get(&f) else {
+                            unreachable!("matched")
+                        };
+                        let def = Rc::clone(def);
+                        let mut xs = Vec::new();
+                        for a in args {
+                            xs.push(self.eval(a, env)?);
+                        }
+                        self.call_fn(&def, xs)?
                     }
                     _ => {
                         let mut xs = Vec::new();
@@ -759,6 +887,10 @@ impl Scope for Expander {
             Some(Sym::Field(fi)) => Ok(SymKind::Field { decl: self.fields[*fi].pos.clone() }),
             Some(Sym::Param(_)) | Some(Sym::Const(_)) => Ok(SymKind::Scalar),
             Some(Sym::Let(t)) => Ok(SymKind::Tensor { decl: t.pos.clone() }),
+            Some(Sym::Fn(_)) => Err(Error::new(
+                span,
+                format!("`{name}` is a function: call it with its arguments, `{name}(...)`"),
+            )),
             None => match name {
                 BUILTIN_CHRIS | BUILTIN_CHRIS_CONTRACTED => {
                     if self.metric.is_none() {
@@ -816,10 +948,59 @@ impl Scope for Expander {
                 self.gamma_source(args, span)?;
                 Ok(if func == "ricci" { vec![Pos::Lo, Pos::Lo] } else { vec![] })
             }
-            _ => Err(Error::new(
-                span,
-                format!("unknown function `{func}`: the DSL knows sqrt, abs, exp, ln, max, min, ricci(G)_ij and ricci_scalar(G)"),
-            )),
+            _ => match self.syms.get(func) {
+                Some(Sym::Fn(f)) => want(f.args.len()).map(|_| vec![]),
+                Some(Sym::Field(_) | Sym::Param(_) | Sym::Let(_) | Sym::Const(_)) => Err(Error::new(
+                    span,
+                    format!("`{func}` is not a function: a name followed by `(` is a call; to multiply `{func}` by a parenthesised expression write `{func} * (...)`"),
+                )),
+                _ => Err(Error::new(
+                    span,
+                    format!("unknown function `{func}`: the DSL knows sqrt, abs, exp, ln, max, min, diff(expr, x), ricci(G)_ij, ricci_scalar(G) and the functions defined with `fn` before this statement"),
+                )),
+            },
         }
+    }
+}
+
+/// The scope of a user function's body: its arguments, the parameters, the constants and the
+/// functions defined before it (no fields, intermediates or built-in tensors, so that the
+/// function is a function of its arguments only).
+struct FnScope<'a> {
+    ex: &'a Expander,
+    args: &'a [proc_macro2::Ident],
+}
+
+impl Scope for FnScope<'_> {
+    fn lookup(&self, name: &str, span: Span) -> Result<SymKind> {
+        if self.args.iter().any(|a| a == name) {
+            return Ok(SymKind::Arg);
+        }
+        let what = match self.ex.syms.get(name) {
+            Some(Sym::Field(_)) => "a field",
+            Some(Sym::Let(_)) => "an intermediate (`let`)",
+            None if [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED].contains(&name) => {
+                "a built-in tensor"
+            }
+            _ => return self.ex.lookup(name, span),
+        };
+        Err(Error::new(
+            span,
+            format!("`{name}` is {what}: a function body can use only its arguments, the parameters and constants (pass `{name}` as an argument)"),
+        ))
+    }
+
+    fn has_metric(&self) -> bool {
+        false
+    }
+
+    fn call(&self, func: &str, args: &[Expr], span: Span) -> Result<Vec<Pos>> {
+        if matches!(func, "ricci" | "ricci_scalar") {
+            return Err(Error::new(
+                span,
+                format!("`{func}` is a tensor of the fields: a function body can use only its arguments, the parameters and constants"),
+            ));
+        }
+        self.ex.call(func, args, span)
     }
 }

@@ -4,6 +4,7 @@ use proc_macro2::TokenStream;
 use syn::{Error, Result};
 
 use crate::adjoint::{adjoint, plain_seeds, quadratic_seeds};
+use crate::ast::Stmt;
 use crate::dag::N;
 use crate::emit::{emit, Rust, Sink};
 use crate::emit_wgsl::{self, Layout, Precision};
@@ -26,6 +27,13 @@ pub fn generate(input: TokenStream) -> Result<TokenStream> {
     let mut ex = Expander::new(&def)?;
     let mut outputs: Vec<(String, N)> = Vec::new();
     for st in &def.stmts {
+        let st = match st {
+            Stmt::Fn(f) => {
+                ex.function(f)?;
+                continue;
+            }
+            Stmt::Assign(a) => a,
+        };
         let t = ex.statement(&st.name, &st.idx, &st.rhs, st.is_let)?;
         if !st.is_let {
             let rank = st.idx.len();

@@ -45,6 +45,24 @@
 //!   vector field (`ricci(Gamma)_ij`, GRChombo `compute_ricci_Z` with Z = 0) or `metric` (the
 //!   Γ̃^i computed from the metric, GRChombo `compute_ricci`).
 //! - Index letters are `i j k l m n p q r s`.
+//! - User functions: `fn name(a, b) = expr;` defines a scalar function of scalar arguments
+//!   (names without indices). Its body may use its arguments, the parameters, `pi`, the
+//!   built-in functions and the functions defined before it (no fields, intermediates or
+//!   built-in tensors: pass them as arguments; no recursion). A call `name(x, y)` takes scalar
+//!   expressions and is inlined where it is written, so CSE shares it and its adjoint comes
+//!   from the DAG like everything else. User functions cannot take the names of the built-in
+//!   functions.
+//! - Differentiation: `diff(expr, x)` is the partial derivative of `expr` with respect to the
+//!   scalar `x`, a scalar field, parameter, scalar intermediate (`let`) or argument of the
+//!   enclosing function. It is taken at expansion, by forward mode over the DAG of `expr`
+//!   (structural: the rules of `+ − · /`, powers, `sqrt`, `exp`, `ln`, with the adjoint's
+//!   subgradients for `abs`, `max`, `min`, and no simplifier beyond constant folding and CSE).
+//!   Only the occurrences of `x` written in `expr` (and, for a field or parameter, in the
+//!   bodies of the functions `expr` calls) vary: every other name is held fixed, also an
+//!   intermediate computed from `x`, a derivative `d_i x` and the built-ins. So `fn G2(phi,
+//!   X) = g2 X^2;` and `diff(G2(phi, X), X)` give `2 g2 X`, `diff(diff(G2(phi, X), X), X)`
+//!   gives `2 g2`, and `fn dV(phi) = diff(V(phi), phi);` is the derivative of a potential.
+//!   `expr` may be a tensor: the result has its free indices.
 //!
 //! Set `GR_KERNEL_DUMP_DIR=DIR` while compiling to write the generated code of every kernel
 //! to `DIR/<Name>.rs`.

@@ -8,7 +8,7 @@ use proc_macro2::{Delimiter, Ident, Span, TokenStream, TokenTree};
 use quote::ToTokens;
 use syn::{Error, Result};
 
-use crate::ast::{Assign, Expr, FieldAttrs, FieldDecl, Idx, KernelDef, Pos};
+use crate::ast::{Assign, Expr, FieldAttrs, FieldDecl, FnDef, Idx, KernelDef, Pos, Stmt};
 
 /// The letters that can be tensor indices.
 pub const INDEX_LETTERS: &str = "ijklmnpqrs";
@@ -273,13 +273,28 @@ fn parse_upper_suffix(c: &mut Cursor, idx: &mut Vec<Idx>) -> Result<()> {
     Ok(())
 }
 
-fn parse_stmt(c: &mut Cursor) -> Result<Assign> {
+fn parse_stmt(c: &mut Cursor) -> Result<Stmt> {
+    if c.is_ident("fn") {
+        return parse_fn(c).map(Stmt::Fn);
+    }
     let is_let = c.is_ident("let");
     if is_let {
         c.next();
     }
     let (name, idx) = parse_indexed_name(c)?;
     c.expect_punct('=', "after the left-hand side of an equation")?;
+    let rhs = parse_rhs(c, &name)?;
+    Ok(Stmt::Assign(Assign {
+        name,
+        idx,
+        rhs,
+        is_let,
+    }))
+}
+
+/// Parses the expression after `=` up to and including the `;` that ends the statement of
+/// `name`.
+fn parse_rhs(c: &mut Cursor, name: &Ident) -> Result<Expr> {
     let start = c.pos;
     while !c.at_end() && !c.is_punct(';') {
         c.next();
@@ -296,13 +311,48 @@ fn parse_stmt(c: &mut Cursor) -> Result<Assign> {
     if body.is_empty() {
         return Err(Error::new(semi, "missing right-hand side"));
     }
-    let rhs = parse_expr_stream(body, semi)?;
-    Ok(Assign {
-        name,
-        idx,
-        rhs,
-        is_let,
-    })
+    parse_expr_stream(body, semi)
+}
+
+/// A scalar name: a function or one of its arguments, which cannot carry indices.
+fn scalar_name(c: &mut Cursor, what: &str) -> Result<Ident> {
+    let id = c.ident(what)?;
+    let s = id.to_string();
+    if !split_lower(&s).1.is_empty() || c.is_punct('^') {
+        return Err(Error::new(
+            id.span(),
+            format!("`{s}` has indices, but {what}s are scalars: write a name without `_ij` or `^i` (index letters are {INDEX_LETTERS})"),
+        ));
+    }
+    Ok(id)
+}
+
+/// Parses `fn name(a, b) = expr;` (after the `fn` keyword is seen).
+fn parse_fn(c: &mut Cursor) -> Result<FnDef> {
+    c.next();
+    let name = scalar_name(c, "function name")?;
+    let (args_ts, aend) = c.group(
+        Delimiter::Parenthesis,
+        "the argument list `(x, y)` after the function name",
+    )?;
+    let mut a = Cursor::new(args_ts, aend);
+    let mut args: Vec<Ident> = Vec::new();
+    while !a.at_end() {
+        let arg = scalar_name(&mut a, "function argument")?;
+        if args.contains(&arg) {
+            return Err(Error::new(
+                arg.span(),
+                format!("argument `{arg}` of `{name}` is declared twice"),
+            ));
+        }
+        args.push(arg);
+        if !a.at_end() {
+            a.expect_punct(',', "between function arguments")?;
+        }
+    }
+    c.expect_punct('=', "after the argument list of a function")?;
+    let body = parse_rhs(c, &name)?;
+    Ok(FnDef { name, args, body })
 }
 
 fn parse_expr_stream(ts: TokenStream, end: Span) -> Result<Expr> {

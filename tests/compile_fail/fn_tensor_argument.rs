@@ -1,0 +1,9 @@
+gr::macros::constraint! {
+    pub struct Kern;
+    fields { chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i }
+    params { g }
+    fn f(x_i) = x_i;
+    X = K;
+}
+
+fn main() {}
