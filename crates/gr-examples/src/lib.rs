@@ -3,10 +3,14 @@
 //! * [`scalar_field`]: a second formulation written outside `gr-core` with the DSL: the
 //!   energy and momentum densities of a minimally coupled scalar field and the CCZ4
 //!   constraints with that matter;
+//! * [`formulations`]: modified gravity written the same way, with the theories' couplings
+//!   as DSL user functions and their derivatives by `diff`: 4∂ST / Einstein–scalar–Gauss–Bonnet
+//!   and cubic Horndeski;
 //! * [`cli`]: the `gr` command-line tool (`gr constraints`, `gr generate`, `gr demo`); the
 //!   binary `src/bin/gr.rs` only calls [`cli::main`].
 
 #![warn(missing_docs)]
 
 pub mod cli;
+pub mod formulations;
 pub mod scalar_field;

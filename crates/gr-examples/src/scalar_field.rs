@@ -1,5 +1,7 @@
 //! A minimally coupled scalar field as matter for the CCZ4 constraints, written with the DSL
-//! outside `gr-core` (no change to `gr-core` or `gr-macros` was needed).
+//! outside `gr-core` (no change to `gr-core` or `gr-macros` was needed). The potential is a
+//! DSL user function `fn V(phi) = 1/2 m^2 phi^2;`, and [`ScalarFieldPotential`] gets V′ from
+//! it by `diff(V(phi), phi)`.
 //!
 //! GRChombo `Source/Matter/ScalarField.impl.hpp` (`emtensor_excl_potential`,
 //! `compute_emtensor`) with the potential of `Examples/ScalarField/Potential.hpp`
@@ -27,31 +29,36 @@
 //! set to zero; they are never read, because the constraint kernels have the same ghost width
 //! as [`ScalarFieldMatter`] and only read non-differentiated fields at interior points.
 
+use crate::formulations::scalar_tensor_kernel;
 use gr_core::ccz4::{self, Ricci};
 use gr_core::{cpu, Boxes, GrError, PointKernel, Result};
 use ndarray::{concatenate, s, Array5, Axis};
 
-gr_macros::constraint! {
+scalar_tensor_kernel! {
     /// The energy density ρ and momentum density `S_i` of a minimally coupled scalar field
     /// (φ = `phi`, Π = `Pi`) with the potential `V = ½ m² φ²`: outputs `rho`, `S1..S3`.
     /// Parameters: `m` (the field's mass; 0 for a massless field). The CCZ4 fields other than
     /// χ and `h_ij` are declared (so that the kernel reads a full CCZ4 + scalar-field state)
     /// but do not enter ρ or `S_i`.
-    pub struct ScalarFieldMatter;
-    order 4;
-    fields {
-        chi (conformal_factor),
-        h_ij (symmetric, metric),
-        K,
-        A_ij (symmetric),
-        Gamma^i,
-        phi,
-        Pi,
-    }
-    params { m }
+    ScalarFieldMatter,
+    params { m },
+    fn V(phi) = 1/2 m^2 phi^2;
     let V_t = -Pi^2 + chi h^ij d_i phi d_j phi;
-    rho = Pi^2 + 1/2 V_t + 1/2 m^2 phi^2;
+    rho = Pi^2 + 1/2 V_t + V(phi);
     S_i = -Pi d_i phi;
+}
+
+gr_macros::constraint! {
+    /// The potential of [`ScalarFieldMatter`] and its derivative: outputs `V` = ½ m² φ² and
+    /// `dVdphi` = V′(φ), the latter by the DSL's `diff` of the user function `V` (the term
+    /// −αV′ of the Klein–Gordon equation ∂_tΠ). Parameter: `m`.
+    pub struct ScalarFieldPotential;
+    order 4;
+    fields { phi }
+    params { m }
+    fn V(phi) = 1/2 m^2 phi^2;
+    V = V(phi);
+    dVdphi = diff(V(phi), phi);
 }
 
 /// The grid variables of the scalar field, in the order a GRTL file written by GRChombo's

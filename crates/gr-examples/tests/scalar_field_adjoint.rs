@@ -10,6 +10,9 @@ use gr_core::{cpu, grtl, Boxes, CCZ4_VARS};
 use gr_examples::scalar_field::{ScalarFieldMatter, FIELD_VARS};
 use ndarray::{concatenate, Array5, Axis};
 
+#[path = "common/fd.rs"]
+mod fd;
+
 const DX: f64 = 1.0 / 16.0;
 /// The field's mass (a non-zero potential, so that φ enters ρ undifferentiated too).
 const MASS: f64 = 0.8;
@@ -58,9 +61,6 @@ fn gradient(boxes: &Boxes) -> Array5<f64> {
 fn adjoint_of_a_loss_of_rho_and_s_passes_central_finite_differences() {
     let mut boxes = state();
     let grad = gradient(&boxes);
-    assert_eq!(grad.shape(), boxes.data.shape());
-    let max = grad.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-    assert!(max > 0.0);
     let vars = boxes.vars.clone();
     let var = |name: &str| vars.iter().position(|v| v == name).unwrap();
     // The inputs that enter ρ and S_i: χ, h_ij, φ and Π; K, A_ij and Γ^i are declared but
@@ -80,33 +80,10 @@ fn adjoint_of_a_loss_of_rho_and_s_passes_central_finite_differences() {
             "{name}"
         );
     }
+    // Half of the entries in φ and Π, the rest in any variable the kernel reads.
+    let fields = [var("phi"), var("Pi")];
     let mut rng = Rng(0x005C_A1A7);
-    let mut worst = 0.0_f64;
-    for t in 0..20 {
-        // Half of the entries in φ and Π, the rest in any variable the kernel reads.
-        let v = if t % 2 == 0 {
-            var(["phi", "Pi"][rng.below(2)])
-        } else {
-            entering[rng.below(entering.len())]
-        };
-        let idx = [rng.below(2), v, rng.below(16), rng.below(16), rng.below(16)];
-        let x0 = boxes.data[idx];
-        let h = 1e-5 * x0.abs().max(0.1);
-        boxes.data[idx] = x0 + h;
-        let lp = loss(&boxes);
-        boxes.data[idx] = x0 - h;
-        let lm = loss(&boxes);
-        boxes.data[idx] = x0;
-        let fd = (lp - lm) / (2.0 * h);
-        let err = (fd - grad[idx]).abs() / max;
-        worst = worst.max(err);
-        assert!(
-            err < 1e-6,
-            "{idx:?} ({}): adjoint {} vs FD {fd}: {err:e} of max |grad|",
-            boxes.vars[idx[1]],
-            grad[idx]
-        );
-    }
+    let worst = fd::check_central_fd(&mut boxes, loss, &grad, &fields, &entering, &mut rng);
     println!("scalar field: central FD at 20 entries: max |fd - grad| / max |grad| = {worst:e}");
 }
 

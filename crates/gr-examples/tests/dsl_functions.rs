@@ -2,11 +2,13 @@
 //! kernel against its closed form written by hand, and the generated adjoint of those outputs
 //! (which differentiates the derivatives again) against forward-mode dual numbers.
 
-use gr::core::rng::SplitMix64;
-use gr::core::PointKernel;
-use num_dual::Dual64;
+use gr_core::rng::SplitMix64;
+use gr_core::PointKernel;
 
-gr::macros::constraint! {
+#[path = "common/dot.rs"]
+mod dot;
+
+gr_macros::constraint! {
     /// Functions and derivatives of two positive scalar fields `a`, `b` with a parameter `p`.
     pub struct Functions;
     order 4;
@@ -113,54 +115,8 @@ fn functions_and_derivatives_match_their_closed_forms() {
 
 #[test]
 fn adjoint_of_the_derivatives_agrees_with_dual_numbers() {
-    let info = Functions::INFO;
-    let (nu, n1, n2, no) = (
-        info.inputs.len(),
-        info.d1.len(),
-        info.d2.len(),
-        info.outputs.len(),
-    );
     let mut rng = SplitMix64(0xAD1);
-    let p = [0.7];
-    let mut worst = 0.0_f64;
-    for _ in 0..50 {
-        let (u, d1, d2) = random_point(&mut rng);
-        // Directions and output cotangents.
-        let vu: Vec<f64> = (0..nu).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        let v1: Vec<f64> = (0..n1).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        let v2: Vec<f64> = (0..n2).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        let w: Vec<f64> = (0..no).map(|_| rng.uniform(-1.0, 1.0)).collect();
-        let dual = |x: &[f64], v: &[f64]| -> Vec<Dual64> {
-            x.iter().zip(v).map(|(&a, &b)| Dual64::new(a, b)).collect()
-        };
-        let mut jv = vec![Dual64::from(0.0); no];
-        Functions::forward(
-            &dual(&u, &vu),
-            &dual(&d1, &v1),
-            &dual(&d2, &v2),
-            &p,
-            &mut jv,
-        );
-        let lhs: f64 = jv.iter().zip(&w).map(|(o, w)| o.eps * w).sum();
-        let (mut out, mut ub, mut b1, mut b2) =
-            (vec![0.0; no], vec![0.0; nu], vec![0.0; n1], vec![0.0; n2]);
-        Functions::adjoint(
-            &u,
-            &d1,
-            &d2,
-            &p,
-            &w,
-            &vec![0.0; no],
-            &mut out,
-            &mut ub,
-            &mut b1,
-            &mut b2,
-        );
-        let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
-        let rhs = dot(&vu, &ub) + dot(&v1, &b1) + dot(&v2, &b2);
-        let err = (lhs - rhs).abs() / lhs.abs().max(rhs.abs());
-        worst = worst.max(err);
-        assert!(err < 1e-13, "<Jv, w> = {lhs}, <v, J^T w> = {rhs}");
-    }
+    let points: Vec<dot::PointInputs> = (0..50).map(|_| random_point(&mut rng)).collect();
+    let worst = dot::dot_test::<Functions>(&points, &[0.7], &mut rng, 1e-13);
     println!("fn/diff kernel: dot-product test, max relative error {worst:e}");
 }
