@@ -211,8 +211,45 @@ fn report(sums: &[(f64, f64)], points: usize, w: LossWeights) -> LossReport {
 /// or a bad `dx`; the errors of [`ccz4::constraints`] (a missing CCZ4 variable, boxes smaller
 /// than 5³).
 pub fn loss_report(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<LossReport> {
+    let p = [opts.lambda];
+    match opts.ricci {
+        Ricci::Metric => kernel_loss_report::<Ccz4Metric>(boxes, dx, &p, opts),
+        Ricci::Evolved => kernel_loss_report::<Ccz4Evolved>(boxes, dx, &p, opts),
+    }
+}
+
+/// Checks that the outputs of `K` are the four constraints the loss is made of.
+fn check_kernel<K: PointKernel>() -> Result<()> {
+    if K::INFO.outputs == ccz4::CONSTRAINT_NAMES {
+        Ok(())
+    } else {
+        Err(GrError::InvalidParameter {
+            name: format!("constraint kernel {}", K::INFO.name),
+            why: format!(
+                "the loss needs the outputs {:?}, the kernel has {:?}",
+                ccz4::CONSTRAINT_NAMES,
+                K::INFO.outputs
+            ),
+        })
+    }
+}
+
+/// [`loss_report`] of any constraint kernel `K` whose outputs are `Ham, Mom1, Mom2, Mom3`
+/// (e.g. a modified-gravity formulation written with the DSL), with the kernel's run-time
+/// parameters `params`: `opts.ricci` and `opts.lambda` are not used (the kernel and its
+/// parameters say which Ricci tensor and which Λ).
+///
+/// # Errors
+/// As [`loss_report`], and [`GrError::InvalidParameter`] if `K` has other outputs.
+pub fn kernel_loss_report<K: PointKernel>(
+    boxes: &Boxes,
+    dx: f64,
+    params: &[f64],
+    opts: &LossOptions,
+) -> Result<LossReport> {
     check(boxes, opts)?;
-    let c = ccz4::constraints_on(opts.device, boxes, dx, opts.ricci, opts.lambda)?;
+    check_kernel::<K>()?;
+    let c = opts.device.forward::<K>(boxes, dx, params)?;
     let points = c.shape()[2..].iter().product();
     Ok(report(&box_sums(&c), points, opts.weights))
 }
@@ -229,10 +266,30 @@ pub fn loss_with_gradient(
     opts: &LossOptions,
     reduction: Reduction,
 ) -> Result<(LossReport, Array5<f64>)> {
+    let p = [opts.lambda];
+    match opts.ricci {
+        Ricci::Metric => kernel_loss_with_gradient::<Ccz4Metric>(boxes, dx, &p, opts, reduction),
+        Ricci::Evolved => kernel_loss_with_gradient::<Ccz4Evolved>(boxes, dx, &p, opts, reduction),
+    }
+}
+
+/// [`loss_with_gradient`] of any constraint kernel `K` whose outputs are `Ham, Mom1, Mom2,
+/// Mom3`, with the kernel's parameters `params` (as [`kernel_loss_report`]).
+///
+/// # Errors
+/// As [`kernel_loss_report`].
+pub fn kernel_loss_with_gradient<K: PointKernel>(
+    boxes: &Boxes,
+    dx: f64,
+    params: &[f64],
+    opts: &LossOptions,
+    reduction: Reduction,
+) -> Result<(LossReport, Array5<f64>)> {
     check(boxes, opts)?;
-    // Both kernels have the same stencils; boxes without an interior are rejected by the
-    // kernel (hence the `max(1)`, which only keeps the weights finite until then).
-    let ni = boxes.n().saturating_sub(2 * Ccz4Metric::INFO.order.ghost());
+    check_kernel::<K>()?;
+    // Boxes without an interior are rejected by the kernel (hence the `max(1)`, which only
+    // keeps the weights finite until then).
+    let ni = boxes.n().saturating_sub(2 * K::INFO.order.ghost());
     let points = ni * ni * ni;
     let n = match reduction {
         Reduction::Total => points * boxes.n_boxes(),
@@ -243,27 +300,21 @@ pub fn loss_with_gradient(
     let ch = 2.0 * opts.weights.h / n as f64;
     let cm = 2.0 * opts.weights.m / (3 * n) as f64;
     let weights = [ch, cm, cm, cm];
-    let p = [opts.lambda];
     if opts.device != Device::Cpu {
         // Two passes: the constraints, then the adjoint with `out_bar = weights · out`.
-        let mut out_bar = ccz4::constraints_on(opts.device, boxes, dx, opts.ricci, opts.lambda)?;
+        let mut out_bar = opts.device.forward::<K>(boxes, dx, params)?;
         let rep = report(&box_sums(&out_bar), points, opts.weights);
         for (mut c, w) in out_bar.axis_iter_mut(Axis(1)).zip(weights) {
             c.mapv_inplace(|v| w * v);
         }
-        let dev = opts.device;
-        let grad = match opts.ricci {
-            Ricci::Metric => dev.adjoint::<Ccz4Metric>(boxes, dx, &p, out_bar.view()),
-            Ricci::Evolved => dev.adjoint::<Ccz4Evolved>(boxes, dx, &p, out_bar.view()),
-        }?;
+        let grad = opts
+            .device
+            .adjoint::<K>(boxes, dx, params, out_bar.view())?;
         return Ok((rep, grad));
     }
     // One pass on the CPU: the adjoint computes H and M itself and seeds them with the
     // weights.
-    let (squares, grad) = match opts.ricci {
-        Ricci::Metric => cpu::squares_and_gradient::<Ccz4Metric>(boxes, dx, &p, &weights),
-        Ricci::Evolved => cpu::squares_and_gradient::<Ccz4Evolved>(boxes, dx, &p, &weights),
-    }?;
+    let (squares, grad) = cpu::squares_and_gradient::<K>(boxes, dx, params, &weights)?;
     let sums: Vec<(f64, f64)> = squares
         .rows()
         .into_iter()

@@ -15,9 +15,11 @@
 use std::collections::HashMap;
 use std::f64::consts::PI;
 
+use clap::Parser;
 use gr_core::ccz4::Ricci;
 use gr_core::rng::SplitMix64;
-use gr_core::{cpu, Boxes, KernelInfo, PointKernel, CCZ4_VARS};
+use gr_core::{cpu, grtl, Boxes, KernelInfo, PointKernel, CCZ4_VARS};
+use gr_examples::cli::{self, Cli, Command};
 use gr_examples::formulations::gauss_bonnet::{GaussBonnet, GaussBonnetAdm, GaussBonnetMatter};
 use gr_examples::formulations::horndeski::Horndeski;
 use gr_examples::scalar_field::{self, ScalarFieldPotential, FIELD_VARS};
@@ -541,4 +543,112 @@ fn shaders_validate_and_f64_exp_is_refused_with_the_reason() {
     check_wgsl(ScalarFieldPotential::INFO);
     assert!(GaussBonnet::INFO.wgsl_f64.is_err());
     assert!(Horndeski::INFO.wgsl_f64.is_ok());
+}
+
+/// Runs `gr ARGS...` in-process: the report, or the error chain.
+fn gr(args: &[&str]) -> Result<String, String> {
+    let cli = Cli::try_parse_from(std::iter::once("gr").chain(args.iter().copied()))
+        .map_err(|e| e.to_string())?;
+    let mut out = Vec::new();
+    cli::run(&cli, &mut out).map_err(|e| cli::error_report(&e))?;
+    Ok(String::from_utf8(out).unwrap())
+}
+
+#[test]
+fn gr_constraints_and_loss_take_a_formulation_and_its_parameters() {
+    let (n, dx) = (12, 0.05);
+    let boxes = State::new(5).boxes(n, dx, ORIGIN);
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("formulations-cli");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let input = dir.join("state.dat");
+    grtl::write(&input, &boxes).unwrap();
+    let (inp, c_npy, g_npy) = (
+        input.to_str().unwrap(),
+        dir.join("c.npy"),
+        dir.join("g.npy"),
+    );
+    let common = [inp, "--dx", "0.05", "--box-size", "12"];
+
+    // gr constraints: the kernel's values, with the given parameters over the defaults.
+    let mut args = vec!["constraints"];
+    args.extend(common);
+    args.extend(["--formulation", "gauss-bonnet", "--param", "lambda_GB=0.3"]);
+    args.extend(["--param", "beta_GB=0.2", "-o", c_npy.to_str().unwrap()]);
+    let summary = gr(&args).unwrap();
+    assert!(summary.contains("formulation: GaussBonnet"), "{summary}");
+    let got: ndarray::Array5<f64> = ndarray_npy::read_npy(&c_npy).unwrap();
+    let want = cpu::forward::<GaussBonnet>(&boxes, dx, &[1.0, 0.3, 0.2, 0.1, 100.0, 2.5, 0.0])
+        .unwrap()
+        .permuted_axes([0, 2, 3, 4, 1]);
+    assert_eq!(got, want);
+
+    // gr loss: L = mean(H²) + mean(M_i²) of the Horndeski kernel and its gradient.
+    let mut args = vec!["loss"];
+    args.extend(common);
+    args.extend([
+        "--formulation",
+        "horndeski",
+        "--param",
+        "g2=2.5",
+        "--param",
+        "g3=1.5",
+    ]);
+    args.extend(["--grad-out", g_npy.to_str().unwrap()]);
+    let cli = Cli::try_parse_from(std::iter::once("gr").chain(args.iter().copied())).unwrap();
+    let Command::Loss(la) = &cli.command else {
+        unreachable!("parsed a loss command")
+    };
+    let report = cli::loss::run(la, &mut Vec::new()).unwrap();
+    // The CLI's defaults: G_Newton = 1, m = 0.
+    let c = cpu::forward::<Horndeski>(&boxes, dx, &[1.0, 2.5, 1.5, 0.0]).unwrap();
+    let pts = c.len() / 4;
+    let mean = |k: std::ops::Range<usize>| {
+        c.slice(ndarray::s![.., k.clone(), .., .., ..])
+            .iter()
+            .map(|v| v * v)
+            .sum::<f64>()
+            / (pts * k.len()) as f64
+    };
+    let l = mean(0..1) + mean(1..4);
+    assert!(
+        (report.loss.total.loss - l).abs() <= 1e-14 * l,
+        "{} vs {l}",
+        report.loss.total.loss
+    );
+    let grad: ndarray::Array5<f64> = ndarray_npy::read_npy(&g_npy).unwrap();
+    assert_eq!(grad.shape(), &[1, n, n, n, 27]);
+    let bar = ndarray::Array5::from_shape_fn(c.raw_dim(), |(b, o, i, j, k)| {
+        2.0 * c[[b, o, i, j, k]] / (pts * if o == 0 { 1 } else { 3 }) as f64
+    });
+    let adj = cpu::adjoint::<Horndeski>(&boxes, dx, &[1.0, 2.5, 1.5, 0.0], bar.view())
+        .unwrap()
+        .permuted_axes([0, 2, 3, 4, 1]);
+    let e = rel_diff(&grad, &adj.to_owned());
+    assert!(e < 1e-12, "gradient file vs adjoint: {e:e}");
+
+    // Errors: a parameter of another theory, --ricci evolved, --param without a
+    // formulation, and a 27-variable file read as CCZ4 (the default is unchanged).
+    for (extra, msg) in [
+        (
+            vec!["--formulation", "horndeski", "--param", "lambda_GB=1"],
+            "not a parameter",
+        ),
+        (
+            vec!["--formulation", "scalar-field", "--param", "g3=1"],
+            "not a parameter",
+        ),
+        (
+            vec!["--formulation", "horndeski", "--ricci", "evolved"],
+            "metric Ricci",
+        ),
+        (vec!["--param", "m=1"], "no parameters"),
+        (vec![], "cannot read the GRTL box file"),
+    ] {
+        let mut args = vec!["constraints"];
+        args.extend(common);
+        args.extend(extra);
+        let e = gr(&args).unwrap_err();
+        assert!(e.contains(msg), "{args:?}: {e}");
+    }
 }

@@ -7,10 +7,11 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use gr_core::ccz4::{self, Ricci};
-use gr_core::{grtl, npy, validate, Boxes, Device, GrError, Precision};
+use gr_core::{grtl, npy, validate, Boxes, Device, GrError, PointKernel, Precision};
 use ndarray::{Array5, Axis};
 
 use super::{CliError, Result};
+use crate::formulations::{Formulation, WithKernel};
 
 /// The description of the outputs, shown by `--help`.
 pub const OUTPUT_HELP: &str = "\
@@ -27,7 +28,15 @@ device type, f64), then a line
 timing the constraint kernel alone (not the file I/O or the checks).
 
 Formulas: GRChombo NewConstraints (H = R + 2/3 K^2 - A_ij A^ij, M_i = D^j A_ij - 3/(2 chi)
-A_ij d^j chi - 2/3 d_i K, no cosmological constant, no matter), 4th-order centred stencils.";
+A_ij d^j chi - 2/3 d_i K, no cosmological constant, no matter), 4th-order centred stencils.
+
+Formulations (--formulation): ccz4 (the above, the default), scalar-field, gauss-bonnet and
+horndeski: H = H_GR - 16 pi G rho, M_i = M_i^GR - 8 pi G S_i with the theory's rho and S_i
+(metric Ricci tensor in H). Their box files hold 27 variables per point: the 25 CCZ4
+variables in GRTL order, then phi and Pi. Their parameters are set with --param NAME=VALUE
+(repeatable): scalar-field G_Newton=1 m=0; gauss-bonnet G_Newton=1 lambda_GB=0.00035
+beta_GB=0 cutoff_GB=0.1 factor_GB=100 g2=2.5 m=0; horndeski G_Newton=1 g2=0 g3=0 m=0 (the
+defaults shown).";
 
 /// Which Ricci tensor H uses (the command-line form of [`Ricci`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
@@ -104,6 +113,25 @@ pub struct StateArgs {
     /// Precision of the GPU shaders (--device gpu only; the CPU computes in f64) [default: f64].
     #[arg(long, value_enum, value_name = "PRECISION")]
     pub precision: Option<PrecisionArg>,
+    /// The theory whose constraints are computed; all but ccz4 read box files with `phi` and
+    /// `Pi` after the 25 CCZ4 variables, and use the metric Ricci tensor.
+    #[arg(long, value_enum, default_value_t = Formulation::Ccz4)]
+    pub formulation: Formulation,
+    /// A parameter of the formulation, NAME=VALUE (repeatable), e.g. `--param lambda_GB=0.1`.
+    #[arg(long = "param", value_name = "NAME=VALUE", value_parser = parse_param)]
+    pub params: Vec<(String, f64)>,
+}
+
+/// Parses `NAME=VALUE` of `--param`.
+fn parse_param(s: &str) -> std::result::Result<(String, f64), String> {
+    let (name, value) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}` is not NAME=VALUE"))?;
+    let v: f64 = value
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{value}` (the value of {name}) is not a number"))?;
+    Ok((name.trim().to_string(), v))
 }
 
 impl StateArgs {
@@ -144,6 +172,45 @@ impl StateArgs {
         let line = device.open().map_err(err)?;
         Ok((device, line))
     }
+
+    /// Reads and validates the input with the variables of `--formulation` ([`read_state`]).
+    ///
+    /// # Errors
+    /// As [`read_state`], and [`CliError::Compute`] for `--ricci evolved` with a formulation
+    /// other than ccz4 (their kernels use the metric Ricci tensor) or `--param` with ccz4.
+    pub fn read(&self) -> Result<Boxes> {
+        let bad = |name: &str, why: String| CliError::Compute {
+            path: self.input.clone(),
+            source: GrError::InvalidParameter {
+                name: name.into(),
+                why,
+            },
+        };
+        let f = self.formulation;
+        if f != Formulation::Ccz4 && self.ricci != RicciArg::Metric {
+            let why = format!("the {f:?} formulation uses the metric Ricci tensor");
+            return Err(bad("--ricci", why));
+        }
+        if f == Formulation::Ccz4 && !self.params.is_empty() {
+            let why = "the ccz4 formulation has no parameters (pick one with --formulation)";
+            return Err(bad("--param", why.into()));
+        }
+        read_state_vars(&self.input, self.box_size, &self.formulation.vars())
+    }
+}
+
+/// The constraints of a formulation's kernel on a device.
+struct Forward<'a> {
+    device: Device,
+    boxes: &'a Boxes,
+    dx: f64,
+}
+
+impl WithKernel for Forward<'_> {
+    type Output = gr_core::Result<Array5<f64>>;
+    fn run<K: PointKernel>(self, params: &[f64]) -> Self::Output {
+        self.device.forward::<K>(self.boxes, self.dx, params)
+    }
 }
 
 /// The arguments of `gr constraints`.
@@ -177,6 +244,8 @@ pub struct ConstraintsReport {
     pub dx: f64,
     /// The Ricci variant.
     pub ricci: RicciArg,
+    /// The formulation.
+    pub formulation: Formulation,
     /// Norms per box, in box order.
     pub per_box: Vec<Norms>,
     /// Norms over all boxes.
@@ -223,6 +292,9 @@ impl fmt::Display for ConstraintsReport {
             self.dx,
             self.ricci.describe()
         )?;
+        if self.formulation != Formulation::Ccz4 {
+            writeln!(f, "formulation: {:?}", self.formulation)?;
+        }
         writeln!(
             f,
             "rms = sqrt(mean of squares over the {ni}^3 interior points of a box), max = max |.| over the same points"
@@ -314,7 +386,15 @@ fn nan_max(a: f64, b: f64) -> f64 {
 /// [`CliError::InvalidState`] if a value is not finite, χ ≤ 0 or the conformal metric is not
 /// positive definite somewhere (the error names the first such point).
 pub fn read_state(path: &Path, n: usize) -> Result<Boxes> {
-    let boxes = grtl::read(path, n).map_err(|source| CliError::Read {
+    read_state_vars(path, n, &gr_core::CCZ4_VARS)
+}
+
+/// [`read_state`] of a file with the variables `vars` per point (in this order).
+///
+/// # Errors
+/// As [`read_state`].
+pub fn read_state_vars(path: &Path, n: usize, vars: &[&str]) -> Result<Boxes> {
+    let boxes = grtl::read_with_vars(path, n, vars).map_err(|source| CliError::Read {
         path: path.into(),
         source,
     })?;
@@ -337,9 +417,23 @@ pub fn read_state(path: &Path, n: usize) -> Result<Boxes> {
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
     let (device, device_line) = args.state.open_device()?;
-    let boxes = read_state(&args.state.input, args.state.box_size)?;
+    let boxes = args.state.read()?;
     let start = Instant::now();
-    let c = ccz4::constraints_on(device, &boxes, args.state.dx, args.state.ricci.into(), 0.0);
+    let c = match args.state.formulation {
+        Formulation::Ccz4 => {
+            ccz4::constraints_on(device, &boxes, args.state.dx, args.state.ricci.into(), 0.0)
+        }
+        f => f
+            .run(
+                &args.state.params,
+                Forward {
+                    device,
+                    boxes: &boxes,
+                    dx: args.state.dx,
+                },
+            )
+            .and_then(|r| r),
+    };
     let kernel_time = start.elapsed();
     let c = c.map_err(|source| CliError::Compute {
         path: args.state.input.clone(),
@@ -358,6 +452,7 @@ pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsRep
         n: args.state.box_size,
         dx: args.state.dx,
         ricci: args.state.ricci,
+        formulation: args.state.formulation,
         per_box,
         all,
         points: s[0] * s[2] * s[3] * s[4],

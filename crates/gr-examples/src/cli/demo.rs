@@ -8,6 +8,7 @@ use clap::Args;
 use super::constraints::{ConstraintsArgs, ConstraintsReport, DeviceArg, RicciArg, StateArgs};
 use super::generate::SchwarzschildArgs;
 use super::{CliError, Result};
+use crate::formulations::Formulation;
 
 /// The arguments of `gr demo`.
 #[derive(Clone, Debug, Args)]
@@ -58,6 +59,8 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> Result<()> {
             ricci: RicciArg::Metric,
             device: DeviceArg::Cpu,
             precision: None,
+            formulation: Formulation::Ccz4,
+            params: Vec::new(),
         },
         output: Some(npy),
     };

@@ -7,10 +7,12 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use gr_core::loss::{self, LossOptions, LossReport, Reduction};
-use gr_core::npy;
+use gr_core::{npy, Boxes, PointKernel};
+use ndarray::Array5;
 
-use super::constraints::{read_state, RicciArg, StateArgs};
+use super::constraints::{RicciArg, StateArgs};
 use super::{CliError, Result};
+use crate::formulations::{Formulation, WithKernel};
 
 /// The description of the loss and of the outputs, shown by `--help`.
 pub const OUTPUT_HELP: &str = "\
@@ -30,7 +32,10 @@ Gradient (--grad-out G.npy): dL/d(input) of the total L, a NumPy .npy file of fl
 variables in GRTL order (chi, h11, h12, h13, h22, h23, h33, K, A11, ..., A33, Theta,
 Gamma1..3, lapse, shift1..3, B1..3). It covers every point, ghost points included (the
 stencils read them); it is 0 for Theta, lapse, shift and B, which H and M_i do not read.
-Box b of it is dL_b/d(box b) divided by the number of boxes.";
+Box b of it is dL_b/d(box b) divided by the number of boxes.
+
+With --formulation (see `gr constraints --help`), H and M_i are the theory's and the input and
+the gradient have 27 variables: the 25 above, then phi and Pi.";
 
 /// The arguments of `gr loss`.
 #[derive(Clone, Debug, Args)]
@@ -54,6 +59,8 @@ pub struct LossCliReport {
     pub dx: f64,
     /// The Ricci variant.
     pub ricci: RicciArg,
+    /// The formulation.
+    pub formulation: Formulation,
     /// The loss of every box and of all boxes together.
     pub loss: LossReport,
     /// The gradient file written, if any.
@@ -79,6 +86,9 @@ impl fmt::Display for LossCliReport {
             self.dx,
             self.ricci.describe()
         )?;
+        if self.formulation != Formulation::Ccz4 {
+            writeln!(f, "formulation: {:?}", self.formulation)?;
+        }
         writeln!(
             f,
             "L = mean(H^2) + mean(M_i^2), per box over its {ni}^3 interior points (M: and its 3 components)"
@@ -109,9 +119,10 @@ impl fmt::Display for LossCliReport {
         if let Some(p) = &self.grad_out {
             writeln!(
                 f,
-                "wrote {}: dL(total)/d(input), shape ({nb}, {n}, {n}, {n}, 25), axes (box, x, y, z, variable), variables in GRTL order",
+                "wrote {}: dL(total)/d(input), shape ({nb}, {n}, {n}, {n}, {nv}), axes (box, x, y, z, variable), variables in GRTL order",
                 p.display(),
-                n = self.n
+                n = self.n,
+                nv = self.formulation.vars().len()
             )?;
         }
         writeln!(f, "device: {}", self.device)?;
@@ -134,32 +145,37 @@ impl fmt::Display for LossCliReport {
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     let (device, device_line) = args.state.open_device()?;
-    let boxes = read_state(&args.state.input, args.state.box_size)?;
+    let boxes = args.state.read()?;
     let opts = LossOptions::new(args.state.ricci.into()).device(device);
     let compute_err = |source| CliError::Compute {
         path: args.state.input.clone(),
         source,
     };
     let start = Instant::now();
-    let (report, time) = if let Some(path) = &args.grad_out {
-        let (report, grad) =
-            loss::loss_with_gradient(&boxes, args.state.dx, &opts, Reduction::Total)
-                .map_err(compute_err)?;
-        let time = start.elapsed();
+    let loss = Loss {
+        boxes: &boxes,
+        dx: args.state.dx,
+        opts: &opts,
+        gradient: args.grad_out.is_some(),
+    };
+    let (report, grad) = match args.state.formulation {
+        Formulation::Ccz4 => loss.ccz4(),
+        f => f.run(&args.state.params, loss).and_then(|r| r),
+    }
+    .map_err(compute_err)?;
+    let time = start.elapsed();
+    if let (Some(path), Some(grad)) = (&args.grad_out, grad) {
         npy::write_gradient(path, &grad).map_err(|source| CliError::Write {
             path: path.clone(),
             source,
         })?;
-        (report, time)
-    } else {
-        let report = loss::loss_report(&boxes, args.state.dx, &opts).map_err(compute_err)?;
-        (report, start.elapsed())
-    };
+    }
     let report = LossCliReport {
         input: args.state.input.clone(),
         n: args.state.box_size,
         dx: args.state.dx,
         ricci: args.state.ricci,
+        formulation: args.state.formulation,
         loss: report,
         grad_out: args.grad_out.clone(),
         time,
@@ -168,4 +184,40 @@ pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     };
     write!(out, "{report}").map_err(CliError::Report)?;
     Ok(report)
+}
+
+/// The loss of a formulation's constraints, and its gradient if asked for.
+struct Loss<'a> {
+    boxes: &'a Boxes,
+    dx: f64,
+    opts: &'a LossOptions,
+    gradient: bool,
+}
+
+/// A loss report and the gradient, if one was asked for.
+type LossAndGradient = gr_core::Result<(LossReport, Option<Array5<f64>>)>;
+
+impl Loss<'_> {
+    /// The CCZ4 loss (with the Ricci variant and Λ of the options).
+    fn ccz4(self) -> LossAndGradient {
+        if self.gradient {
+            loss::loss_with_gradient(self.boxes, self.dx, self.opts, Reduction::Total)
+                .map(|(r, g)| (r, Some(g)))
+        } else {
+            loss::loss_report(self.boxes, self.dx, self.opts).map(|r| (r, None))
+        }
+    }
+}
+
+impl WithKernel for Loss<'_> {
+    type Output = LossAndGradient;
+    fn run<K: PointKernel>(self, params: &[f64]) -> Self::Output {
+        if self.gradient {
+            let (b, dx, o) = (self.boxes, self.dx, self.opts);
+            loss::kernel_loss_with_gradient::<K>(b, dx, params, o, Reduction::Total)
+                .map(|(r, g)| (r, Some(g)))
+        } else {
+            loss::kernel_loss_report::<K>(self.boxes, self.dx, params, self.opts).map(|r| (r, None))
+        }
+    }
 }
