@@ -374,12 +374,30 @@ pub fn constraint_loss_on_tape(
     dx: f64,
     opts: &LossOptions,
 ) -> Result<Var> {
-    opts.validate()?;
     let p = [opts.lambda];
-    let c = match opts.ricci {
-        Ricci::Metric => tape.constraint_on::<Ccz4Metric>(opts.device, boxes, dx, &p),
-        Ricci::Evolved => tape.constraint_on::<Ccz4Evolved>(opts.device, boxes, dx, &p),
-    }?;
+    match opts.ricci {
+        Ricci::Metric => kernel_loss_on_tape::<Ccz4Metric>(tape, boxes, dx, &p, opts),
+        Ricci::Evolved => kernel_loss_on_tape::<Ccz4Evolved>(tape, boxes, dx, &p, opts),
+    }
+}
+
+/// [`constraint_loss_on_tape`] of any constraint kernel `K` whose outputs are `Ham, Mom1,
+/// Mom2, Mom3`, with the kernel's parameters `params` (as [`kernel_loss_report`]): the loss a
+/// training loop of a modified-gravity formulation differentiates.
+///
+/// # Errors
+/// As [`constraint_loss_on_tape`], and [`GrError::InvalidParameter`] if `K` has other
+/// outputs.
+pub fn kernel_loss_on_tape<K: PointKernel>(
+    tape: &mut Tape,
+    boxes: Var,
+    dx: f64,
+    params: &[f64],
+    opts: &LossOptions,
+) -> Result<Var> {
+    opts.validate()?;
+    check_kernel::<K>()?;
+    let c = tape.constraint_on::<K>(opts.device, boxes, dx, params)?;
     if c.shape()[0] == 0 {
         return Err(GrError::InvalidParameter {
             name: "boxes of the loss".into(),

@@ -17,7 +17,9 @@ use std::f64::consts::PI;
 
 use clap::Parser;
 use gr_core::ccz4::Ricci;
+use gr_core::loss::{self, LossOptions, Reduction};
 use gr_core::rng::SplitMix64;
+use gr_core::tape::Tape;
 use gr_core::{cpu, grtl, Boxes, KernelInfo, PointKernel, CCZ4_VARS};
 use gr_examples::cli::{self, Cli, Command};
 use gr_examples::formulations::gauss_bonnet::{GaussBonnet, GaussBonnetAdm, GaussBonnetMatter};
@@ -651,4 +653,33 @@ fn gr_constraints_and_loss_take_a_formulation_and_its_parameters() {
         let e = gr(&args).unwrap_err();
         assert!(e.contains(msg), "{args:?}: {e}");
     }
+}
+
+#[test]
+fn the_loss_of_a_formulation_on_the_tape_has_the_executors_gradient() {
+    let dx = 0.05;
+    let boxes = State::new(9).boxes(11, dx, ORIGIN);
+    let p = gb_params(0.7, 0.4, 2.5);
+    let opts = LossOptions::default();
+    let (rep, grad) =
+        loss::kernel_loss_with_gradient::<GaussBonnet>(&boxes, dx, &p, &opts, Reduction::Total)
+            .unwrap();
+    let mut tape = Tape::new();
+    let x = tape.input_boxes(boxes.clone(), true).unwrap();
+    let l = loss::kernel_loss_on_tape::<GaussBonnet>(&mut tape, x, dx, &p, &opts).unwrap();
+    let lv = tape.scalar(l).unwrap();
+    assert!(
+        (lv - rep.total.loss).abs() <= 1e-14 * lv,
+        "{lv} vs {}",
+        rep.total.loss
+    );
+    let g = tape.backward(l).unwrap();
+    let e = rel_diff(
+        &g.get(x).unwrap().clone().into_dimensionality().unwrap(),
+        &grad,
+    );
+    assert!(e < 1e-12, "tape vs one-pass gradient: {e:e}");
+    // A kernel whose outputs are not H and M_i is refused.
+    let e = loss::kernel_loss_report::<GaussBonnetMatter>(&boxes, dx, &p, &opts).unwrap_err();
+    assert!(e.to_string().contains("Ham"), "{e}");
 }
