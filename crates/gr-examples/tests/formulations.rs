@@ -522,6 +522,16 @@ fn the_potential_derivative_comes_from_diff_of_the_potential() {
 }
 
 fn check_wgsl(info: KernelInfo) {
+    println!(
+        "{}: {} inputs, {} + {} derivative slots, {} outputs; forward {} ops, adjoint {} ops",
+        info.name,
+        info.inputs.len(),
+        info.d1.len(),
+        info.d2.len(),
+        info.outputs.len(),
+        info.forward_ops,
+        info.adjoint_ops
+    );
     let f32 = info
         .wgsl_f32
         .unwrap_or_else(|e| panic!("{}: no f32 shaders: {e}", info.name));
