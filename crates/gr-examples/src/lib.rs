@@ -3,6 +3,7 @@
 //! * [`scalar_field`]: a second formulation written outside `gr-core` with the DSL: the
 //!   energy and momentum densities of a minimally coupled scalar field and the CCZ4
 //!   constraints with that matter;
+//! * [`sr`]: the super-resolution training example (so far its plots, [`sr::plot`]);
 //! * [`formulations`]: modified gravity written the same way, with the theories' couplings
 //!   as DSL user functions and their derivatives by `diff`: 4∂ST / Einstein–scalar–Gauss–Bonnet
 //!   and cubic Horndeski;
@@ -14,3 +15,4 @@
 pub mod cli;
 pub mod formulations;
 pub mod scalar_field;
+pub mod sr;

@@ -1,0 +1,3 @@
+//! The super-resolution (SR) training example.
+
+pub mod plot;
