@@ -23,6 +23,7 @@ pub mod demo;
 pub mod generate;
 pub mod interpolate;
 pub mod loss;
+pub mod sr;
 
 use std::error::Error as StdError;
 use std::io::{self, Write};
@@ -90,6 +91,10 @@ pub enum Command {
     /// (boxes, n, n, n, 25), n = F*(N-5), axes (box, x, y, z, variable).
     #[command(after_long_help = interpolate::OUTPUT_HELP)]
     Interpolate(interpolate::InterpolateArgs),
+    /// Super-resolution: train a CNN to correct interpolated data with the constraint loss
+    /// (no high-resolution labels), evaluate it, apply it.
+    #[command(subcommand)]
+    Sr(sr::SrCommand),
 }
 
 /// Errors of the `gr` subcommands; each says what was being done, the cause is its source.
@@ -161,6 +166,9 @@ pub enum CliError {
     /// The report could not be written to standard output.
     #[error("cannot write the report to standard output")]
     Report(#[source] io::Error),
+    /// The super-resolution example failed.
+    #[error("super-resolution: {0}")]
+    Sr(#[from] crate::sr::SrError),
 }
 
 /// Result of the `gr` subcommands.
@@ -177,6 +185,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
         Command::Interpolate(args) => interpolate::run(args, out).map(drop),
+        Command::Sr(cmd) => sr::run(cmd, out),
     }
 }
 

@@ -1,0 +1,177 @@
+//! Data that needs no download: CCZ4 states of black holes sampled on coarse boxes, and the
+//! same region at the interpolated (fine) resolution as ground truth.
+//!
+//! A [`Scenario`] is a spacetime family with one free total mass `M`: a single black hole in
+//! Kerr–Schild form (spinning and boosted, so that `K` and `A_ij` are non-trivial) or a
+//! Brill–Lindquist binary (two punctures with a fixed mass ratio and separation). A
+//! [`Region`] is a tiled block of cubic boxes with 2 ghost points per face. [`generate`]
+//! samples the scenario at mass `M` on the region at spacing `dx` (the coarse input) and on
+//! the output grid of an [`Interp`] (spacing `dx / F`, the origin that
+//! [`Interp::output_origin`] gives) as the labels.
+
+use gr_core::initial_data::{
+    sample_boxes, BoxLayout, BrillLindquist, Excision, KerrSchild, MetricInitialData,
+};
+use gr_core::{Boxes, Gauge, GrError, Interp, Result};
+use serde::{Deserialize, Serialize};
+
+/// Ghost points per face of every box (the 4th-order stencils of the constraints).
+pub const GHOST: usize = 2;
+
+/// A family of black-hole spacetimes with one free total mass.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Scenario {
+    /// One black hole in Kerr–Schild coordinates centred at the origin, with dimensionless
+    /// spin `a/M` about z and boost velocity `velocity` (units of c).
+    KerrSchild {
+        /// Dimensionless spin `a/M`, in `[0, 1)`.
+        spin: f64,
+        /// Boost velocity, `|v| < 1`.
+        velocity: [f64; 3],
+    },
+    /// Two punctures on the x axis at `±separation/2`, masses `q/(1+q)·M` and `1/(1+q)·M`.
+    BrillLindquist {
+        /// Mass ratio `q = m1/m2 > 0`.
+        mass_ratio: f64,
+        /// Coordinate distance between the punctures.
+        separation: f64,
+    },
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Scenario::KerrSchild {
+            spin: 0.5,
+            velocity: [0.0, 0.2, 0.0],
+        }
+    }
+}
+
+/// A tiled block of boxes: `boxes` boxes of `box_size³` points (ghosts included) at spacing
+/// `dx`, the first (ghost) point of box 0 at `origin`; neighbouring interiors abut.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    /// Position of point (0, 0, 0) of box 0.
+    pub origin: [f64; 3],
+    /// Coarse grid spacing.
+    pub dx: f64,
+    /// Points per box edge, ghosts included (the interpolation needs at least 6).
+    pub box_size: usize,
+    /// Boxes along x, y, z.
+    pub boxes: [usize; 3],
+}
+
+impl Default for Region {
+    fn default() -> Self {
+        Region {
+            origin: [1.25, -0.5, -0.5],
+            dx: 1.0 / 16.0,
+            box_size: 16,
+            boxes: [2, 1, 1],
+        }
+    }
+}
+
+impl Region {
+    /// The coarse layout.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] for a bad spacing, box size or box count.
+    pub fn layout(&self) -> Result<BoxLayout> {
+        BoxLayout::tiled(self.origin, self.dx, self.box_size, GHOST, self.boxes)
+    }
+}
+
+/// Coarse boxes and their ground truth on the fine grid.
+#[derive(Clone, Debug)]
+pub struct Sample {
+    /// The total mass the data were made with.
+    pub mass: f64,
+    /// The coarse boxes (the model's input), spacing [`Region::dx`].
+    pub coarse: Boxes,
+    /// The exact data on the interpolation's output grid of every box (the labels).
+    pub truth: Boxes,
+    /// Spacing of the fine grid, `dx / F`.
+    pub fine_dx: f64,
+}
+
+/// Points closer than this to a singularity (in units of the mass) are refused: the data
+/// there are not smooth on any grid used here.
+pub const EXCISION_RADIUS_OVER_M: f64 = 0.25;
+
+/// Samples `scenario` at total mass `mass` on `region` (coarse) and on the output grid of
+/// `interp` (truth); without an interpolation (factor 1) the truth is the coarse data.
+///
+/// # Errors
+/// [`GrError::InvalidParameter`] for a bad mass, scenario or region, or a grid point within
+/// [`EXCISION_RADIUS_OVER_M`]` · M` of a singularity (the message names the point); the errors
+/// of [`sample_boxes`].
+pub fn generate(
+    scenario: &Scenario,
+    mass: f64,
+    region: &Region,
+    interp: Option<&Interp>,
+) -> Result<Sample> {
+    if !(mass.is_finite() && mass > 0.0) {
+        return Err(GrError::InvalidParameter {
+            name: "mass".into(),
+            why: format!("{mass} must be finite and > 0"),
+        });
+    }
+    let coarse = region.layout()?;
+    let fine = match interp {
+        Some(i) => BoxLayout {
+            origin: i.output_origin(region.origin, region.dx),
+            dx: i.output_dx(region.dx),
+            n: i.output_len(region.box_size)?,
+            boxes: region.boxes,
+            step: i.factor() * coarse.step,
+        },
+        None => coarse,
+    };
+    fine.validate()?;
+    let excision = Excision::error(EXCISION_RADIUS_OVER_M * mass);
+    let (c, t) = match *scenario {
+        Scenario::KerrSchild { spin, velocity } => {
+            let bh = KerrSchild::builder(mass)
+                .spin(spin * mass)
+                .velocity(velocity)
+                .build()?;
+            let data = MetricInitialData::new(bh, Gauge::Metric);
+            (
+                sample_boxes(&data, &coarse, &excision)?,
+                sample_boxes(&data, &fine, &excision)?,
+            )
+        }
+        Scenario::BrillLindquist {
+            mass_ratio,
+            separation,
+        } => {
+            if !(mass_ratio.is_finite() && mass_ratio > 0.0 && separation.is_finite()) {
+                return Err(GrError::InvalidParameter {
+                    name: "Brill–Lindquist scenario".into(),
+                    why: format!(
+                        "mass_ratio = {mass_ratio} must be finite and > 0, separation = \
+                         {separation} finite"
+                    ),
+                });
+            }
+            let m1 = mass * mass_ratio / (1.0 + mass_ratio);
+            let h = separation / 2.0;
+            let data = BrillLindquist::binary(m1, [h, 0.0, 0.0], mass - m1, [-h, 0.0, 0.0])?
+                .with_gauge(Gauge::PreCollapsed);
+            (
+                sample_boxes(&data, &coarse, &excision)?,
+                sample_boxes(&data, &fine, &excision)?,
+            )
+        }
+    };
+    Ok(Sample {
+        mass,
+        coarse: c.boxes,
+        truth: t.boxes,
+        fine_dx: fine.dx,
+    })
+}

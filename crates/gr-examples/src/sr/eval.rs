@@ -1,0 +1,225 @@
+//! Evaluation: the paper's table of normalised constraint losses per mass change, and
+//! test-time constraint projection.
+//!
+//! For each mass `M` the scenario is sampled on the training region, interpolated (the
+//! baseline `x`) and corrected by the model (`y`). The table gives `L_GR(y) / L_GR(x)` (the
+//! paper's normalised `L_GR`: below 1 the model beats interpolation) and, when the truth is
+//! known, `L1(y) / L1(x)` against the exact data.
+//!
+//! **Test-time projection** ([`project`]): starting from `y`, a few L-BFGS iterations on the
+//! corrected data itself minimise `L_GR(y + δ) / L_GR(x)` over every value `δ` (the fast
+//! generated adjoint gives the gradient). It needs no labels and no training. The `L1` column
+//! shows whether the projected data move towards or away from the truth.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use gr_core::loss::{self, LossOptions, Reduction};
+use gr_core::Boxes;
+use gr_nn::{Lbfgs, LbfgsConfig, LineSearch, Params};
+use ndarray::{s, Array2};
+
+use super::data::{generate, Region, Scenario};
+use super::model::SrModel;
+use super::plot;
+use super::train::{mean_abs_diff, write_atomic};
+use super::{Result, SrError};
+
+/// The results for one mass.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalRow {
+    /// The total mass.
+    pub mass: f64,
+    /// `(M − M_train) / M_train`.
+    pub delta_m: f64,
+    /// `L_GR(x)`, the interpolation baseline.
+    pub baseline: f64,
+    /// `L_GR(truth) / L_GR(x)`: the exact data's own violation on the fine grid (the
+    /// finite-difference truncation error), for scale.
+    pub truth: f64,
+    /// `mean |x − truth|`, the interpolation error.
+    pub baseline_l1: f64,
+    /// `L_GR(y) / L_GR(x)`.
+    pub model: f64,
+    /// `L_GR(projected) / L_GR(x)` (`None` without projection).
+    pub projected: Option<f64>,
+    /// `L1(y) / L1(x)` against the truth.
+    pub model_l1: f64,
+    /// `L1(projected) / L1(x)`.
+    pub projected_l1: Option<f64>,
+}
+
+/// What [`evaluate`] needs besides the model.
+pub struct EvalSetup<'a> {
+    /// The spacetime family.
+    pub scenario: &'a Scenario,
+    /// The boxes.
+    pub region: &'a Region,
+    /// The training mass (for `ΔM`).
+    pub train_mass: f64,
+    /// The loss.
+    pub opts: &'a LossOptions,
+    /// L-BFGS iterations of the projection (0: none).
+    pub projection_iterations: usize,
+}
+
+/// Evaluates the model at every mass of `masses`; writes `eval.csv` and, for the first and
+/// the last mass, `h_slice_M<mass>.png` (log10 |H| on the middle z-plane of box 0 for the
+/// baseline, the model and the projection) into `out_dir`.
+///
+/// # Errors
+/// Data generation, model, loss and file errors.
+pub fn evaluate(
+    model: &SrModel,
+    params: &Params,
+    setup: &EvalSetup<'_>,
+    masses: &[f64],
+    out_dir: &Path,
+) -> Result<Vec<EvalRow>> {
+    let mut rows = Vec::with_capacity(masses.len());
+    for (k, &mass) in masses.iter().enumerate() {
+        let sample = generate(setup.scenario, mass, setup.region, model.interp())?;
+        let (y, x) = model.apply(params, &sample.coarse)?;
+        let dx = sample.fine_dx;
+        let base = loss::loss_report(&x, dx, setup.opts)?.total.loss;
+        let l_model = loss::loss_report(&y, dx, setup.opts)?.total.loss;
+        let l_truth = loss::loss_report(&sample.truth, dx, setup.opts)?.total.loss;
+        let l1_raw = mean_abs_diff(&x, &sample.truth);
+        let l1_base = Some(l1_raw).filter(|&v| v > 0.0).unwrap_or(1.0);
+        let projected = (setup.projection_iterations > 0)
+            .then(|| project(&y, dx, setup.opts, base, setup.projection_iterations))
+            .transpose()?;
+        let l_proj = projected
+            .as_ref()
+            .map(|p| loss::loss_report(p, dx, setup.opts).map(|r| r.total.loss))
+            .transpose()?;
+        if k == 0 || k + 1 == masses.len() {
+            let h = |b: &Boxes| -> Result<Array2<f64>> {
+                let c = gr_core::ccz4::constraints(b, dx, setup.opts.ricci, setup.opts.lambda)?;
+                let mid = c.shape()[4] / 2;
+                Ok(c.slice(s![0, 0, .., .., mid]).to_owned())
+            };
+            let (hx, hy) = (h(&x)?, h(&y)?);
+            let hp = projected.as_ref().map(h).transpose()?;
+            let mut panels = vec![("H, interpolation", hx.view()), ("H, model", hy.view())];
+            if let Some(p) = &hp {
+                panels.push(("H, model + projection", p.view()));
+            }
+            plot::slice_comparison(
+                &out_dir.join(format!("h_slice_M{mass}.png")),
+                &format!("log10 |H|, middle z-plane of box 0, M = {mass}"),
+                &panels,
+                true,
+            )?;
+        }
+        rows.push(EvalRow {
+            mass,
+            delta_m: (mass - setup.train_mass) / setup.train_mass,
+            baseline: base,
+            truth: l_truth / base,
+            baseline_l1: l1_raw,
+            model: l_model / base,
+            projected: l_proj.map(|l| l / base),
+            model_l1: mean_abs_diff(&y, &sample.truth) / l1_base,
+            projected_l1: projected
+                .as_ref()
+                .map(|p| mean_abs_diff(p, &sample.truth) / l1_base),
+        });
+    }
+    write_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
+    Ok(rows)
+}
+
+/// Test-time constraint projection: `iterations` L-BFGS iterations (strong Wolfe line
+/// search) on every value of `y`, minimising `L_GR / norm`.
+///
+/// # Errors
+/// Loss errors; [`SrError::Config`] for a `norm` that is not finite and > 0.
+pub fn project(
+    y: &Boxes,
+    dx: f64,
+    opts: &LossOptions,
+    norm: f64,
+    iterations: usize,
+) -> Result<Boxes> {
+    if !(norm.is_finite() && norm > 0.0) {
+        return Err(SrError::Config(format!(
+            "projection: the normalising loss {norm} must be finite and > 0"
+        )));
+    }
+    let mut v: Vec<f64> = y.data.iter().copied().collect();
+    let mut lbfgs = Lbfgs::new(
+        LbfgsConfig {
+            max_iter: iterations,
+            tolerance_grad: 0.0,
+            tolerance_change: 1e-14,
+            line_search: LineSearch::StrongWolfe,
+            ..LbfgsConfig::default()
+        },
+        v.len(),
+    )?;
+    let shape = y.data.raw_dim();
+    let at = |flat: &[f64]| -> Result<Boxes> {
+        let data = ndarray::Array5::from_shape_vec(shape, flat.to_vec())
+            .map_err(|e| SrError::Config(format!("projection: {e}")))?;
+        Ok(Boxes::new(data, y.vars.clone())?)
+    };
+    lbfgs.step(&mut v, |flat| {
+        let b = at(flat).map_err(|e| gr_nn::NnError::InvalidParameter {
+            name: "projection".into(),
+            why: e.to_string(),
+        })?;
+        let (rep, g) = loss::loss_with_gradient(&b, dx, opts, Reduction::Total)?;
+        Ok((rep.total.loss / norm, g.iter().map(|x| x / norm).collect()))
+    })?;
+    at(&v)
+}
+
+/// The rows as CSV.
+fn csv(rows: &[EvalRow]) -> String {
+    let mut s = String::from(
+        "mass,delta_m,l_gr_baseline,l_gr_truth_over_baseline,l1_baseline,l_gr_model_over_baseline,l_gr_projected_over_baseline,l1_model_over_baseline,l1_projected_over_baseline\n",
+    );
+    let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{},{},{:e},{:e},{:e},{:e},{},{:e},{}",
+            r.mass,
+            r.delta_m,
+            r.baseline,
+            r.truth,
+            r.baseline_l1,
+            r.model,
+            opt(r.projected),
+            r.model_l1,
+            opt(r.projected_l1)
+        );
+    }
+    s
+}
+
+/// The table as text: one line per mass.
+#[must_use]
+pub fn table(rows: &[EvalRow]) -> String {
+    let mut s = String::from(
+        "normalised by the interpolation baseline x (below 1: better than interpolation); truth = the exact data on the fine grid\n     M     ΔM  L_GR(x)     L1(x)       L_GR: truth    model  +project   L1: model  +project\n",
+    );
+    let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3e}"));
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{:.4} {:>5.0}%  {:.3e}  {:.3e}  {:>11.3e} {:>9.3e} {:>9}  {:>10.3e} {:>9}",
+            r.mass,
+            100.0 * r.delta_m,
+            r.baseline,
+            r.baseline_l1,
+            r.truth,
+            r.model,
+            opt(r.projected),
+            r.model_l1,
+            opt(r.projected_l1)
+        );
+    }
+    s
+}
