@@ -29,7 +29,12 @@ fn cpu_seconds() -> f64 {
     let fields: Vec<&str> = stat
         .rsplit_once(')')
         .map_or(vec![], |(_, r)| r.split_whitespace().collect());
-    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
     (ticks(11) + ticks(12)) / 100.0
 }
 
@@ -102,7 +107,9 @@ fn main() {
     });
     let opts = LossOptions::new(config.data.ricci);
     let loss_only = best(repeat, || {
-        black_box(loss::loss_with_gradient(&x, sample.fine_dx, &opts, Reduction::Total).expect("loss"));
+        black_box(
+            loss::loss_with_gradient(&x, sample.fine_dx, &opts, Reduction::Total).expect("loss"),
+        );
     });
     let step = best(repeat, || {
         black_box(trainer.train_step().expect("step"));
