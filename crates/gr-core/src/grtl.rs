@@ -177,7 +177,11 @@ fn transpose_box(n: usize, v: usize, mut f: impl FnMut(usize, usize)) {
 /// file is removed and an existing file at `path` is left untouched.
 ///
 /// `write` reports its own errors (it is given the writer only; errors should name `path`).
-pub(crate) fn write_atomic<F>(path: &Path, write: F) -> Result<()>
+///
+/// # Errors
+/// [`GrError::Io`] naming `path` (and the temporary file where it concerns it), or the error
+/// of `write`.
+pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
 where
     F: FnOnce(&mut BufWriter<File>) -> Result<()>,
 {
@@ -233,6 +237,14 @@ where
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// Writes `bytes` to `path` atomically, as [`write_atomic`].
+///
+/// # Errors
+/// [`GrError::Io`] naming `path`.
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, |w| w.write_all(bytes).map_err(|e| io_err(path, e)))
 }
 
 /// Removes a temporary file when dropped, unless disarmed.

@@ -22,7 +22,7 @@ use ndarray::{s, Array2};
 use super::data::{generate, Region, Scenario};
 use super::model::SrModel;
 use super::plot;
-use super::train::{mean_abs_diff, write_atomic};
+use super::train::mean_abs_diff;
 use super::{Result, SrError};
 
 /// The results for one mass.
@@ -126,7 +126,7 @@ pub fn evaluate(
                 .map(|p| mean_abs_diff(p, &sample.truth) / l1_base),
         });
     }
-    write_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
+    gr_core::grtl::write_bytes_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
     Ok(rows)
 }
 

@@ -20,12 +20,12 @@
 //!
 //! Bad input is an error, never a panic: every [`PlotError`] names the output file.
 
-use std::fs::{self, File, OpenOptions};
-use std::io::{self, BufWriter, Write};
+use std::io;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
+
+use gr_core::GrError;
 
 use ndarray::ArrayView2;
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
@@ -537,99 +537,28 @@ where
     Ok(pixels)
 }
 
-/// Encodes the RGB bytes `pixels` of an image of `size` pixels as PNG, written atomically to
-/// `path`.
+/// Encodes the RGB bytes `pixels` of an image of `size` pixels as PNG and writes it
+/// atomically to `path` ([`gr_core::grtl::write_bytes_atomic`]: a temporary file in the
+/// folder, synced, renamed; on error no file is left and an existing one is untouched).
 fn write_png(path: &Path, size: (u32, u32), pixels: &[u8]) -> Result<(), PlotError> {
-    write_atomic(path, |w| {
-        let encode = |source| PlotError::Encode {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut encoder = png::Encoder::new(w, size.0, size.1);
+    let encode = |source| PlotError::Encode {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut bytes, size.0, size.1);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         let mut writer = encoder.write_header().map_err(encode)?;
         writer.write_image_data(pixels).map_err(encode)?;
-        writer.finish().map_err(encode)
+        writer.finish().map_err(encode)?;
+    }
+    gr_core::grtl::write_bytes_atomic(path, &bytes).map_err(|e| match e {
+        GrError::Io { path, source } => PlotError::Io { path, source },
+        other => PlotError::Io {
+            path: path.to_path_buf(),
+            source: io::Error::other(other.to_string()),
+        },
     })
-}
-
-/// Writes a file atomically: `write` fills a buffered temporary file in the folder of `path`,
-/// which is then flushed, synced to disk and renamed to `path`. On any error the temporary
-/// file is removed and an existing file at `path` is left untouched.
-fn write_atomic<F>(path: &Path, write: F) -> Result<(), PlotError>
-where
-    F: FnOnce(&mut BufWriter<File>) -> Result<(), PlotError>,
-{
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-
-    let io_err = |source| PlotError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let Some(file_name) = path.file_name() else {
-        return Err(io_err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            "not a file path",
-        )));
-    };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}-{}",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let tmp_err = |e: io::Error| {
-        io_err(io::Error::new(
-            e.kind(),
-            format!("temporary file {}: {e}", tmp.display()),
-        ))
-    };
-
-    let file = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&tmp)
-        .map_err(tmp_err)?;
-    let guard = RemoveOnDrop(Some(tmp.clone()));
-    let mut w = BufWriter::new(file);
-    write(&mut w)?;
-    w.flush().map_err(tmp_err)?;
-    let file = w.into_inner().map_err(|e| tmp_err(e.into_error()))?;
-    file.sync_all().map_err(tmp_err)?;
-    drop(file);
-    fs::rename(&tmp, path).map_err(|e| {
-        io_err(io::Error::new(
-            e.kind(),
-            format!("renaming temporary file {} over it: {e}", tmp.display()),
-        ))
-    })?;
-    guard.disarm();
-    // Make the rename itself durable where the platform allows it (best effort).
-    #[cfg(unix)]
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
-}
-
-/// Removes a temporary file when dropped, unless disarmed.
-struct RemoveOnDrop(Option<PathBuf>);
-
-impl RemoveOnDrop {
-    fn disarm(mut self) {
-        self.0 = None;
-    }
-}
-
-impl Drop for RemoveOnDrop {
-    fn drop(&mut self) {
-        if let Some(p) = self.0.take() {
-            let _ = fs::remove_file(p);
-        }
-    }
 }

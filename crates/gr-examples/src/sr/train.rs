@@ -22,6 +22,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use gr_core::grtl::write_bytes_atomic;
 use gr_core::loss::{self, LossOptions};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
@@ -393,7 +394,7 @@ impl Trainer {
         for m in &self.metrics {
             text.push_str(&csv_row(m));
         }
-        write_atomic(&self.metrics_path(), text.as_bytes())
+        Ok(write_bytes_atomic(&self.metrics_path(), text.as_bytes())?)
     }
 
     fn append_metrics(&self, m: &StepMetrics) -> Result<()> {
@@ -413,7 +414,7 @@ impl Trainer {
     fn finish(&self) -> Result<()> {
         let dir = &self.config.out_dir;
         self.params.save(&dir.join("model.safetensors"))?;
-        write_atomic(&dir.join("config.toml"), self.config.to_toml()?.as_bytes())?;
+        write_bytes_atomic(&dir.join("config.toml"), self.config.to_toml()?.as_bytes())?;
         let curve = |f: fn(&StepMetrics) -> f64, label: &str| Series {
             label: label.to_string(),
             points: self.metrics.iter().map(|m| (m.step as f64, f(m))).collect(),
@@ -584,22 +585,4 @@ fn read_metrics(path: &Path) -> Result<Vec<StepMetrics>> {
             })
         })
         .collect()
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
-///
-/// # Errors
-/// [`SrError::Io`] naming the file.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |e| SrError::Io {
-        path: path.to_path_buf(),
-        source: e,
-    };
-    let tmp = path.with_extension("tmp");
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
-    }
-    std::fs::rename(&tmp, path).map_err(io)
 }
