@@ -161,7 +161,12 @@ fn evaluation_and_projection_lower_the_violation() {
     }
     assert!((rows[1].delta_m - (0.6884 - 0.4884) / 0.4884).abs() < 1e-15);
     let table = eval::table(&rows);
-    assert_eq!(table.lines().count(), 2 + 2);
+    let footnote = rows.iter().any(|r| !r.projected_from_model);
+    assert_eq!(table.lines().count(), 2 + 2 + usize::from(footnote));
+    // The projection starts from the model's output unless interpolation is better.
+    for r in &rows {
+        assert_eq!(r.projected_from_model, r.model <= 1.0);
+    }
     assert!(dir.join("eval.csv").exists());
     assert!(dir.join("h_slice_M0.4884.png").exists());
 }

@@ -205,7 +205,11 @@ fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
         l_model / base
     );
     if a.project > 0 {
-        y = eval::project(&y, dx, &opts, base, a.project)?;
+        let (start, from_model) = eval::projection_start(&y, &x, l_model, base);
+        if !from_model {
+            text.push_str("the projection starts from the interpolation (lower L_GR)\n");
+        }
+        y = eval::project(start, dx, &opts, base, a.project)?;
         let l = loss::loss_report(&y, dx, &opts)
             .map_err(compute)?
             .total

@@ -110,10 +110,10 @@ impl Default for TrainConfig {
         TrainConfig {
             l1_steps: 10,
             labelled_boxes: 1,
-            gr_steps: 60,
-            lbfgs_steps: 0,
+            gr_steps: 150,
+            lbfgs_steps: 20,
             lbfgs_iterations: 10,
-            lr: 1e-3,
+            lr: 3e-3,
             batch: 0,
             mask: Mask::default(),
             checkpoint_every: 20,

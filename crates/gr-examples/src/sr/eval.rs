@@ -8,8 +8,12 @@
 //!
 //! **Test-time projection** ([`project`]): starting from `y`, a few L-BFGS iterations on the
 //! corrected data itself minimise `L_GR(y + δ) / L_GR(x)` over every value `δ` (the fast
-//! generated adjoint gives the gradient). It needs no labels and no training. The `L1` column
-//! shows whether the projected data move towards or away from the truth.
+//! generated adjoint gives the gradient). It needs no labels and no training. Where the
+//! network makes the violation worse than interpolation (`L_GR(y) > L_GR(x)`, which happens
+//! far out of distribution), the projection starts from `x` instead
+//! ([`projection_start`]: a check that needs no labels either); the table marks those rows
+//! with `*`. The `L1` column shows whether the projected data move towards or away from the
+//! truth.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -43,6 +47,8 @@ pub struct EvalRow {
     pub model: f64,
     /// `L_GR(projected) / L_GR(x)` (`None` without projection).
     pub projected: Option<f64>,
+    /// Whether the projection started from the model's output (else from `x`).
+    pub projected_from_model: bool,
     /// `L1(y) / L1(x)` against the truth.
     pub model_l1: f64,
     /// `L1(projected) / L1(x)`.
@@ -86,8 +92,9 @@ pub fn evaluate(
         let l_truth = loss::loss_report(&sample.truth, dx, setup.opts)?.total.loss;
         let l1_raw = mean_abs_diff(&x, &sample.truth);
         let l1_base = Some(l1_raw).filter(|&v| v > 0.0).unwrap_or(1.0);
+        let (start, from_model) = projection_start(&y, &x, l_model, base);
         let projected = (setup.projection_iterations > 0)
-            .then(|| project(&y, dx, setup.opts, base, setup.projection_iterations))
+            .then(|| project(start, dx, setup.opts, base, setup.projection_iterations))
             .transpose()?;
         let l_proj = projected
             .as_ref()
@@ -120,6 +127,7 @@ pub fn evaluate(
             baseline_l1: l1_raw,
             model: l_model / base,
             projected: l_proj.map(|l| l / base),
+            projected_from_model: from_model,
             model_l1: mean_abs_diff(&y, &sample.truth) / l1_base,
             projected_l1: projected
                 .as_ref()
@@ -128,6 +136,18 @@ pub fn evaluate(
     }
     gr_core::grtl::write_bytes_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
     Ok(rows)
+}
+
+/// Where the test-time projection starts: the model's output `y`, unless its constraint loss
+/// `l_y` is larger than the interpolation's `l_x`, then `x`. Returns the start and whether it
+/// is `y`.
+#[must_use]
+pub fn projection_start<'a>(y: &'a Boxes, x: &'a Boxes, l_y: f64, l_x: f64) -> (&'a Boxes, bool) {
+    if l_y <= l_x {
+        (y, true)
+    } else {
+        (x, false)
+    }
 }
 
 /// Test-time constraint projection: `iterations` L-BFGS iterations (strong Wolfe line
@@ -178,13 +198,13 @@ pub fn project(
 /// The rows as CSV.
 fn csv(rows: &[EvalRow]) -> String {
     let mut s = String::from(
-        "mass,delta_m,l_gr_baseline,l_gr_truth_over_baseline,l1_baseline,l_gr_model_over_baseline,l_gr_projected_over_baseline,l1_model_over_baseline,l1_projected_over_baseline\n",
+        "mass,delta_m,l_gr_baseline,l_gr_truth_over_baseline,l1_baseline,l_gr_model_over_baseline,l_gr_projected_over_baseline,l1_model_over_baseline,l1_projected_over_baseline,projected_from_model\n",
     );
     let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
     for r in rows {
         let _ = writeln!(
             s,
-            "{},{},{:e},{:e},{:e},{:e},{},{:e},{}",
+            "{},{},{:e},{:e},{:e},{:e},{},{:e},{},{}",
             r.mass,
             r.delta_m,
             r.baseline,
@@ -193,8 +213,15 @@ fn csv(rows: &[EvalRow]) -> String {
             r.model,
             opt(r.projected),
             r.model_l1,
-            opt(r.projected_l1)
+            opt(r.projected_l1),
+            r.projected_from_model
         );
+    }
+    if rows
+        .iter()
+        .any(|r| r.projected.is_some() && !r.projected_from_model)
+    {
+        s.push_str("* projection started from the interpolation: the model's L_GR was larger\n");
     }
     s
 }
@@ -206,20 +233,34 @@ pub fn table(rows: &[EvalRow]) -> String {
         "normalised by the interpolation baseline x (below 1: better than interpolation); truth = the exact data on the fine grid\n     M     ΔM  L_GR(x)     L1(x)       L_GR: truth    model  +project   L1: model  +project\n",
     );
     let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3e}"));
+    let marked = |r: &EvalRow, v: Option<f64>| {
+        let mark = if r.projected_from_model || v.is_none() {
+            " "
+        } else {
+            "*"
+        };
+        format!("{}{mark}", opt(v))
+    };
     for r in rows {
         let _ = writeln!(
             s,
-            "{:.4} {:>5.0}%  {:.3e}  {:.3e}  {:>11.3e} {:>9.3e} {:>9}  {:>10.3e} {:>9}",
+            "{:.4} {:>5.0}%  {:.3e}  {:.3e}  {:>11.3e} {:>9.3e} {:>10}  {:>10.3e} {:>10}",
             r.mass,
             100.0 * r.delta_m,
             r.baseline,
             r.baseline_l1,
             r.truth,
             r.model,
-            opt(r.projected),
+            marked(r, r.projected),
             r.model_l1,
-            opt(r.projected_l1)
+            marked(r, r.projected_l1)
         );
+    }
+    if rows
+        .iter()
+        .any(|r| r.projected.is_some() && !r.projected_from_model)
+    {
+        s.push_str("* projection started from the interpolation: the model's L_GR was larger\n");
     }
     s
 }
