@@ -1,46 +1,14 @@
 //! The `gr` binary end to end: golden constraints of the shared random state, the summary,
 //! error exits, `--help`, `gr generate` and `gr demo`.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Output;
 
 use gr_core::{grtl, npy, Boxes};
 
-fn gr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_gr"))
-        .args(args)
-        .output()
-        .expect("cannot run the gr binary")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// `../shared/data` of the project (the crate is `main/crates/gr-examples`).
-fn data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
-}
-
-fn random_state() -> PathBuf {
-    data_dir().join("random_state/random_state.dat")
-}
-
-/// A fresh scratch folder for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+#[path = "common/cli.rs"]
+mod cli_support;
+use cli_support::*;
 
 /// Parses the line `kernel: <points> points in <seconds> s = <rate> points/s`.
 fn kernel_line(out: &str) -> (usize, f64, f64) {

@@ -5,41 +5,18 @@
 
 #![cfg(feature = "gpu")]
 
-use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use gr_core::npy;
 use ndarray::ArrayD;
 
-fn gr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_gr"))
-        .args(args)
-        .output()
-        .expect("cannot run the gr binary")
-}
+#[path = "common/cli.rs"]
+mod cli_support;
+use cli_support::*;
 
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn random_state() -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/random_state/random_state.dat")
-        .display()
-        .to_string()
-}
-
-/// A fresh scratch folder for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-gpu-{name}"));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
+/// The shared random state as a command-line argument.
+fn random_state_arg() -> String {
+    random_state().display().to_string()
 }
 
 /// Runs `gr` and returns its stdout, failing with its stderr.
@@ -89,7 +66,13 @@ fn constraints_on_the_gpu_match_the_cpu() {
         dir.join("gpu.npy"),
         dir.join("f32.npy"),
     );
-    let base = ["constraints", &random_state(), "--dx", "0.0625", "--ricci"];
+    let base = [
+        "constraints",
+        &random_state_arg(),
+        "--dx",
+        "0.0625",
+        "--ricci",
+    ];
     for ricci in ["metric", "evolved"] {
         let args = |out: &Path, extra: &[&'static str]| {
             let mut v: Vec<String> = base.iter().map(|s| s.to_string()).collect();
@@ -129,7 +112,7 @@ fn loss_and_gradient_on_the_gpu_match_the_cpu() {
     let dir = scratch("loss");
     let (c, g) = (dir.join("cpu.npy"), dir.join("gpu.npy"));
     let (cs, gs) = (c.display().to_string(), g.display().to_string());
-    let rs = random_state();
+    let rs = random_state_arg();
     let base = ["loss", &rs, "--dx", "0.0625", "--ricci", "evolved"];
     let cpu = ok(&[&base[..], &["--grad-out", &cs]].concat());
     let gpu = ok(&[&base[..], &["--grad-out", &gs, "--device", "gpu"]].concat());
@@ -144,7 +127,7 @@ fn loss_and_gradient_on_the_gpu_match_the_cpu() {
 fn f32_on_the_cpu_is_an_error() {
     let o = gr(&[
         "loss",
-        &random_state(),
+        &random_state_arg(),
         "--dx",
         "0.0625",
         "--precision",

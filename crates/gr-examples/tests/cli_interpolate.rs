@@ -2,14 +2,16 @@
 //! (`../shared/data/README.md` §5) through the binary and the library function, the layout of
 //! the output file, the summary line and the errors.
 
-use std::fs;
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use gr_core::interp::Method;
 use gr_core::npy;
 use gr_examples::cli::interpolate::{self, InterpolateArgs, MethodArg, WeightsArg};
 use ndarray::{s, ArrayD};
+
+#[path = "common/cli.rs"]
+mod cli_support;
+use cli_support::*;
 
 /// Runs `gr interpolate ARGS`.
 fn gr(args: &[&str]) -> Output {
@@ -18,25 +20,6 @@ fn gr(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("cannot run the gr binary")
-}
-
-fn data_dir() -> PathBuf {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data")).to_path_buf()
-}
-
-fn random_state() -> PathBuf {
-    data_dir().join("random_state/random_state.dat")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-interp-{name}"));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 /// The golden of box 0, (25, 22, 22, 22) with axes (var, x, y, z).
