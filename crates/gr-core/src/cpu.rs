@@ -40,9 +40,9 @@ use rayon::prelude::*;
 
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
-use crate::kernel::{PointKernel, StencilOrder};
+use crate::kernel::{check_call, PointKernel, StencilOrder};
 use crate::real::{Lanes, Real, LANES};
-use crate::stencil::{check_dx, Folded, Stencil};
+use crate::stencil::{Folded, Stencil};
 
 /// A scalar type that the executor loads from and stores to rows along `z`: `f64` (one point)
 /// or [`Lanes`] (`LANES` consecutive points).
@@ -188,18 +188,7 @@ fn kernel_meta_error<K: PointKernel>(why: String) -> GrError {
 impl Plan {
     fn new<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Result<Self> {
         let info = &K::INFO;
-        check_dx(dx)?;
-        if params.len() != info.params.len() {
-            return Err(GrError::InvalidParameter {
-                name: format!("params of kernel {}", info.name),
-                why: format!(
-                    "the kernel takes {} parameter(s) [{}], got {}",
-                    info.params.len(),
-                    info.params.join(", "),
-                    params.len()
-                ),
-            });
-        }
+        check_call::<K>(dx, params)?;
         let s = boxes.data.shape();
         if s[2] != s[3] || s[3] != s[4] || s[1] != boxes.vars.len() {
             return Err(GrError::Shape {

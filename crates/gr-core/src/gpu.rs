@@ -38,8 +38,8 @@ use wgpu::util::DeviceExt;
 use crate::boxes::Boxes;
 use crate::device::Precision;
 use crate::error::{GrError, Result};
-use crate::kernel::{KernelInfo, PointKernel, WgslShaders};
-use crate::stencil::{check_dx, Stencil};
+use crate::kernel::{check_call, KernelInfo, PointKernel, WgslShaders};
+use crate::stencil::Stencil;
 
 /// Invocations per workgroup of the generated shaders.
 const WORKGROUP: usize = 64;
@@ -679,18 +679,7 @@ impl Job {
         pass: Pass,
     ) -> Result<Self> {
         let info = &K::INFO;
-        check_dx(dx)?;
-        if params.len() != info.params.len() {
-            return Err(GrError::InvalidParameter {
-                name: format!("params of kernel {}", info.name),
-                why: format!(
-                    "the kernel takes {} parameter(s) [{}], got {}",
-                    info.params.len(),
-                    info.params.join(", "),
-                    params.len()
-                ),
-            });
-        }
+        check_call::<K>(dx, params)?;
         let s = boxes.data.shape();
         let (nb, nv, n) = (s[0], s[1], s[2]);
         let g = info.order.ghost();

@@ -6,7 +6,9 @@
 //! metadata ([`KernelInfo`]) that tells an executor which derivatives to compute with which
 //! stencil. The executors own the stencils; the pointwise code never sees the grid.
 
+use crate::error::{GrError, Result};
 use crate::real::Real;
+use crate::stencil::check_dx;
 
 /// Order of accuracy of the centred finite-difference stencils a kernel uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -127,4 +129,26 @@ pub trait PointKernel: Send + Sync + 'static {
         d1_bar: &mut [S],
         d2_bar: &mut [S],
     );
+}
+
+/// Checks the arguments every executor of `K` takes: `dx` finite and > 0, one parameter per
+/// entry of `K::INFO.params`.
+///
+/// # Errors
+/// [`GrError::InvalidParameter`] naming the kernel and what is wrong.
+pub(crate) fn check_call<K: PointKernel>(dx: f64, params: &[f64]) -> Result<()> {
+    let info = &K::INFO;
+    check_dx(dx)?;
+    if params.len() != info.params.len() {
+        return Err(GrError::InvalidParameter {
+            name: format!("params of kernel {}", info.name),
+            why: format!(
+                "the kernel takes {} parameter(s) [{}], got {}",
+                info.params.len(),
+                info.params.join(", "),
+                params.len()
+            ),
+        });
+    }
+    Ok(())
 }
