@@ -2,7 +2,6 @@
 //! error exits, `--help`, `gr generate` and `gr demo`.
 
 use std::path::Path;
-use std::process::Output;
 
 use gr_core::{grtl, npy, Boxes};
 
@@ -98,16 +97,6 @@ fn ricci_defaults_to_metric_and_output_is_optional() {
     assert!(text.contains("Ricci: metric"), "{text}");
     assert!(!text.contains("wrote"), "{text}");
     kernel_line(&text);
-}
-
-fn assert_failure(o: &Output, must_contain: &[&str]) {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "stderr: {err}");
-    assert!(err.starts_with("error: "), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for m in must_contain {
-        assert!(err.contains(m), "`{m}` missing in: {err}");
-    }
 }
 
 #[test]

@@ -3,7 +3,6 @@
 //! the errors.
 
 use std::fs;
-use std::process::Output;
 
 use gr_core::{grtl, npy, Boxes};
 use ndarray::s;
@@ -186,16 +185,6 @@ fn help_documents_the_total_and_the_gradient_layout() {
     }
     let top = stdout(&gr(&["--help"]));
     assert!(top.contains("loss"), "{top}");
-}
-
-fn assert_failure(o: &Output, must_contain: &[&str]) {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "stderr: {err}");
-    assert!(err.starts_with("error: "), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for m in must_contain {
-        assert!(err.contains(m), "`{m}` missing in: {err}");
-    }
 }
 
 #[test]

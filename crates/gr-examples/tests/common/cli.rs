@@ -46,3 +46,15 @@ pub fn scratch(name: &str) -> PathBuf {
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+/// Checks that a run failed as `gr` fails on bad input: exit code 1, an `error: ` report
+/// without a panic, naming everything in `must_contain`.
+pub fn assert_failure(o: &Output, must_contain: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(1), "stderr: {err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for m in must_contain {
+        assert!(err.contains(m), "`{m}` missing in: {err}");
+    }
+}
