@@ -49,12 +49,21 @@ pub enum Phase {
 }
 
 impl Phase {
+    /// Every phase, in schedule order.
+    const ALL: [Phase; 3] = [Phase::L1, Phase::Gr, Phase::GrLbfgs];
+
+    /// The name in `metrics.csv` and the progress bar.
     fn name(self) -> &'static str {
         match self {
             Phase::L1 => "l1",
             Phase::Gr => "gr",
             Phase::GrLbfgs => "gr-lbfgs",
         }
+    }
+
+    /// The phase called `name` (the inverse of [`Phase::name`]).
+    fn from_name(name: &str) -> Option<Phase> {
+        Phase::ALL.into_iter().find(|p| p.name() == name)
     }
 }
 
@@ -569,12 +578,7 @@ fn read_metrics(path: &Path) -> Result<Vec<StepMetrics>> {
             let [step, phase, gr, l1, seconds] = f[..] else {
                 return Err(bad(i + 1));
             };
-            let phase = match phase {
-                "l1" => Phase::L1,
-                "gr" => Phase::Gr,
-                "gr-lbfgs" => Phase::GrLbfgs,
-                _ => return Err(bad(i + 1)),
-            };
+            let phase = Phase::from_name(phase).ok_or_else(|| bad(i + 1))?;
             let num = |s: &str| s.parse::<f64>().map_err(|_| bad(i + 1));
             Ok(StepMetrics {
                 step: step.parse().map_err(|_| bad(i + 1))?,
