@@ -4,10 +4,12 @@ use std::path::PathBuf;
 
 use gr_core::ccz4::{self, Ricci};
 use gr_core::rng::SplitMix64;
+use gr_examples::formulations::Formulation;
 use gr_examples::sr::config::RunConfig;
 use gr_examples::sr::data::{generate, Region, Scenario};
 use gr_examples::sr::eval::{self, EvalSetup};
 use gr_examples::sr::model::{Mask, ModelConfig, SrModel};
+use gr_examples::sr::physics::Physics;
 use gr_examples::sr::train::{Phase, Trainer};
 use gr_examples::sr::SrError;
 use gr_nn::Params;
@@ -138,14 +140,14 @@ fn training_on_the_constraint_loss_lowers_it() {
 fn evaluation_and_projection_lower_the_violation() {
     let dir = scratch("eval");
     let c = tiny(dir.clone());
-    let model = SrModel::new(c.model.clone()).unwrap();
+    let model = SrModel::new(c.model.clone(), 25).unwrap();
     let params = model.init_params(3);
-    let opts = gr_core::loss::LossOptions::new(Ricci::Evolved);
+    let physics = c.data.physics().unwrap();
     let setup = EvalSetup {
         scenario: &c.data.scenario,
         region: &c.data.region,
         train_mass: c.data.mass,
-        opts: &opts,
+        physics: &physics,
         projection_iterations: 4,
     };
     let rows = eval::evaluate(&model, &params, &setup, &c.eval.masses, &dir).unwrap();
@@ -204,7 +206,8 @@ fn max_constraints(scenario: &Scenario, dx: f64, n: usize, fine: bool) -> Vec<f6
         box_size: size,
         boxes: [1, 1, 1],
     };
-    let s = generate(scenario, 0.4884, &region, None).unwrap();
+    let physics = Physics::new(Formulation::Ccz4, Ricci::Metric, &Default::default()).unwrap();
+    let s = generate(scenario, 0.4884, &region, None, &physics).unwrap();
     let c = ccz4::constraints(&s.coarse, h, Ricci::Metric, 0.0).unwrap();
     let at = |i: usize| if fine { 2 * i + 2 } else { i };
     (0..4)

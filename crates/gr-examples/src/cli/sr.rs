@@ -4,7 +4,6 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, Subcommand};
-use gr_core::loss::{self, LossOptions};
 use gr_core::{grtl, GrError};
 use gr_nn::Params;
 
@@ -13,6 +12,7 @@ use crate::sr::config::RunConfig;
 use crate::sr::eval::{self, EvalSetup};
 use crate::sr::model::SrModel;
 use crate::sr::train::Trainer;
+use crate::sr::SrError;
 
 /// The subcommands of `gr sr`.
 #[derive(Clone, Debug, Subcommand)]
@@ -62,7 +62,8 @@ pub struct ApplyArgs {
     /// The run directory of a trained model (config.toml and model.safetensors).
     #[arg(long, value_name = "DIR")]
     pub model: PathBuf,
-    /// The GRTL box file to correct (25 CCZ4 variables per point).
+    /// The GRTL box file to correct: the model's variables per point (the 25 CCZ4 variables,
+    /// then `phi` and `Pi` for a model trained on a scalar-field formulation).
     #[arg(value_name = "INPUT.dat")]
     pub input: PathBuf,
     /// Grid spacing of the input.
@@ -142,12 +143,12 @@ fn run_eval(
     config: &RunConfig,
     projection_iterations: usize,
 ) -> Result<Vec<eval::EvalRow>> {
-    let opts = LossOptions::new(config.data.ricci);
+    let physics = config.data.physics()?;
     let setup = EvalSetup {
         scenario: &config.data.scenario,
         region: &config.data.region,
         train_mass: config.data.mass,
-        opts: &opts,
+        physics: &physics,
         projection_iterations,
     };
     Ok(eval::evaluate(
@@ -163,7 +164,7 @@ fn run_eval(
 fn load_model(dir: &Path) -> Result<(RunConfig, SrModel, Params)> {
     let mut config = RunConfig::load(&dir.join("config.toml"))?;
     config.out_dir = dir.to_path_buf();
-    let model = SrModel::new(config.model.clone())?;
+    let model = SrModel::new(config.model.clone(), config.data.physics()?.vars().len())?;
     let params = Params::load(&dir.join("model.safetensors")).map_err(crate::sr::SrError::from)?;
     model.check_params(&params)?;
     Ok((config, model, params))
@@ -184,22 +185,20 @@ fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
         path: a.input.clone(),
         source,
     };
-    let coarse = grtl::read(&a.input, a.box_size).map_err(read_err)?;
+    let physics = config.data.physics()?;
+    let coarse = grtl::read_with_vars(&a.input, a.box_size, &physics.vars()).map_err(read_err)?;
     let (mut y, x) = model.apply(&params, &coarse)?;
     let dx = model.output_dx(a.dx);
-    let opts = LossOptions::new(config.data.ricci);
-    let compute = |source: GrError| CliError::Compute {
-        path: a.input.clone(),
-        source,
+    let loss = |b: &gr_core::Boxes| match physics.report(b, dx) {
+        Ok(r) => Ok(r.total.loss),
+        Err(SrError::Core(source)) => Err(CliError::Compute {
+            path: a.input.clone(),
+            source,
+        }),
+        Err(e) => Err(e.into()),
     };
-    let base = loss::loss_report(&x, dx, &opts)
-        .map_err(compute)?
-        .total
-        .loss;
-    let l_model = loss::loss_report(&y, dx, &opts)
-        .map_err(compute)?
-        .total
-        .loss;
+    let base = loss(&x)?;
+    let l_model = loss(&y)?;
     let mut text = format!(
         "L_GR: interpolation {base:.4e}, model {l_model:.4e} (x {:.3e})\n",
         l_model / base
@@ -209,11 +208,8 @@ fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
         if !from_model {
             text.push_str("the projection starts from the interpolation (lower L_GR)\n");
         }
-        y = eval::project(start, dx, &opts, base, a.project)?;
-        let l = loss::loss_report(&y, dx, &opts)
-            .map_err(compute)?
-            .total
-            .loss;
+        y = eval::project(start, dx, &physics, base, a.project)?;
+        let l = loss(&y)?;
         text.push_str(&format!(
             "after {} projection iterations: {l:.4e} (x {:.3e})\n",
             a.project,

@@ -41,7 +41,18 @@ use crate::scalar_field::FIELD_VARS;
 use horndeski::Horndeski;
 
 /// The formulations the `gr` tool can compute the constraints of (`--formulation`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum Formulation {
     /// Vacuum CCZ4 (`gr_core::ccz4`): the 25 CCZ4 variables.
     #[default]

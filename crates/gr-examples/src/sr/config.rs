@@ -3,13 +3,16 @@
 //! [`RunConfig::default`] (a short run that the README's first command performs). See the
 //! README for the file format.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use super::data::{Region, Scenario};
 use super::model::{Mask, ModelConfig};
+use super::physics::Physics;
 use super::{Result, SrError};
+use crate::formulations::Formulation;
 use gr_core::ccz4::Ricci;
 
 /// The masses of the paper: training `M = 0.4884`, and the out-of-distribution tests
@@ -65,9 +68,24 @@ pub struct DataConfig {
     pub mass: f64,
     /// The boxes.
     pub region: Region,
-    /// The Ricci tensor of the constraint loss.
+    /// The Ricci tensor of the constraint loss (`metric` for every formulation but `ccz4`).
     #[serde(with = "ricci_name")]
     pub ricci: Ricci,
+    /// The constraints of the loss: `ccz4` (vacuum, the paper) or a formulation with a
+    /// scalar field, whose boxes carry `phi` and `Pi` after the 25 CCZ4 variables.
+    pub formulation: Formulation,
+    /// The formulation's parameters (over its defaults), e.g. `{ g2 = 0.5 }`.
+    pub params: BTreeMap<String, f64>,
+}
+
+impl DataConfig {
+    /// The constraints of the loss.
+    ///
+    /// # Errors
+    /// [`SrError::Config`] for a bad formulation, Ricci or parameter combination.
+    pub fn physics(&self) -> Result<Physics> {
+        Physics::new(self.formulation, self.ricci, &self.params)
+    }
 }
 
 impl Default for DataConfig {
@@ -77,6 +95,8 @@ impl Default for DataConfig {
             mass: PAPER_MASSES[0],
             region: Region::default(),
             ricci: Ricci::Evolved,
+            formulation: Formulation::Ccz4,
+            params: BTreeMap::new(),
         }
     }
 }
@@ -190,6 +210,8 @@ impl RunConfig {
         if t.lbfgs_steps > 0 && t.lbfgs_iterations == 0 {
             return bad("train.lbfgs_iterations must be >= 1".into());
         }
+        let physics = self.data.physics()?;
+        self.data.scenario.check_physics(&physics)?;
         if let Some(m) = self
             .eval
             .masses

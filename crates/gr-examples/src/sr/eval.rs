@@ -18,13 +18,14 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use gr_core::loss::{self, LossOptions, Reduction};
+use gr_core::loss::Reduction;
 use gr_core::Boxes;
 use gr_nn::{Lbfgs, LbfgsConfig, LineSearch, Params};
 use ndarray::{s, Array2};
 
 use super::data::{generate, Region, Scenario};
 use super::model::SrModel;
+use super::physics::Physics;
 use super::plot;
 use super::train::mean_abs_diff;
 use super::{Result, SrError};
@@ -63,8 +64,8 @@ pub struct EvalSetup<'a> {
     pub region: &'a Region,
     /// The training mass (for `ΔM`).
     pub train_mass: f64,
-    /// The loss.
-    pub opts: &'a LossOptions,
+    /// The constraints of the loss.
+    pub physics: &'a Physics,
     /// L-BFGS iterations of the projection (0: none).
     pub projection_iterations: usize,
 }
@@ -84,25 +85,29 @@ pub fn evaluate(
 ) -> Result<Vec<EvalRow>> {
     let mut rows = Vec::with_capacity(masses.len());
     for (k, &mass) in masses.iter().enumerate() {
-        let sample = generate(setup.scenario, mass, setup.region, model.interp())?;
+        let sample = generate(
+            setup.scenario,
+            mass,
+            setup.region,
+            model.interp(),
+            setup.physics,
+        )?;
         let (y, x) = model.apply(params, &sample.coarse)?;
         let dx = sample.fine_dx;
-        let base = loss::loss_report(&x, dx, setup.opts)?.total.loss;
-        let l_model = loss::loss_report(&y, dx, setup.opts)?.total.loss;
-        let l_truth = loss::loss_report(&sample.truth, dx, setup.opts)?.total.loss;
+        let loss = |b: &Boxes| setup.physics.report(b, dx).map(|r| r.total.loss);
+        let base = loss(&x)?;
+        let l_model = loss(&y)?;
+        let l_truth = loss(&sample.truth)?;
         let l1_raw = mean_abs_diff(&x, &sample.truth);
         let l1_base = Some(l1_raw).filter(|&v| v > 0.0).unwrap_or(1.0);
         let (start, from_model) = projection_start(&y, &x, l_model, base);
         let projected = (setup.projection_iterations > 0)
-            .then(|| project(start, dx, setup.opts, base, setup.projection_iterations))
+            .then(|| project(start, dx, setup.physics, base, setup.projection_iterations))
             .transpose()?;
-        let l_proj = projected
-            .as_ref()
-            .map(|p| loss::loss_report(p, dx, setup.opts).map(|r| r.total.loss))
-            .transpose()?;
+        let l_proj = projected.as_ref().map(loss).transpose()?;
         if k == 0 || k + 1 == masses.len() {
             let h = |b: &Boxes| -> Result<Array2<f64>> {
-                let c = gr_core::ccz4::constraints(b, dx, setup.opts.ricci, setup.opts.lambda)?;
+                let c = setup.physics.constraints(b, dx)?;
                 let mid = c.shape()[4] / 2;
                 Ok(c.slice(s![0, 0, .., .., mid]).to_owned())
             };
@@ -158,7 +163,7 @@ pub fn projection_start<'a>(y: &'a Boxes, x: &'a Boxes, l_y: f64, l_x: f64) -> (
 pub fn project(
     y: &Boxes,
     dx: f64,
-    opts: &LossOptions,
+    physics: &Physics,
     norm: f64,
     iterations: usize,
 ) -> Result<Boxes> {
@@ -189,7 +194,12 @@ pub fn project(
             name: "projection".into(),
             why: e.to_string(),
         })?;
-        let (rep, g) = loss::loss_with_gradient(&b, dx, opts, Reduction::Total)?;
+        let (rep, g) = physics
+            .with_gradient(&b, dx, Reduction::Total)
+            .map_err(|e| gr_nn::NnError::InvalidParameter {
+                name: "projection".into(),
+                why: e.to_string(),
+            })?;
         Ok((rep.total.loss / norm, g.iter().map(|x| x / norm).collect()))
     })?;
     at(&v)

@@ -3,8 +3,9 @@
 //!
 //! Coarse boxes of a black-hole spacetime ([`data`]) are interpolated to a finer grid, a 3-D
 //! CNN predicts a correction ([`model`]), and the network is trained ([`train`]) to minimise
-//! the CCZ4 Hamiltonian and momentum constraint violation `L_GR` of the corrected data, with
-//! no high-resolution labels (an optional L1 warm start uses a few). [`eval`] prints the
+//! the Hamiltonian and momentum constraint violation `L_GR` of the corrected data ([`physics`]:
+//! vacuum CCZ4, or a formulation with a scalar field on [`scalar_cloud`] data), with no
+//! high-resolution labels (an optional L1 warm start uses a few). [`eval`] prints the
 //! paper's table of normalised `L_GR` per mass change, with and without test-time constraint
 //! projection; [`plot`] draws the training curves and slices of `H`. [`config`] is the TOML
 //! file that drives a run (`gr sr train --config FILE.toml`).
@@ -13,7 +14,9 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod model;
+pub mod physics;
 pub mod plot;
+pub mod scalar_cloud;
 pub mod train;
 
 use std::path::PathBuf;

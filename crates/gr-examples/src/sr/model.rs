@@ -1,7 +1,7 @@
 //! The super-resolution model: `x = interpolate(coarse)`, `δx = CNN(x)`,
 //! `y = x + m ⊙ s·δx`, with the CNN a stack of 3-D convolutions (kernel 3, padding `same`):
-//! 25 → hidden, `hidden_layers` × (hidden → hidden), hidden → 25, an activation between
-//! layers.
+//! V → hidden, `hidden_layers` × (hidden → hidden), hidden → V, an activation between
+//! layers, with V the variables of the boxes (25 for CCZ4, 27 with a scalar field).
 //!
 //! `m` is a training mask ([`Mask`]): "checkers" zeroes the points `(x, y, z)` with
 //! `x ≡ y ≡ z ≡ shift (mod p)` (a sublattice of one point in `p³`, shift random per step),
@@ -15,7 +15,7 @@ use std::sync::Arc;
 use gr_core::interp::{Method, Weights};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::{Tape, Var};
-use gr_core::{Boxes, Interp, CCZ4_VARS};
+use gr_core::{Boxes, Interp};
 use gr_nn::{Conv3d, Gelu, Module, Padding, Params, Relu, Sequential};
 use ndarray::{ArrayD, IxDyn};
 use serde::{Deserialize, Serialize};
@@ -150,15 +150,16 @@ pub struct SrModel {
 }
 
 impl SrModel {
-    /// The model of `config`.
+    /// The model of `config` for boxes of `vars` variables (its input and output channels).
     ///
     /// # Errors
-    /// [`SrError::Config`] for a factor other than 1, 2, 4, no hidden channels, or a scale
-    /// that is not finite and > 0.
-    pub fn new(config: ModelConfig) -> Result<Self> {
-        if config.hidden == 0 || !(config.scale.is_finite() && config.scale > 0.0) {
+    /// [`SrError::Config`] for a factor other than 1, 2, 4, no hidden channels or variables,
+    /// or a scale that is not finite and > 0.
+    pub fn new(config: ModelConfig, vars: usize) -> Result<Self> {
+        if vars == 0 || config.hidden == 0 || !(config.scale.is_finite() && config.scale > 0.0) {
             return Err(SrError::Config(format!(
-                "model: hidden = {} must be >= 1 and scale = {} finite and > 0",
+                "model: hidden = {} and the {vars} variables must be >= 1, scale = {} finite \
+                 and > 0",
                 config.hidden, config.scale
             )));
         }
@@ -182,7 +183,7 @@ impl SrModel {
                 )))
             }
         };
-        let v = CCZ4_VARS.len();
+        let v = vars;
         let conv = |i, o| Conv3d::new(i, o, 3, Padding::Same, true);
         let mut net = Sequential::new().push(conv(v, config.hidden)?);
         for k in 0..=config.hidden_layers {
@@ -254,7 +255,7 @@ impl SrModel {
         }
     }
 
-    /// `y = x + m ⊙ s·CNN(x)` on `tape`, from `x` (boxes with the CCZ4 variable names, as
+    /// `y = x + m ⊙ s·CNN(x)` on `tape`, from `x` (boxes with the variable names, as
     /// recorded by [`Tape::input_boxes`]) and the network's parameters `vars` (as recorded by
     /// [`Params::record`]). The result carries the names of `x`.
     ///

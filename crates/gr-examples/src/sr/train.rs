@@ -23,7 +23,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use gr_core::grtl::write_bytes_atomic;
-use gr_core::loss::{self, LossOptions};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
 use gr_core::Boxes;
@@ -34,6 +33,7 @@ use ndarray::{ArrayViewD, Axis};
 use super::config::RunConfig;
 use super::data::{generate, Sample};
 use super::model::SrModel;
+use super::physics::Physics;
 use super::plot::{self, Series};
 use super::{Result, SrError};
 
@@ -94,7 +94,7 @@ pub struct Trainer {
     sample: Sample,
     /// The interpolated training boxes.
     x: Boxes,
-    opts: LossOptions,
+    physics: Physics,
     metrics: Vec<StepMetrics>,
 }
 
@@ -109,12 +109,14 @@ impl Trainer {
     /// Bad configuration, data generation errors, an unreadable or mismatched checkpoint.
     pub fn new(config: RunConfig, resume: bool) -> Result<Self> {
         config.validate()?;
-        let model = SrModel::new(config.model.clone())?;
+        let physics = config.data.physics()?;
+        let model = SrModel::new(config.model.clone(), physics.vars().len())?;
         let sample = generate(
             &config.data.scenario,
             config.data.mass,
             &config.data.region,
             model.interp(),
+            &physics,
         )?;
         let x = model.interpolate(&sample.coarse)?;
         let params = model.init_params(config.seed);
@@ -127,7 +129,6 @@ impl Trainer {
             n,
         )?;
         let lbfgs = Lbfgs::new(lbfgs_config(config.train.lbfgs_iterations), n)?;
-        let opts = LossOptions::new(config.data.ricci);
         let mut t = Trainer {
             config,
             model,
@@ -137,7 +138,7 @@ impl Trainer {
             step: 0,
             sample,
             x,
-            opts,
+            physics,
             metrics: Vec::new(),
         };
         std::fs::create_dir_all(&t.config.out_dir).map_err(|e| SrError::Io {
@@ -254,9 +255,7 @@ impl Trainer {
         let idx = self.batch(step, phase);
         let x = select(&self.x, &idx)?;
         let truth = select(&self.sample.truth, &idx)?;
-        let base_gr = loss::loss_report(&x, self.sample.fine_dx, &self.opts)?
-            .total
-            .loss;
+        let base_gr = self.physics.report(&x, self.sample.fine_dx)?.total.loss;
         // At factor 1 the input is the truth: L1 is then reported unnormalised.
         let base_l1 = Some(mean_abs_diff(&x, &truth))
             .filter(|&v| v > 0.0)
@@ -269,7 +268,7 @@ impl Trainer {
             x: &x,
             truth: &truth,
             dx: self.sample.fine_dx,
-            opts: &self.opts,
+            physics: &self.physics,
             mask: &mask,
             base_gr,
             base_l1,
@@ -454,7 +453,7 @@ struct StepContext<'a> {
     x: &'a Boxes,
     truth: &'a Boxes,
     dx: f64,
-    opts: &'a LossOptions,
+    physics: &'a Physics,
     mask: &'a Option<std::sync::Arc<ndarray::ArrayD<f64>>>,
     base_gr: f64,
     base_l1: f64,
@@ -478,11 +477,11 @@ impl StepContext<'_> {
                 let m = tape.mean(a)?;
                 let l = tape.scale(m, 1.0 / self.base_l1)?;
                 let yb = boxes_of(&tape, y, self.x)?;
-                let gr = loss::loss_report(&yb, self.dx, self.opts)?.total.loss / self.base_gr;
+                let gr = self.physics.report(&yb, self.dx)?.total.loss / self.base_gr;
                 (l, gr)
             }
             Phase::Gr | Phase::GrLbfgs => {
-                let l = loss::constraint_loss_on_tape(&mut tape, y, self.dx, self.opts)?;
+                let l = self.physics.on_tape(&mut tape, y, self.dx)?;
                 let l = tape.scale(l, 1.0 / self.base_gr)?;
                 let yb = boxes_of(&tape, y, self.x)?;
                 (l, mean_abs_diff(&yb, self.truth) / self.base_l1)
