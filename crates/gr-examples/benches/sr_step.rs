@@ -72,7 +72,7 @@ fn main() {
         out_dir: dir.clone(),
         model: ModelConfig {
             scale: 1e-6,
-            ..ModelConfig::default()
+            ..ModelConfig::paper()
         },
         ..RunConfig::default()
     };

@@ -8,6 +8,7 @@ use gr_examples::formulations::Formulation;
 use gr_examples::sr::config::RunConfig;
 use gr_examples::sr::data::{generate, Region, Scenario};
 use gr_examples::sr::eval::{self, EvalSetup};
+use gr_examples::sr::features::Inputs;
 use gr_examples::sr::model::{Mask, ModelConfig, SrModel};
 use gr_examples::sr::physics::Physics;
 use gr_examples::sr::train::{Phase, Trainer};
@@ -34,6 +35,7 @@ fn tiny(dir: PathBuf) -> RunConfig {
         hidden: 4,
         hidden_layers: 0,
         scale: 1e-6,
+        inputs: Inputs::Raw,
         ..ModelConfig::default()
     };
     c.train.l1_steps = 2;
@@ -118,22 +120,51 @@ fn a_checkpoint_of_another_configuration_is_refused() {
 
 #[test]
 fn training_on_the_constraint_loss_lowers_it() {
-    let mut c = tiny(scratch("descent"));
-    c.train.l1_steps = 0;
-    c.train.gr_steps = 8;
-    c.train.lbfgs_steps = 0;
-    c.train.mask = Mask::None;
-    c.train.lr = 3e-3;
-    let mut t = Trainer::new(c, false).unwrap();
-    let first = t.train_step().unwrap().gr;
-    let mut last = first;
-    for _ in 1..8 {
-        last = t.train_step().unwrap().gr;
+    // The paper's raw inputs (s matched to the interpolation error) and the normalised ones
+    // (s dimensionless).
+    for (inputs, scale) in [(Inputs::Raw, 1e-6), (Inputs::Normalised, 1e-2)] {
+        let mut c = tiny(scratch(&format!("descent-{inputs:?}")));
+        c.model.inputs = inputs;
+        c.model.scale = scale;
+        c.train.l1_steps = 0;
+        c.train.gr_steps = 8;
+        c.train.lbfgs_steps = 0;
+        c.train.mask = Mask::None;
+        c.train.lr = 3e-3;
+        let mut t = Trainer::new(c, false).unwrap();
+        let first = t.train_step().unwrap().gr;
+        let mut last = first;
+        for _ in 1..8 {
+            last = t.train_step().unwrap().gr;
+        }
+        assert!(
+            last < 0.9 * first,
+            "{inputs:?}: L_GR/baseline went from {first} to {last}"
+        );
     }
+}
+
+#[test]
+fn normalised_inputs_refuse_boxes_that_require_a_gradient() {
+    let model = SrModel::new(ModelConfig::default(), 25).unwrap();
+    let params = model.init_params(1);
+    let physics = Physics::new(Formulation::Ccz4, Ricci::Evolved, &Default::default()).unwrap();
+    let region = Region {
+        boxes: [1, 1, 1],
+        ..Region::default()
+    };
+    let s = generate(&Scenario::default(), 0.5, &region, model.interp(), &physics).unwrap();
+    let x = model.interpolate(&s.coarse).unwrap();
+    let mut tape = gr_core::tape::Tape::new();
+    let vars = params.record(&mut tape).unwrap();
+    let xv = tape.input_boxes(x.clone(), true).unwrap();
+    let e = model.correct(&mut tape, xv, &vars, None).unwrap_err();
     assert!(
-        last < 0.9 * first,
-        "L_GR/baseline went from {first} to {last}"
+        matches!(e, SrError::Config(ref m) if m.contains("normalised")),
+        "{e}"
     );
+    let xv = tape.input_boxes(x, false).unwrap();
+    assert!(model.correct(&mut tape, xv, &vars, None).is_ok());
 }
 
 #[test]
@@ -261,6 +292,14 @@ fn config_files_name_the_bad_key() {
     std::fs::write(&path, "[train]\nlr = -1.0\n").unwrap();
     let e = RunConfig::load(&path).unwrap_err().to_string();
     assert!(e.contains("train.lr"), "{e}");
+    // A section with some keys keeps the built-in defaults of the others.
+    std::fs::write(&path, "[model]\nfactor = 4\n").unwrap();
+    let c = RunConfig::load(&path).unwrap();
+    let want = ModelConfig {
+        factor: 4,
+        ..RunConfig::default().model
+    };
+    assert_eq!(c.model, want);
     // A complete file round-trips.
     let c = RunConfig::default();
     std::fs::write(&path, c.to_toml().unwrap()).unwrap();

@@ -183,7 +183,6 @@ fn tiny(dir: &Path) -> RunConfig {
     c.model = ModelConfig {
         hidden: 4,
         hidden_layers: 0,
-        scale: 1e-6,
         ..ModelConfig::default()
     };
     c.train.l1_steps = 0;
@@ -201,15 +200,17 @@ fn a_model_of_the_27_variables_trains_on_the_formulation_loss() {
     let mut c = tiny(&dir);
     c.train.lr = 1e-2;
     let mut t = Trainer::new(c, false).unwrap();
-    let w = t.params().iter().next().unwrap().1.shape().to_vec();
-    assert_eq!(w, [4, 27, 3, 3, 3]);
+    // The first layer reads the normalised features of the 27 variables (2 · 27 + 3 phase
+    // channels at factor 2), the last writes the 27 corrections.
+    let shapes: Vec<Vec<usize>> = t.params().iter().map(|(_, a)| a.shape().to_vec()).collect();
+    assert_eq!(shapes[0], [4, 57, 3, 3, 3]);
+    assert_eq!(shapes[shapes.len() - 2], [27, 4, 3, 3, 3]);
     let first = t.train_step().unwrap().gr;
     let mut last = first;
     for _ in 1..8 {
         last = t.train_step().unwrap().gr;
     }
-    // The tiny network learns slowly here (the full default run reaches 0.63): 8 Adam steps
-    // take 4 %.
+    // The tiny network learns slowly here (the full default run reaches 0.014).
     assert!(last < 0.97 * first, "L_GR/baseline {first} -> {last}");
 }
 

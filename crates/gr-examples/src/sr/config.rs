@@ -43,15 +43,7 @@ impl Default for RunConfig {
             seed: 1,
             out_dir: PathBuf::from("sr-run"),
             data: DataConfig::default(),
-            // A small network, and a scale matched to this data's interpolation error
-            // (mean |x − truth| ≈ 5e-6 for the default region): the paper's 1e-4 was for
-            // its own data, and would make the untrained correction 20 times the error.
-            model: ModelConfig {
-                hidden: 16,
-                hidden_layers: 2,
-                scale: 1e-6,
-                ..ModelConfig::default()
-            },
+            model: ModelConfig::default(),
             train: TrainConfig::default(),
             eval: EvalConfig::default(),
         }

@@ -13,6 +13,7 @@
 pub mod config;
 pub mod data;
 pub mod eval;
+pub mod features;
 pub mod model;
 pub mod physics;
 pub mod plot;

@@ -1,7 +1,10 @@
 //! The super-resolution model: `x = interpolate(coarse)`, `δx = CNN(x)`,
 //! `y = x + m ⊙ s·δx`, with the CNN a stack of 3-D convolutions (kernel 3, padding `same`):
 //! V → hidden, `hidden_layers` × (hidden → hidden), hidden → V, an activation between
-//! layers, with V the variables of the boxes (25 for CCZ4, 27 with a scalar field).
+//! layers, with V the variables of the boxes (25 for CCZ4, 27 with a scalar field). With
+//! [`Inputs::Normalised`] the CNN reads standardised values and fourth differences of `x`
+//! and the points' phases in the coarse cells, and `δx = unit ⊙ CNN(z, d, phases)`
+//! ([`super::features`]).
 //!
 //! `m` is a training mask ([`Mask`]): "checkers" zeroes the points `(x, y, z)` with
 //! `x ≡ y ≡ z ≡ shift (mod p)` (a sublattice of one point in `p³`, shift random per step),
@@ -17,9 +20,10 @@ use gr_core::rng::SplitMix64;
 use gr_core::tape::{Tape, Var};
 use gr_core::{Boxes, Interp};
 use gr_nn::{Conv3d, Gelu, Module, Padding, Params, Relu, Sequential};
-use ndarray::{ArrayD, IxDyn};
+use ndarray::{ArrayD, Ix5, IxDyn};
 use serde::{Deserialize, Serialize};
 
+use super::features::{normalised, Inputs};
 use super::{Result, SrError};
 
 /// The activation between convolutions.
@@ -62,20 +66,43 @@ pub struct ModelConfig {
     pub hidden_layers: usize,
     /// The activation.
     pub activation: ActivationKind,
-    /// The scale `s` of the correction (the paper: 1e-4 or 1e-5).
+    /// The scale `s` of the correction (the paper: 1e-4 or 1e-5; dimensionless with
+    /// [`Inputs::Normalised`]).
     pub scale: f64,
+    /// What the network reads ([`Inputs`]; the paper: `raw`).
+    pub inputs: Inputs,
 }
 
 impl Default for ModelConfig {
+    /// The built-in model of `gr sr train`: a small network (16 channels, 2 hidden layers)
+    /// that reads [`Inputs::Normalised`], with `s = 0.01` (a correction of about 1% of the
+    /// RMS fourth difference of each variable when the network's output is of order one).
     fn default() -> Self {
         ModelConfig {
             factor: 2,
             align_corners: false,
             interpolation: InterpKind::Exact,
+            hidden: 16,
+            hidden_layers: 2,
+            activation: ActivationKind::Gelu,
+            scale: 1e-2,
+            inputs: Inputs::Normalised,
+        }
+    }
+}
+
+impl ModelConfig {
+    /// The paper's model: 64 channels, 4 hidden layers, GELU, the raw interpolated boxes as
+    /// input, `s = 1e-4` (match `s` to the interpolation error of the data: 1e-6 for this
+    /// project's default region).
+    #[must_use]
+    pub fn paper() -> Self {
+        ModelConfig {
             hidden: 64,
             hidden_layers: 4,
-            activation: ActivationKind::Gelu,
             scale: 1e-4,
+            inputs: Inputs::Raw,
+            ..ModelConfig::default()
         }
     }
 }
@@ -185,7 +212,10 @@ impl SrModel {
         };
         let v = vars;
         let conv = |i, o| Conv3d::new(i, o, 3, Padding::Same, true);
-        let mut net = Sequential::new().push(conv(v, config.hidden)?);
+        let mut net = Sequential::new().push(conv(
+            config.inputs.channels(v, config.factor),
+            config.hidden,
+        )?);
         for k in 0..=config.hidden_layers {
             net = match config.activation {
                 ActivationKind::Relu => net.push(Relu),
@@ -255,12 +285,14 @@ impl SrModel {
         }
     }
 
-    /// `y = x + m ⊙ s·CNN(x)` on `tape`, from `x` (boxes with the variable names, as
-    /// recorded by [`Tape::input_boxes`]) and the network's parameters `vars` (as recorded by
+    /// `y = x + m ⊙ s·CNN(x)` (with [`Inputs::Normalised`]: `x + m ⊙ s·unit ⊙ CNN(features)`)
+    /// on `tape`, from `x` (boxes with the variable names, as recorded by
+    /// [`Tape::input_boxes`]) and the network's parameters `vars` (as recorded by
     /// [`Params::record`]). The result carries the names of `x`.
     ///
     /// # Errors
-    /// The errors of the layers (wrong channel count) and of the tape.
+    /// The errors of the layers (wrong channel count) and of the tape, and
+    /// [`SrError::Config`] if `x` requires a gradient with [`Inputs::Normalised`].
     pub fn correct(
         &self,
         tape: &mut Tape,
@@ -268,8 +300,29 @@ impl SrModel {
         vars: &[Var],
         mask: Option<Arc<ArrayD<f64>>>,
     ) -> Result<Var> {
-        let d = self.net.forward(tape, x, vars)?;
-        let mut d = tape.scale(d, self.config.scale)?;
+        let mut d = match self.config.inputs {
+            Inputs::Raw => self.net.forward(tape, x, vars)?,
+            Inputs::Normalised => {
+                // The features and units are functions of `x` taken as constants: a gradient
+                // with respect to `x` through them would be wrong, so none is offered.
+                if tape.requires_grad(x)? {
+                    return Err(SrError::Config(
+                        "model: with inputs = \"normalised\" the boxes x must not require a \
+                         gradient (the features are computed from x as constants)"
+                            .to_string(),
+                    ));
+                }
+                let value = tape
+                    .value(x)?
+                    .into_dimensionality::<Ix5>()
+                    .map_err(|e| SrError::Config(format!("model input: {e}")))?;
+                let (features, units) = normalised(value, self.config.factor);
+                let f = tape.constant(features)?;
+                let d = self.net.forward(tape, f, vars)?;
+                tape.mask_mul(d, Arc::new(units.into_dyn()))?
+            }
+        };
+        d = tape.scale(d, self.config.scale)?;
         if let Some(m) = mask {
             d = tape.mask_mul(d, m)?;
         }
