@@ -114,6 +114,12 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
         }
         fused[i] = f;
     }
+    // Each root is stored right after its value is computed, so that it need not stay live
+    // (in a register, or spilled) until the end.
+    let mut stores: Vec<Vec<&str>> = vec![Vec::new(); n];
+    for s in sinks {
+        stores[s.node as usize].push(&s.target);
+    }
     let mut code = String::new();
     let mut flops = 0;
     let v = |x: N| format!("v{x}");
@@ -154,9 +160,9 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
         };
         flops += f;
         let _ = writeln!(code, "let v{i} = {expr};");
-    }
-    for s in sinks {
-        let _ = writeln!(code, "{} = v{};", s.target, s.node);
+        for target in &stores[i] {
+            let _ = writeln!(code, "{target} = v{i};");
+        }
     }
     Body { code, flops }
 }
