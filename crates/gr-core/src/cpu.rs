@@ -12,15 +12,17 @@
 //! or planes and stays in cache. For each interior row, the *pointwise* step recomputes `u`,
 //! `∂u`, `∂∂u` (same chunks as the forward pass), calls [`PointKernel::adjoint`] with the
 //! output cotangents, adds `ū` to the gradient and keeps the derivative cotangents (*slot
-//! cotangents*) in a ring of the last `2g + 1` rows of the plane (each row along `z` padded
-//! with `2g` zeros on both sides). Then the *gather* step does the transposed stencils for one
-//! gridpoint row `y` (ghosts included): it collects, in registers, `Σ scale · w · slot_bar`
-//! over the taps of every slot reading each variable whose source lies in the ring (rows
-//! `y − 2g ..= y` of the current plane `qx`), one sum for each x-offset of the taps, and adds
-//! the sum of offset `sx` to gridpoint row `(qx + sx, y)`. So the gradient planes
-//! `qx ..= qx + 2g` are the accumulators of the transposed x-stencils, and the memory besides
-//! the inputs and the gradient is one ring (`slots · (2g + 1) · (N + 2g)` values) per task in
-//! flight instead of the slot cotangents of whole boxes. A block of rows recomputes the
+//! cotangents*) in a ring of the last `2g + 4` rows of the plane (each row along `z` padded
+//! with `2g` zeros on both sides). Then the *gather* step does the transposed stencils for
+//! four gridpoint rows (ghosts included): for each row `y` it collects, in registers,
+//! `Σ scale · w · slot_bar` over the taps of every slot reading each variable whose source
+//! lies in the ring (rows `y − 2g ..= y` of the current plane `qx`), one sum for each x-offset
+//! of the taps, and adds the sum of offset `sx` to gridpoint row `(qx + sx, y)` (the sum of
+//! offset `2g`, the first that row receives, is stored: the gradient is never zeroed as a
+//! whole). So the gradient planes `qx ..= qx + 2g` are the accumulators of the transposed
+//! x-stencils, and the memory besides the inputs and the gradient is one ring
+//! (`slots · (2g + 4) · (N + 2g)` values) per task in flight instead of the slot cotangents of
+//! whole boxes. A block of rows recomputes the
 //! pointwise adjoint of the `2g` interior rows before it that its gather reads; blocks are
 //! only made when there are fewer boxes than threads. Each gradient value is written by one
 //! task, in a fixed order, so the scheme needs no atomics (on a GPU it is one thread per
@@ -523,8 +525,9 @@ impl SharedOut {
 /// does not read.
 ///
 /// Memory besides the result: per task in flight (a block of rows of one box, see the module
-/// documentation), the derivative cotangents of `2g + 1` rows along `z`, `(2g + 1)·(N + 2g)`
-/// values per derivative slot of the kernel (228 KB for the CCZ4 metric kernel at N = 64).
+/// documentation), the derivative cotangents of `2g + 4` rows along `z`, about
+/// `(2g + 4)·(N + 2g)` values per derivative slot of the kernel (387 KB for the CCZ4 metric
+/// kernel at N = 64).
 ///
 /// # Errors
 /// As [`forward`], and [`GrError::Shape`] if `out_bar` does not have the shape of the forward
@@ -651,8 +654,8 @@ fn run_adjoint<K: PointKernel>(
     let data = contiguous(data.as_slice(), "box data")?;
     let shape = [nb, plan.nv, n, n, n];
     let len = shape.iter().product();
-    // Not zeroed here: every task zeroes its own rows just before it first adds to them, while
-    // they are in cache (a zeroed allocation is a `memset` of the whole gradient).
+    // Not zeroed here: every task writes each of its values first with a store, and adds to
+    // it afterwards (a zeroed allocation is a `memset` of the whole gradient).
     let mut grad: Vec<f64> = Vec::with_capacity(len);
     if len > 0 {
         let blocks = blocks.unwrap_or_else(|| adjoint_blocks(nb, n, rayon::current_num_threads()));
@@ -663,12 +666,18 @@ fn run_adjoint<K: PointKernel>(
         } else {
             adjoint_run::<K, f64>(plan, &gather, blocks, data, seed, params, grad_ptr);
         }
-        // SAFETY: the tasks of `adjoint_run` cover every (box, row y) once, and each zeroes
-        // its rows of every variable and x-plane, so all `len` values are initialised.
+        // SAFETY: the tasks of `adjoint_run` cover every (box, row y) once, and each writes
+        // its rows of every variable and x-plane (the first `2g` planes by zeroing them, the
+        // others in the gather), so all `len` values are initialised.
         unsafe { grad.set_len(len) };
     }
     into_array5(shape, grad, "adjoint output (box, var, x, y, z)")
 }
+
+/// Gridpoint rows that one pass of the adjoint's gather serves: the ring holds `2g +
+/// GATHER_ROWS` rows of slot cotangents, and each of them is read from the L2 cache once per
+/// pass (rather than `2g + 1` times, once per gridpoint row).
+const GATHER_ROWS: usize = 4;
 
 /// Gridpoint rows per block of the adjoint should not be fewer than this (each block
 /// recomputes the pointwise adjoint of `2g` interior rows of the block before).
@@ -707,13 +716,15 @@ impl AlignedZeros {
 
 /// The adjoint's gather tables.
 ///
-/// A task keeps the slot cotangents of the interior x-plane `qx` it is on in a ring of `2g + 1`
-/// rows along y (interior row `qy` in ring row `qy mod (2g + 1)`; axes (slot, ring row, z
-/// padded with zeros: [`Gather::pad`] before the interior, at least `2g` after it)): the taps
-/// of gridpoint row `y` read the interior rows `y − 2g ..= y` only. The ring is aligned to
+/// A task keeps the slot cotangents of the interior x-plane `qx` it is on in a ring of
+/// [`Gather::ring_rows`] rows along y (interior row `qy` in ring row `qy mod ring_rows`; axes
+/// (slot, ring row, z padded with zeros: [`Gather::pad`] before the interior, at least `2g`
+/// after it)): the taps of gridpoint row `y` read the interior rows `y − 2g ..= y` only. The ring is aligned to
 /// and its rows are a multiple of [`LANES`] values, so that most stores of slot cotangents
 /// are aligned (an unaligned store of [`Lanes`] writes two cache lines).
 struct Gather {
+    /// Rows of the ring: `2g +` [`GATHER_ROWS`].
+    ring_rows: usize,
     /// Zeros before the interior in a ring row: [`LANES`] (at least `2g`).
     pad: usize,
     /// Length of a ring row: `pad + (N − 2g) + 2g` rounded up to a multiple of [`LANES`].
@@ -734,8 +745,9 @@ impl Gather {
         let pad = LANES.max(2 * g);
         let row = (pad + n).next_multiple_of(LANES);
         let nsx = 2 * g + 1;
+        let ring_rows = 2 * g + GATHER_ROWS;
         // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): ring row
-        // (y − sy) mod (2g + 1) (y − sy must be interior) of plane x − sx, at padded
+        // (y − sy) mod ring_rows (y − sy must be interior) of plane x − sx, at padded
         // z + 2g − sz.
         let mut rows = Vec::with_capacity(plan.nv * n * nsx);
         let mut taps = Vec::new();
@@ -748,7 +760,7 @@ impl Gather {
                             continue;
                         }
                         if let Some(qy) = y.checked_sub(sh[1]).filter(|&q| q < ni) {
-                            taps.push(((s * nsx + qy % nsx) * row + pad - sh[2], c));
+                            taps.push(((s * ring_rows + qy % ring_rows) * row + pad - sh[2], c));
                         }
                     }
                     rows.push(first..taps.len());
@@ -756,6 +768,7 @@ impl Gather {
             }
         }
         Gather {
+            ring_rows,
             pad,
             row,
             rows,
@@ -765,7 +778,7 @@ impl Gather {
 
     /// Values in the ring of one task.
     fn ring_len(&self, plan: &Plan) -> usize {
-        plan.slots.len() * (2 * plan.g + 1) * self.row
+        plan.slots.len() * self.ring_rows * self.row
     }
 }
 
@@ -824,28 +837,24 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
             };
             let q0 = task.y0.saturating_sub(2 * g);
             let q1 = task.y1.min(ni);
-            // Gridpoint plane x first receives from interior plane max(x − 2g, 0), and is
-            // zeroed just before.
-            for x in 0..=2 * g {
+            // Gridpoint plane x first receives from interior plane max(x − 2g, 0): planes
+            // 0..2g are zeroed before, and the gather of interior plane qx writes the first
+            // values of plane qx + 2g.
+            for x in 0..2 * g {
                 task.zero_plane(x);
             }
             for qx in 0..ni {
-                if qx > 0 && qx + 2 * g < n {
-                    task.zero_plane(qx + 2 * g);
-                }
                 let mut next = q0;
-                for y in task.y0..task.y1 {
-                    while next < q1 && next <= y {
+                for y in (task.y0..task.y1).step_by(GATHER_ROWS) {
+                    let ys = y..(y + GATHER_ROWS).min(task.y1);
+                    while next < q1 && next < ys.end {
                         task.pointwise_row::<K, S>(qx, next, ring, params, buf);
                         next += 1;
                     }
-                    if plan.slots.is_empty() {
-                        continue;
-                    }
                     if n >= LANES {
-                        task.gather_row::<Lanes>(ring, qx, y);
+                        task.gather_rows::<Lanes>(ring, qx, ys);
                     } else {
-                        task.gather_row::<f64>(ring, qx, y);
+                        task.gather_rows::<f64>(ring, qx, ys);
                     }
                 }
             }
@@ -898,7 +907,7 @@ impl Task<'_> {
     /// The gradient's row `(var, x, y)` of the task's box from `z` on, `w` values.
     ///
     /// # Safety
-    /// `y0 <= y < y1`, `z + w <= N`, and the row has been zeroed.
+    /// `y0 <= y < y1` and `z + w <= N`.
     #[inline(always)]
     #[allow(clippy::mut_from_ref)]
     unsafe fn grad_row(&self, var: usize, x: usize, y: usize, z: usize, w: usize) -> &mut [f64] {
@@ -923,7 +932,7 @@ impl Task<'_> {
     ) {
         let plan = self.plan;
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
-        let (nsy, row, pad) = (2 * g + 1, self.gather.row, self.gather.pad);
+        let (nsy, row, pad) = (self.gather.ring_rows, self.gather.row, self.gather.pad);
         let ni2 = ni * ni;
         let ni3 = ni2 * ni;
         let zero = S::from_f64(0.0);
@@ -968,8 +977,8 @@ impl Task<'_> {
             }
             if own {
                 for (v, &var) in u_bar.iter().zip(&plan.input_var) {
-                    // SAFETY: row yi + g is the task's and zeroed (plane xi + g <= xi + 2g),
-                    // and zs + g + W <= ni + g <= N.
+                    // SAFETY: row yi + g is the task's and written before (plane xi + g <=
+                    // xi + 2g), and zs + g + W <= ni + g <= N.
                     let dst = unsafe { self.grad_row(var, xi + g, yi + g, zs + g, S::W) };
                     v.add_from(dst, skip);
                 }
@@ -983,16 +992,20 @@ impl Task<'_> {
         }
     }
 
-    /// Transposed stencils in gather form, the part of interior x-plane `qx`, for gridpoint row
-    /// `y` (one of the task's): for every shift `sx`,
+    /// Transposed stencils in gather form, the part of interior x-plane `qx`, for gridpoint rows
+    /// `ys` (the task's): for every row `y` and shift `sx`,
     /// `grad[var][qx + sx, y, z] += Σ scale · w · slot_bar[qx, y − g − oy, z − g − oz]` over
-    /// the taps with `ox + g = sx` of every slot reading `var` whose source is interior. The
-    /// rows are chosen by [`Gather::rows`], and the zero padding of the ring rows takes care
-    /// of `z`.
+    /// the taps with `ox + g = sx` of every slot reading `var` whose source is interior; the
+    /// sums of `sx = 2g` are the first values of gridpoint plane `qx + 2g`, and are stored
+    /// (zeros where there are no taps) instead of added. The rows are chosen by
+    /// [`Gather::rows`], and the zero padding of the ring rows takes care of `z`. Variable by
+    /// variable and, within one, by groups of chunks along `z`, so that
+    /// the ring rows one variable reads stay in the L1 cache while all the rows of `ys` take
+    /// their taps from them.
     ///
     /// # Panics
     /// If `ring` does not have the size [`adjoint_run`] gives it (an internal error).
-    fn gather_row<S: Chunk>(&self, ring: &[f64], qx: usize, y: usize) {
+    fn gather_rows<S: Chunk>(&self, ring: &[f64], qx: usize, ys: std::ops::Range<usize>) {
         let plan = self.plan;
         let (n, g) = (plan.n, plan.g);
         let gt = self.gather;
@@ -1009,36 +1022,49 @@ impl Task<'_> {
             (start, z0 - start)
         };
         for var in 0..plan.nv {
-            let rows = &gt.rows[(var * n + y) * nsx..][..nsx];
-            for (sx, taps) in rows.iter().enumerate() {
-                let taps = &gt.taps[taps.clone()];
-                if taps.is_empty() {
-                    continue;
-                }
-                let x = qx + sx;
-                // The chunks of the row in groups of up to 4, one pass over the taps each.
-                let mut c = 0;
-                while c < n_chunks {
-                    macro_rules! group {
-                        ($k:literal) => {{
-                            let z: [(usize, usize); $k] = std::array::from_fn(|i| chunk(c + i));
-                            // SAFETY: every tap offset is <= (slots·nsx − 1)·row + pad and
-                            // z + W <= n <= row − pad, so z + offset + W <= ring.len().
-                            let sums = unsafe { gather_group::<S, $k>(ring, taps, z.map(|t| t.0)) };
-                            for (v, (z, skip)) in sums.into_iter().zip(z) {
-                                // SAFETY: row y is the task's and zeroed (x <= qx + 2g), and
-                                // z + W <= N.
-                                v.add_from(unsafe { self.grad_row(var, x, y, z, S::W) }, skip);
+            // The chunks of a row in groups of up to 4, one pass over the taps each.
+            let mut c = 0;
+            while c < n_chunks {
+                macro_rules! group {
+                    ($k:literal) => {{
+                        let z: [(usize, usize); $k] = std::array::from_fn(|i| chunk(c + i));
+                        for y in ys.clone() {
+                            let rows = &gt.rows[(var * n + y) * nsx..][..nsx];
+                            for (sx, taps) in rows.iter().enumerate() {
+                                let taps = &gt.taps[taps.clone()];
+                                let first = sx == 2 * g;
+                                if taps.is_empty() && !first {
+                                    continue;
+                                }
+                                let x = qx + sx;
+                                let sums = if taps.is_empty() {
+                                    [S::from_f64(0.0); $k]
+                                } else {
+                                    // SAFETY: every tap offset is <= (slots·ring_rows − 1)·row
+                                    // + pad and z + W <= n <= row − pad, so z + offset + W <=
+                                    // ring.len().
+                                    unsafe { gather_group::<S, $k>(ring, taps, z.map(|t| t.0)) }
+                                };
+                                for (v, (z, skip)) in sums.into_iter().zip(z) {
+                                    // SAFETY: row y is the task's, and z + W <= N.
+                                    let dst = unsafe { self.grad_row(var, x, y, z, S::W) };
+                                    if first {
+                                        // Lanes an earlier chunk stored get the same values.
+                                        v.store(dst);
+                                    } else {
+                                        v.add_from(dst, skip);
+                                    }
+                                }
                             }
-                            c += $k;
-                        }};
-                    }
-                    match n_chunks - c {
-                        1 => group!(1),
-                        2 => group!(2),
-                        3 => group!(3),
-                        _ => group!(4),
-                    }
+                        }
+                        c += $k;
+                    }};
+                }
+                match n_chunks - c {
+                    1 => group!(1),
+                    2 => group!(2),
+                    3 => group!(3),
+                    _ => group!(4),
                 }
             }
         }
