@@ -1,7 +1,8 @@
 //! Cost of the gradient: forward alone against loss plus gradient (the loss `Σ out² / n` and
-//! its gradient in one pass, `cpu::squares_and_gradient`: the adjoint computes the outputs and
-//! seeds `out_bar = 2·out/n` itself) of the CCZ4 constraint kernels, on 12 boxes of 16³ and on
-//! one 64³ box of a boosted, spinning Kerr–Schild black hole.
+//! its gradient in one pass, `cpu::squares_and_gradient_into`: the adjoint computes the outputs
+//! and seeds `out_bar = 2·out/n` itself, and writes the gradient into one buffer kept from call
+//! to call) of the CCZ4 constraint kernels, on 12 boxes of 16³ and on one 64³ box of a
+//! boosted, spinning Kerr–Schild black hole.
 //!
 //! - `cargo bench --bench adjoint`: criterion timings of both, then a side-by-side table
 //!   (best of several interleaved runs, so that a load change on a shared machine hits both
@@ -32,14 +33,21 @@ const LAMBDA: [f64; 1] = [0.0];
 /// (label, points per edge, boxes).
 const CASES: [(&str, usize, usize); 2] = [("12x16^3", 16, 12), ("1x64^3", 64, 1)];
 
-/// The loss `Σ out² / n` and its gradient with respect to every value of `boxes`, in one pass
-/// (the outputs computed by the adjoint itself, as `gr_core::loss` does).
-fn loss_and_gradient<K: PointKernel>(boxes: &Boxes) -> (f64, Array5<f64>) {
+/// The loss `Σ out² / n`, and its gradient with respect to every value of `boxes` written to
+/// `grad` (a buffer kept from call to call, as a training loop keeps it), in one pass (the
+/// outputs computed by the adjoint itself, as `gr_core::loss` does).
+fn loss_and_gradient<K: PointKernel>(boxes: &Boxes, grad: &mut Array5<f64>) -> f64 {
     let ni = boxes.n() - 2 * K::INFO.order.ghost();
     let n = (boxes.n_boxes() * K::INFO.outputs.len() * ni.pow(3)) as f64;
     let weights = vec![2.0 / n; K::INFO.outputs.len()];
-    let (squares, grad) = cpu::squares_and_gradient::<K>(boxes, DX, &LAMBDA, &weights).unwrap();
-    (squares.sum() / n, grad)
+    let squares =
+        cpu::squares_and_gradient_into::<K>(boxes, DX, &LAMBDA, &weights, grad.view_mut()).unwrap();
+    squares.sum() / n
+}
+
+/// A gradient buffer for `boxes`.
+fn gradient_buffer(boxes: &Boxes) -> Array5<f64> {
+    Array5::zeros(boxes.data.raw_dim())
 }
 
 fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {
@@ -54,14 +62,15 @@ fn criterion_benches(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("Metric", "forward"), &boxes, |b, x| {
             b.iter(|| forward_only::<Ccz4Metric>(x))
         });
+        let mut grad = gradient_buffer(&boxes);
         g.bench_with_input(BenchmarkId::new("Metric", "loss+grad"), &boxes, |b, x| {
-            b.iter(|| loss_and_gradient::<Ccz4Metric>(x))
+            b.iter(|| loss_and_gradient::<Ccz4Metric>(x, &mut grad))
         });
         g.bench_with_input(BenchmarkId::new("Evolved", "forward"), &boxes, |b, x| {
             b.iter(|| forward_only::<Ccz4Evolved>(x))
         });
         g.bench_with_input(BenchmarkId::new("Evolved", "loss+grad"), &boxes, |b, x| {
-            b.iter(|| loss_and_gradient::<Ccz4Evolved>(x))
+            b.iter(|| loss_and_gradient::<Ccz4Evolved>(x, &mut grad))
         });
         g.finish();
     }
@@ -116,8 +125,9 @@ fn side_by_side<K: PointKernel>(
     let min2 = |a: (Duration, Duration), b: (Duration, Duration)| (a.0.min(b.0), a.1.min(b.1));
     let mut tf = (Duration::MAX, Duration::MAX);
     let mut tg = tf;
+    let mut grad = gradient_buffer(boxes);
     // Warm-up (page faults of the result buffers, caches).
-    black_box(loss_and_gradient::<K>(boxes));
+    black_box(loss_and_gradient::<K>(boxes, &mut grad));
     for _ in 0..rounds {
         tf = min2(
             tf,
@@ -128,7 +138,7 @@ fn side_by_side<K: PointKernel>(
         tg = min2(
             tg,
             best_of(3, &mut || {
-                black_box(loss_and_gradient::<K>(black_box(boxes)));
+                black_box(loss_and_gradient::<K>(black_box(boxes), &mut grad));
             }),
         );
     }
@@ -194,7 +204,8 @@ fn once(case: &str) {
     };
     let boxes = kerr_boxes(n, nb);
     let hwm_data = peak_rss_kb();
-    let (loss, grad) = loss_and_gradient::<Ccz4Metric>(&boxes);
+    let mut grad = gradient_buffer(&boxes);
+    let loss = loss_and_gradient::<Ccz4Metric>(&boxes, &mut grad);
     let hwm_grad = peak_rss_kb();
     // `GR_ADJOINT_DUMP=file`: the gradient's values as raw little-endian f64, to compare
     // builds.
@@ -205,7 +216,10 @@ fn once(case: &str) {
     // For profiling: `GR_ADJOINT_REPEAT=k` computes it k times more.
     let repeat = std::env::var("GR_ADJOINT_REPEAT").map_or(0, |k| k.parse().unwrap());
     for _ in 0..repeat {
-        black_box(loss_and_gradient::<Ccz4Metric>(black_box(&boxes)));
+        black_box(loss_and_gradient::<Ccz4Metric>(
+            black_box(&boxes),
+            &mut grad,
+        ));
     }
     let mb = |a: &Array5<f64>| (a.len() * 8) as f64 / 1e6;
     // FNV-1a of the bits of the gradient: equal hashes, bit-identical gradients.

@@ -37,7 +37,7 @@
 //! blend. (Masking `out_bar` to zero instead would turn a `0 · ∞` partial into NaN.) If
 //! `nz < 8` the executor runs one point at a time in `f64`.
 
-use ndarray::{Array2, Array5, ArrayView5};
+use ndarray::{Array2, Array5, ArrayView5, ArrayViewMut5};
 use rayon::prelude::*;
 
 use crate::boxes::Boxes;
@@ -548,7 +548,8 @@ pub fn adjoint<K: PointKernel>(
 /// points of box `b`, and the gradient of `½ Σ_k weights[k] Σ_{b, points} out_k²` with
 /// respect to every value of `boxes` (shape and axes as [`adjoint`]'s result). For a loss
 /// `Σ_k c_k Σ out_k²` pass `weights[k] = 2 c_k`. The time is that of [`adjoint`] alone: no
-/// separate [`forward`] pass and no array of outputs.
+/// separate [`forward`] pass and no array of outputs. [`squares_and_gradient_into`] writes the
+/// gradient into an array of the caller's instead (one buffer for many calls).
 ///
 /// # Errors
 /// As [`forward`], and [`GrError::InvalidParameter`] if `weights` does not have one finite
@@ -562,6 +563,48 @@ pub fn squares_and_gradient<K: PointKernel>(
     squares_and_gradient_in_blocks::<K>(boxes, dx, params, weights, None)
 }
 
+/// [`squares_and_gradient`] that writes the gradient into `grad` (every value of it, so its
+/// old values do not matter) instead of a new array, and returns the sums of squares.
+///
+/// Calling it again and again with the same `grad` saves allocating the gradient each time
+/// (as large as the boxes: 52 MB for one 64³ box of CCZ4, which the allocator gets from, and
+/// gives back to, the operating system on every call, with a page fault for every 4 KB).
+///
+/// # Errors
+/// As [`squares_and_gradient`], and [`GrError::Shape`] if `grad` does not have the shape of
+/// `boxes.data` or is not in standard layout.
+pub fn squares_and_gradient_into<K: PointKernel>(
+    boxes: &Boxes,
+    dx: f64,
+    params: &[f64],
+    weights: &[f64],
+    mut grad: ArrayViewMut5<f64>,
+) -> Result<Array2<f64>> {
+    let plan = Plan::new::<K>(boxes, dx, params)?;
+    let shape = gradient_shape(&plan, boxes);
+    let what = "gradient (box, var, x, y, z)";
+    if grad.shape() != shape {
+        return Err(GrError::Shape {
+            what: what.into(),
+            expected: format!("{shape:?}"),
+            got: format!("{:?}", grad.shape()),
+        });
+    }
+    let g = grad.as_slice_mut().ok_or_else(|| GrError::Shape {
+        what: what.into(),
+        expected: "a contiguous array in standard layout".into(),
+        got: "a non-contiguous array".into(),
+    })?;
+    squares_run::<K>(
+        &plan,
+        boxes,
+        params,
+        weights,
+        None,
+        SharedOut(g.as_mut_ptr(), g.len()),
+    )
+}
+
 /// [`squares_and_gradient`] with `blocks` blocks of rows per box (`None`:
 /// [`adjoint_blocks`]). The results do not depend on `blocks`.
 fn squares_and_gradient_in_blocks<K: PointKernel>(
@@ -572,6 +615,24 @@ fn squares_and_gradient_in_blocks<K: PointKernel>(
     blocks: Option<usize>,
 ) -> Result<(Array2<f64>, Array5<f64>)> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
+    // SAFETY: `squares_run` writes every value of the gradient (see `run_adjoint`).
+    unsafe {
+        fresh_gradient(&plan, boxes, |grad| {
+            squares_run::<K>(&plan, boxes, params, weights, blocks, grad)
+        })
+    }
+}
+
+/// The sums of squares of [`squares_and_gradient`], with its gradient written to `grad` (every
+/// value; `grad` has the shape of `boxes.data`).
+fn squares_run<K: PointKernel>(
+    plan: &Plan,
+    boxes: &Boxes,
+    params: &[f64],
+    weights: &[f64],
+    blocks: Option<usize>,
+    grad: SharedOut,
+) -> Result<Array2<f64>> {
     if weights.len() != plan.n_out || weights.iter().any(|w| !w.is_finite()) {
         return Err(GrError::InvalidParameter {
             name: format!("output weights of kernel {}", K::INFO.name),
@@ -590,11 +651,10 @@ fn squares_and_gradient_in_blocks<K: PointKernel>(
         weights,
         squares: SharedOut(rows.as_mut_ptr(), rows.len()),
     };
-    let grad = run_adjoint::<K>(&plan, boxes, params, seed, blocks)?;
-    let squares = Array2::from_shape_fn((nb, plan.n_out), |(b, k)| {
+    run_adjoint::<K>(plan, boxes, params, seed, blocks, grad)?;
+    Ok(Array2::from_shape_fn((nb, plan.n_out), |(b, k)| {
         (0..ni).map(|y| rows[(b * ni + y) * plan.n_out + k]).sum()
-    });
-    Ok((squares, grad))
+    }))
 }
 
 /// Where the pointwise adjoint's output cotangents come from.
@@ -637,41 +697,74 @@ fn adjoint_in_blocks<K: PointKernel>(
     }
     let ob = out_bar.as_standard_layout();
     let ob = contiguous(ob.as_slice(), "out_bar")?;
-    run_adjoint::<K>(&plan, boxes, params, Seed::Given(ob), blocks)
+    // SAFETY: `run_adjoint` writes every value of the gradient.
+    let ((), grad) = unsafe {
+        fresh_gradient(&plan, boxes, |grad| {
+            run_adjoint::<K>(&plan, boxes, params, Seed::Given(ob), blocks, grad)
+        })?
+    };
+    Ok(grad)
 }
 
-/// The gradient of [`adjoint`] and [`squares_and_gradient`] for the output cotangents of
-/// `seed`.
+/// The shape of the gradient with respect to `boxes`: that of `boxes.data`.
+fn gradient_shape(plan: &Plan, boxes: &Boxes) -> [usize; 5] {
+    let n = plan.n;
+    [boxes.n_boxes(), plan.nv, n, n, n]
+}
+
+/// A new gradient array for `boxes` that `fill` writes (given its values, uninitialised), and
+/// what `fill` returns.
+///
+/// # Safety
+/// Where it returns `Ok`, `fill` has written every value of the gradient.
+unsafe fn fresh_gradient<T>(
+    plan: &Plan,
+    boxes: &Boxes,
+    fill: impl FnOnce(SharedOut) -> Result<T>,
+) -> Result<(T, Array5<f64>)> {
+    let shape = gradient_shape(plan, boxes);
+    let len = shape.iter().product();
+    // Not zeroed: `fill` writes each value, first with a store (a zeroed allocation is a
+    // `memset` of the whole gradient).
+    let mut grad: Vec<f64> = Vec::with_capacity(len);
+    let t = fill(SharedOut(grad.as_mut_ptr(), len))?;
+    // SAFETY: all `len` values are initialised (guaranteed by the caller).
+    unsafe { grad.set_len(len) };
+    Ok((
+        t,
+        into_array5(shape, grad, "adjoint output (box, var, x, y, z)")?,
+    ))
+}
+
+/// Writes the gradient of [`adjoint`] and [`squares_and_gradient`] for the output cotangents
+/// of `seed` to `grad` (the values of an array of [`gradient_shape`], which may be
+/// uninitialised): every value of it, where it returns `Ok`.
 fn run_adjoint<K: PointKernel>(
     plan: &Plan,
     boxes: &Boxes,
     params: &[f64],
     seed: Seed<'_>,
     blocks: Option<usize>,
-) -> Result<Array5<f64>> {
+    grad: SharedOut,
+) -> Result<()> {
     let (nb, n, ni) = (boxes.n_boxes(), plan.n, plan.ni);
     let data = boxes.data.as_standard_layout();
     let data = contiguous(data.as_slice(), "box data")?;
-    let shape = [nb, plan.nv, n, n, n];
-    let len = shape.iter().product();
-    // Not zeroed here: every task writes each of its values first with a store, and adds to
-    // it afterwards (a zeroed allocation is a `memset` of the whole gradient).
-    let mut grad: Vec<f64> = Vec::with_capacity(len);
+    let len: usize = gradient_shape(plan, boxes).iter().product();
+    assert_eq!(grad.1, len, "gradient of the wrong size");
     if len > 0 {
         let blocks = blocks.unwrap_or_else(|| adjoint_blocks(nb, n, rayon::current_num_threads()));
         let gather = Gather::new(plan);
-        let grad_ptr = SharedOut(grad.as_mut_ptr(), len);
+        // The tasks of `adjoint_run` cover every (box, row y) once, and each writes its rows
+        // of every variable and x-plane (the first `2g` planes by zeroing them, the others in
+        // the gather).
         if ni >= LANES {
-            adjoint_run::<K, Lanes>(plan, &gather, blocks, data, seed, params, grad_ptr);
+            adjoint_run::<K, Lanes>(plan, &gather, blocks, data, seed, params, grad);
         } else {
-            adjoint_run::<K, f64>(plan, &gather, blocks, data, seed, params, grad_ptr);
+            adjoint_run::<K, f64>(plan, &gather, blocks, data, seed, params, grad);
         }
-        // SAFETY: the tasks of `adjoint_run` cover every (box, row y) once, and each writes
-        // its rows of every variable and x-plane (the first `2g` planes by zeroing them, the
-        // others in the gather), so all `len` values are initialised.
-        unsafe { grad.set_len(len) };
     }
-    into_array5(shape, grad, "adjoint output (box, var, x, y, z)")
+    Ok(())
 }
 
 /// Gridpoint rows that one pass of the adjoint's gather serves: the ring holds `2g +
@@ -1231,6 +1324,12 @@ mod tests {
                 .unwrap()
         };
         let (sq, grad) = fused(1);
+        // Into an array of NaNs: every value is written.
+        let mut into = Array5::from_elem(grad.raw_dim(), f64::NAN);
+        let sq_into =
+            squares_and_gradient_into::<Mix<SIXTH>>(&boxes, 0.3, &[], &[weight], into.view_mut())
+                .unwrap();
+        assert_eq!((&sq_into, &into), (&sq, &grad), "N = {n}: into an array");
         let big = want_grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         for (a, b) in grad.iter().zip(&want_grad) {
             assert!((a - b).abs() <= 1e-14 * big, "N = {n}: gradient {a} vs {b}");
@@ -1255,6 +1354,20 @@ mod tests {
         for n in [7, 10, 20] {
             check::<true>(n);
         }
+    }
+
+    #[test]
+    fn gradient_into_an_array_of_another_shape_is_an_error() {
+        let boxes = Boxes::new(
+            pseudo_random([1, 2, 9, 9, 9], 3),
+            vec!["a".into(), "b".into()],
+        )
+        .unwrap();
+        let mut grad = Array5::zeros([1, 2, 9, 9, 8]);
+        let err =
+            squares_and_gradient_into::<Mix<false>>(&boxes, 0.3, &[], &[1.0], grad.view_mut())
+                .unwrap_err();
+        assert!(matches!(err, GrError::Shape { .. }), "{err}");
     }
 
     #[test]
