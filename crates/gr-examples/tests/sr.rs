@@ -1,8 +1,12 @@
 //! The super-resolution example end to end: data, masks, training, checkpoints, evaluation.
 
+#[path = "common/convergence.rs"]
+mod convergence;
+
 use std::path::PathBuf;
 
-use gr_core::ccz4::{self, Ricci};
+use convergence::max_constraints;
+use gr_core::ccz4::Ricci;
 use gr_core::rng::SplitMix64;
 use gr_examples::formulations::Formulation;
 use gr_examples::sr::config::RunConfig;
@@ -226,38 +230,9 @@ fn checkers_mask_zeroes_one_point_in_p_cubed_on_the_spatial_axes() {
     assert!(Mask::None.draw(8, &mut rng).unwrap().is_none());
 }
 
-/// `max |H|` and `max |M_i|` over the interior points of a box of `n³` points at spacing
-/// `dx` (`fine`: the box of `(2n − 1)³` points at `dx/2` with the same origin, at the same
-/// points: coarse interior index `i` is fine index `2i + 2`).
-fn max_constraints(scenario: &Scenario, dx: f64, n: usize, fine: bool) -> Vec<f64> {
-    let (h, size) = if fine { (dx / 2.0, 2 * n - 1) } else { (dx, n) };
-    let region = Region {
-        origin: [1.4, -0.3, 0.2],
-        dx: h,
-        box_size: size,
-        boxes: [1, 1, 1],
-    };
-    let physics = Physics::new(Formulation::Ccz4, Ricci::Metric, &Default::default()).unwrap();
-    let s = generate(scenario, 0.4884, &region, None, &physics).unwrap();
-    let c = ccz4::constraints(&s.coarse, h, Ricci::Metric, 0.0).unwrap();
-    let at = |i: usize| if fine { 2 * i + 2 } else { i };
-    (0..4)
-        .map(|k| {
-            let mut m = 0.0f64;
-            for i in 0..n - 4 {
-                for j in 0..n - 4 {
-                    for l in 0..n - 4 {
-                        m = m.max(c[[0, k, at(i), at(j), at(l)]].abs());
-                    }
-                }
-            }
-            m
-        })
-        .collect()
-}
-
 #[test]
 fn generated_states_satisfy_the_constraints_at_fourth_order() {
+    let physics = Physics::new(Formulation::Ccz4, Ricci::Metric, &Default::default()).unwrap();
     for scenario in [
         Scenario::default(),
         Scenario::BrillLindquist {
@@ -265,8 +240,8 @@ fn generated_states_satisfy_the_constraints_at_fourth_order() {
             separation: 1.0,
         },
     ] {
-        let coarse = max_constraints(&scenario, 1.0 / 16.0, 12, false);
-        let fine = max_constraints(&scenario, 1.0 / 16.0, 12, true);
+        let coarse = max_constraints(&scenario, &physics, &physics, 1.0 / 16.0, 12, false);
+        let fine = max_constraints(&scenario, &physics, &physics, 1.0 / 16.0, 12, true);
         for (k, (c, f)) in coarse.iter().zip(&fine).enumerate() {
             if *c < 1e-12 {
                 // Brill–Lindquist data are time-symmetric: M_i vanishes identically.

@@ -4,11 +4,14 @@
 
 #[path = "common/cli.rs"]
 mod cli;
+#[path = "common/convergence.rs"]
+mod convergence;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use cli::{assert_failure, gr, s, scratch, stderr, stdout};
+use convergence::max_constraints;
 use gr_core::ccz4::Ricci;
 use gr_core::grtl;
 use gr_examples::formulations::Formulation;
@@ -33,38 +36,11 @@ fn physics(f: Formulation, params: &[(&str, f64)]) -> Physics {
     Physics::new(f, Ricci::Metric, &p).unwrap()
 }
 
-/// `max |H|, max |M_i|` of the data generated for `gen` and scored by `score`, on one box of
-/// `n³` points at `dx` (`fine`: `(2n − 1)³` points at `dx/2`, the same points compared).
-fn max_constraints(gen: &Physics, score: &Physics, dx: f64, n: usize, fine: bool) -> [f64; 4] {
-    let (h, size) = if fine { (dx / 2.0, 2 * n - 1) } else { (dx, n) };
-    let region = Region {
-        origin: [1.4, -0.3, 0.2],
-        dx: h,
-        box_size: size,
-        boxes: [1, 1, 1],
-    };
-    let sample = generate(&cloud(), 0.4884, &region, None, gen).unwrap();
-    assert_eq!(sample.coarse.vars.len(), 27);
-    let c = score.constraints(&sample.coarse, h).unwrap();
-    let at = |i: usize| if fine { 2 * i + 2 } else { i };
-    let mut m = [0.0f64; 4];
-    for (k, mk) in m.iter_mut().enumerate() {
-        for i in 0..n - 4 {
-            for j in 0..n - 4 {
-                for l in 0..n - 4 {
-                    *mk = mk.max(c[[0, k, at(i), at(j), at(l)]].abs());
-                }
-            }
-        }
-    }
-    m
-}
-
 /// The convergence order of each constraint from `dx = 1/16` to `1/32` (`None` where it
 /// vanishes to rounding on both grids).
 fn orders(gen: &Physics, score: &Physics) -> Vec<Option<f64>> {
-    let coarse = max_constraints(gen, score, 1.0 / 16.0, 12, false);
-    let fine = max_constraints(gen, score, 1.0 / 16.0, 12, true);
+    let coarse = max_constraints(&cloud(), gen, score, 1.0 / 16.0, 12, false);
+    let fine = max_constraints(&cloud(), gen, score, 1.0 / 16.0, 12, true);
     coarse
         .iter()
         .zip(&fine)
