@@ -50,6 +50,10 @@ pub use crate::conv_avx512::force_portable;
 use crate::error::{NnError, Result};
 use crate::module::{Module, ParamSpec};
 
+/// Groups of blocks the portable weight gradient is split into (each a partial sum, summed in
+/// a fixed order): enough to keep 16 threads busy.
+const WEIGHT_GRAD_GROUPS: usize = 16;
+
 /// How a [`Conv3d`] pads its input.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Padding {
@@ -570,7 +574,8 @@ impl Geom {
         gw
     }
 
-    /// The gradient of `Σ gout · out` with respect to the weight, in weight layout.
+    /// The gradient of `Σ gout · out` with respect to the weight, in weight layout (the same
+    /// bits for any number of threads).
     fn weight_grad(&self, gbuf: &[f64], x: &[f64]) -> Vec<f64> {
         let (plen, glen, sx, smax) = (self.plen(), self.glen(), self.sx(), self.smax());
         let inpad = pad_rows(x, self.n, self.pad, self.np, plen);
@@ -582,11 +587,15 @@ impl Geom {
             .flat_map(|bi| (0..self.no[0]).step_by(ppb).map(move |x0| (bi, x0)))
             .collect();
         let wlen = cout * cin * k3;
-        blocks
-            .into_par_iter()
-            .fold(
-                || vec![0.0; wlen],
-                |mut acc, (bi, x0)| {
+        // A fixed split of the blocks into groups, each summed in order and the groups then
+        // summed in order: the result does not depend on the threads or the scheduling (a
+        // rayon `fold`/`reduce` would sum in an order that does).
+        let per_group = blocks.len().div_ceil(WEIGHT_GRAD_GROUPS).max(1);
+        let partial: Vec<Vec<f64>> = blocks
+            .par_chunks(per_group)
+            .map(|group| {
+                let mut acc = vec![0.0; wlen];
+                for &(bi, x0) in group {
                     let q0 = x0 * sx;
                     let q1 = ((x0 + ppb) * sx).min(qlen);
                     let g = &gbuf[bi * cout * glen..(bi + 1) * cout * glen];
@@ -616,16 +625,15 @@ impl Geom {
                             );
                         }
                     }
-                    acc
-                },
-            )
-            .reduce(
-                || vec![0.0; wlen],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                    a
-                },
-            )
+                }
+                acc
+            })
+            .collect();
+        let mut total = vec![0.0; wlen];
+        for p in &partial {
+            total.iter_mut().zip(p).for_each(|(a, b)| *a += b);
+        }
+        total
     }
 }
 

@@ -132,9 +132,11 @@ fn gradients_valid_match_finite_differences() {
 }
 
 /// The value and the three gradients of the AVX-512 kernels (where the CPU has them) against
-/// the portable matrixmultiply path, on shapes off the tile sizes.
+/// the portable matrixmultiply path, on shapes off the tile sizes; and each path gives the
+/// same bits on 1, 2 and 3 threads (a training run is deterministic given its seed). The
+/// only test that switches the path, so that no other sees the switch.
 #[test]
-fn simd_and_portable_paths_agree() {
+fn simd_and_portable_paths_agree_and_do_not_depend_on_the_threads() {
     let run =
         |conv: &Conv3d, x: &ArrayD<f64>, w: &ArrayD<f64>, b: &ArrayD<f64>, r: &ArrayD<f64>| {
             let mut tape = Tape::new();
@@ -157,6 +159,8 @@ fn simd_and_portable_paths_agree() {
         (5, 19, Padding::Same, [2, 5, 4, 5, 29]),
         (17, 9, Padding::Valid, [1, 17, 5, 4, 31]),
         (25, 64, Padding::Same, [1, 25, 3, 6, 22]),
+        // Many blocks of x-planes (the portable weight gradient sums over them).
+        (4, 8, Padding::Same, [2, 4, 22, 22, 22]),
     ]
     .into_iter()
     .enumerate()
@@ -167,10 +171,34 @@ fn simd_and_portable_paths_agree() {
         let w = random(&conv.weight_shape(), s + 1);
         let b = random(&[cout], s + 2);
         let r = random(&conv.output_shape(&shape).unwrap(), s + 3);
-        gr_nn::conv::force_portable(true);
-        let portable = run(&conv, &x, &w, &b, &r);
-        gr_nn::conv::force_portable(false);
-        let fast = run(&conv, &x, &w, &b, &r);
+        let bits = |a: &[ArrayD<f64>; 4]| -> Vec<Vec<u64>> {
+            a.iter()
+                .map(|v| v.iter().map(|x| x.to_bits()).collect())
+                .collect()
+        };
+        let mut on_threads = |portable: bool| {
+            gr_nn::conv::force_portable(portable);
+            let runs: Vec<[ArrayD<f64>; 4]> = [1, 2, 3]
+                .into_iter()
+                .map(|t| {
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(t)
+                        .build()
+                        .unwrap()
+                        .install(|| run(&conv, &x, &w, &b, &r))
+                })
+                .collect();
+            for (t, other) in runs.iter().enumerate().skip(1) {
+                assert!(
+                    bits(other) == bits(&runs[0]),
+                    "case {seed}, portable {portable}: {} threads differ from 1",
+                    t + 1
+                );
+            }
+            runs.into_iter().next().unwrap()
+        };
+        let portable = on_threads(true);
+        let fast = on_threads(false);
         for (what, (a, b)) in ["value", "x", "weight", "bias"]
             .iter()
             .zip(fast.iter().zip(&portable))

@@ -124,7 +124,7 @@ impl Default for TrainConfig {
             labelled_boxes: 1,
             gr_steps: 150,
             lbfgs_steps: 20,
-            lbfgs_iterations: 10,
+            lbfgs_iterations: 20,
             lr: 3e-3,
             batch: 0,
             mask: Mask::default(),
