@@ -161,14 +161,17 @@ fn normalised_inputs_refuse_boxes_that_require_a_gradient() {
     let x = model.interpolate(&s.coarse).unwrap();
     let mut tape = gr_core::tape::Tape::new();
     let vars = params.record(&mut tape).unwrap();
+    let input = model.network_input(&x);
     let xv = tape.input_boxes(x.clone(), true).unwrap();
-    let e = model.correct(&mut tape, xv, &vars, None).unwrap_err();
+    let e = model
+        .correct(&mut tape, xv, &input, &vars, None)
+        .unwrap_err();
     assert!(
         matches!(e, SrError::Config(ref m) if m.contains("normalised")),
         "{e}"
     );
     let xv = tape.input_boxes(x, false).unwrap();
-    assert!(model.correct(&mut tape, xv, &vars, None).is_ok());
+    assert!(model.correct(&mut tape, xv, &input, &vars, None).is_ok());
 }
 
 #[test]

@@ -20,7 +20,7 @@ use gr_core::rng::SplitMix64;
 use gr_core::tape::{Tape, Var};
 use gr_core::{Boxes, Interp};
 use gr_nn::{Conv3d, Gelu, Module, Padding, Params, Relu, Sequential};
-use ndarray::{ArrayD, Ix5, IxDyn};
+use ndarray::{Array5, ArrayD, Axis, IxDyn};
 use serde::{Deserialize, Serialize};
 
 use super::features::{normalised, Inputs};
@@ -169,6 +169,25 @@ impl Mask {
     }
 }
 
+/// What the network reads for given boxes `x` ([`SrModel::network_input`]): `x` itself
+/// ([`Inputs::Raw`]) or the features and units of `x` ([`Inputs::Normalised`]), computed once
+/// and reused by every [`SrModel::correct`] of the same boxes.
+#[derive(Clone, Debug)]
+pub struct NetworkInput(Option<(Array5<f64>, Array5<f64>)>);
+
+impl NetworkInput {
+    /// The input of the boxes `idx` (along the box axis) of those it was computed for (the
+    /// features of a box do not depend on the others).
+    #[must_use]
+    pub fn select(&self, idx: &[usize]) -> Self {
+        NetworkInput(
+            self.0
+                .as_ref()
+                .map(|(f, u)| (f.select(Axis(0), idx), u.select(Axis(0), idx))),
+        )
+    }
+}
+
 /// The model: the interpolation, the network and the output scale.
 pub struct SrModel {
     config: ModelConfig,
@@ -285,10 +304,20 @@ impl SrModel {
         }
     }
 
+    /// What the network reads for the boxes `x` ([`NetworkInput`]).
+    #[must_use]
+    pub fn network_input(&self, x: &Boxes) -> NetworkInput {
+        NetworkInput(match self.config.inputs {
+            Inputs::Raw => None,
+            Inputs::Normalised => Some(normalised(x.data.view(), self.config.factor)),
+        })
+    }
+
     /// `y = x + m ⊙ s·CNN(x)` (with [`Inputs::Normalised`]: `x + m ⊙ s·unit ⊙ CNN(features)`)
     /// on `tape`, from `x` (boxes with the variable names, as recorded by
-    /// [`Tape::input_boxes`]) and the network's parameters `vars` (as recorded by
-    /// [`Params::record`]). The result carries the names of `x`.
+    /// [`Tape::input_boxes`]), `input` (this model's [`SrModel::network_input`] of the same
+    /// boxes) and the network's parameters `vars` (as recorded by [`Params::record`]). The
+    /// result carries the names of `x`.
     ///
     /// # Errors
     /// The errors of the layers (wrong channel count) and of the tape, and
@@ -297,12 +326,13 @@ impl SrModel {
         &self,
         tape: &mut Tape,
         x: Var,
+        input: &NetworkInput,
         vars: &[Var],
         mask: Option<Arc<ArrayD<f64>>>,
     ) -> Result<Var> {
-        let mut d = match self.config.inputs {
-            Inputs::Raw => self.net.forward(tape, x, vars)?,
-            Inputs::Normalised => {
+        let mut d = match &input.0 {
+            None => self.net.forward(tape, x, vars)?,
+            Some((features, units)) => {
                 // The features and units are functions of `x` taken as constants: a gradient
                 // with respect to `x` through them would be wrong, so none is offered.
                 if tape.requires_grad(x)? {
@@ -312,14 +342,9 @@ impl SrModel {
                             .to_string(),
                     ));
                 }
-                let value = tape
-                    .value(x)?
-                    .into_dimensionality::<Ix5>()
-                    .map_err(|e| SrError::Config(format!("model input: {e}")))?;
-                let (features, units) = normalised(value, self.config.factor);
-                let f = tape.constant(features)?;
+                let f = tape.constant(features.clone())?;
                 let d = self.net.forward(tape, f, vars)?;
-                tape.mask_mul(d, Arc::new(units.into_dyn()))?
+                tape.mask_mul(d, Arc::new(units.clone().into_dyn()))?
             }
         };
         d = tape.scale(d, self.config.scale)?;
@@ -341,7 +366,8 @@ impl SrModel {
             .iter()
             .map(|(_, a)| tape.constant(a.clone()))
             .collect::<gr_core::Result<Vec<Var>>>()?;
-        let y = self.correct(&mut tape, xv, &vars, None)?;
+        let input = self.network_input(&x);
+        let y = self.correct(&mut tape, xv, &input, &vars, None)?;
         let data = tape
             .value(y)?
             .to_owned()

@@ -32,7 +32,7 @@ use ndarray::{ArrayViewD, Axis};
 
 use super::config::RunConfig;
 use super::data::{generate, Sample};
-use super::model::SrModel;
+use super::model::{NetworkInput, SrModel};
 use super::physics::Physics;
 use super::plot::{self, Series};
 use super::{Result, SrError};
@@ -94,6 +94,8 @@ pub struct Trainer {
     sample: Sample,
     /// The interpolated training boxes.
     x: Boxes,
+    /// What the network reads for them.
+    input: NetworkInput,
     physics: Physics,
     metrics: Vec<StepMetrics>,
 }
@@ -119,6 +121,7 @@ impl Trainer {
             &physics,
         )?;
         let x = model.interpolate(&sample.coarse)?;
+        let input = model.network_input(&x);
         let params = model.init_params(config.seed);
         let n = params.num_elements();
         let adam = Adam::new(
@@ -138,6 +141,7 @@ impl Trainer {
             step: 0,
             sample,
             x,
+            input,
             physics,
             metrics: Vec::new(),
         };
@@ -254,6 +258,7 @@ impl Trainer {
         let phase = self.phase(step);
         let idx = self.batch(step, phase);
         let x = select(&self.x, &idx)?;
+        let input = self.input.select(&idx);
         let truth = select(&self.sample.truth, &idx)?;
         let base_gr = self.physics.report(&x, self.sample.fine_dx)?.total.loss;
         // At factor 1 the input is the truth: L1 is then reported unnormalised.
@@ -266,6 +271,7 @@ impl Trainer {
         let ctx = StepContext {
             model: &self.model,
             x: &x,
+            input: &input,
             truth: &truth,
             dx: self.sample.fine_dx,
             physics: &self.physics,
@@ -451,6 +457,7 @@ impl Trainer {
 struct StepContext<'a> {
     model: &'a SrModel,
     x: &'a Boxes,
+    input: &'a NetworkInput,
     truth: &'a Boxes,
     dx: f64,
     physics: &'a Physics,
@@ -468,7 +475,7 @@ impl StepContext<'_> {
         let vars = params.record(&mut tape)?;
         let y = self
             .model
-            .correct(&mut tape, xv, &vars, self.mask.clone())?;
+            .correct(&mut tape, xv, self.input, &vars, self.mask.clone())?;
         let (loss, other) = match phase {
             Phase::L1 => {
                 let t = tape.constant(self.truth.data.clone())?;
