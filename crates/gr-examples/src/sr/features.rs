@@ -21,18 +21,18 @@
 //! of the point's index `i` along that axis: `3(F − 1)` channels, each of mean zero over a
 //! period. The network reads `(z, d, phases)` (2V + 3(F − 1) channels) and its output is
 //! multiplied by `unit` before the scale `s`, so `s` is dimensionless and one value fits
-//! every variable, mass and resolution. A variable that is constant in a box (e.g. `Θ`, `B^i`, or `K` of time-symmetric
-//! data) has `unit = 0`: it is never corrected (interpolation reproduces constants exactly).
+//! every variable, mass and resolution. A variable that is constant in a box (e.g. `Θ`,
+//! `B^i`, or `K` of time-symmetric data) has `unit = 0`: it is never corrected (interpolation
+//! reproduces constants exactly).
 
 use ndarray::{s, Array5, ArrayView5, Zip};
 use serde::{Deserialize, Serialize};
 
-/// What the network reads (module docs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// What the network reads (module docs; `ModelConfig::default` reads [`Inputs::Normalised`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Inputs {
     /// The interpolated boxes `x` (V channels); the correction is `s · CNN(x)` (the paper).
-    #[default]
     Raw,
     /// Standardised values, normalised fourth differences and, at a factor `F > 1`, the
     /// phase channels (2V + 3(F − 1) channels); the correction is

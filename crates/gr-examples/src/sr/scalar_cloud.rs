@@ -39,7 +39,8 @@ pub struct ScalarCloud {
 }
 
 impl ScalarCloud {
-    /// The punctures of `punctures` (only their masses and positions are used) in a cloud of parameter `cloud_mass` (`B ≥ 0`), width `σ > 0`, centred at `centre`.
+    /// The punctures of `punctures` (only their masses and positions are used) in a cloud of
+    /// parameter `cloud_mass` (`B ≥ 0`), width `σ > 0`, centred at `centre`.
     ///
     /// # Errors
     /// [`GrError::InvalidParameter`] for a negative or non-finite `cloud_mass`, a width that
