@@ -124,27 +124,7 @@ impl BrillLindquist {
     }
 
     fn point(&self, x: [f64; 3], r_min: f64) -> Result<Ccz4Point> {
-        let psi = self.psi(x, r_min);
-        let chi = psi.powi(-4);
-        if !(chi.is_finite() && chi > 0.0) {
-            return Err(GrError::InvalidParameter {
-                name: "Brill-Lindquist data".into(),
-                why: format!(
-                    "at (x, y, z) = ({}, {}, {}): chi = psi^-4 = {chi} (a puncture?)",
-                    x[0], x[1], x[2]
-                ),
-            });
-        }
-        let lapse = match self.gauge {
-            Gauge::Metric | Gauge::PreCollapsed => psi.powi(-2),
-            Gauge::UnitLapseZeroShift => 1.0,
-        };
-        Ok(Ccz4Point {
-            chi,
-            h: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-            lapse,
-            ..Ccz4Point::default()
-        })
+        Ccz4Point::conformally_flat(self.psi(x, r_min), self.gauge, x, "Brill-Lindquist data")
     }
 }
 

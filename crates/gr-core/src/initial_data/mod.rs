@@ -47,7 +47,7 @@ pub use sampling::{sample_boxes, BoxLayout, Excision, ExcisionPolicy, SampledBox
 use num_dual::DualNum;
 
 use crate::boxes::CCZ4_VARS;
-use crate::error::Result;
+use crate::error::{GrError, Result};
 
 /// A real scalar or a (nested) dual number over `f64`: the number type every metric function
 /// is generic over, so that it can be differentiated exactly.
@@ -121,6 +121,36 @@ pub struct Ccz4Point {
 }
 
 impl Ccz4Point {
+    /// The time-symmetric, conformally flat point with conformal factor `psi`: `χ = ψ⁻⁴`,
+    /// `h_ij = δ_ij`, the lapse of `gauge` (`ψ⁻²` for [`Gauge::Metric`] and
+    /// [`Gauge::PreCollapsed`], 1 for [`Gauge::UnitLapseZeroShift`]), everything else 0.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] named `what`, giving the point `at`, where `χ` is not
+    /// finite and > 0 (at a puncture).
+    pub fn conformally_flat(psi: f64, gauge: Gauge, at: [f64; 3], what: &str) -> Result<Self> {
+        let chi = psi.powi(-4);
+        if !(chi.is_finite() && chi > 0.0) {
+            return Err(GrError::InvalidParameter {
+                name: what.into(),
+                why: format!(
+                    "at (x, y, z) = ({}, {}, {}): chi = psi^-4 = {chi} (a puncture?)",
+                    at[0], at[1], at[2]
+                ),
+            });
+        }
+        let lapse = match gauge {
+            Gauge::Metric | Gauge::PreCollapsed => psi.powi(-2),
+            Gauge::UnitLapseZeroShift => 1.0,
+        };
+        Ok(Ccz4Point {
+            chi,
+            h: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            lapse,
+            ..Ccz4Point::default()
+        })
+    }
+
     /// The 25 values in the order of [`CCZ4_VARS`] (`chi, h11, h12, h13, h22, h23, h33, K,
     /// A11, ..., A33, Theta, Gamma1..3, lapse, shift1..3, B1..3`).
     #[must_use]

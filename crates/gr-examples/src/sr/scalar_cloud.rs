@@ -27,7 +27,7 @@
 //! `f′ = λ_GB` (`J_i ∋ −4 f′ ∂_iΠ R`). The total ADM mass is `Σ m_i + 2B`.
 
 use gr_core::initial_data::{BrillLindquist, Spacetime};
-use gr_core::{Ccz4Point, GrError, InitialData, Result};
+use gr_core::{Ccz4Point, Gauge, GrError, InitialData, Result};
 
 /// Brill–Lindquist punctures inside a Plummer-profile scalar-field cloud (module docs).
 #[derive(Clone, Debug, PartialEq)]
@@ -100,23 +100,7 @@ impl ScalarCloud {
 
     /// `χ = ψ⁻⁴`, `h_ij = δ_ij`, the pre-collapsed lapse `α = ψ⁻²`, everything else 0.
     fn point(&self, x: [f64; 3], r_min: f64) -> Result<Ccz4Point> {
-        let psi = self.psi(x, r_min);
-        let chi = psi.powi(-4);
-        if !(chi.is_finite() && chi > 0.0) {
-            return Err(GrError::InvalidParameter {
-                name: "scalar cloud".into(),
-                why: format!(
-                    "at (x, y, z) = ({}, {}, {}): chi = psi^-4 = {chi} (a puncture?)",
-                    x[0], x[1], x[2]
-                ),
-            });
-        }
-        Ok(Ccz4Point {
-            chi,
-            h: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-            lapse: psi.powi(-2),
-            ..Ccz4Point::default()
-        })
+        Ccz4Point::conformally_flat(self.psi(x, r_min), Gauge::PreCollapsed, x, "scalar cloud")
     }
 }
 
