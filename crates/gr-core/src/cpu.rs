@@ -29,13 +29,14 @@
 //! gridpoint collecting from its neighbours) and the result depends neither on the blocks nor
 //! on the number of threads.
 //!
-//! Chunking along `z`: with `nz` interior points per row, chunks of [`LANES`] start at
-//! `0, 8, 16, …`; if `nz` is not a multiple of 8 the last chunk starts at `nz − 8` and overlaps
-//! the previous one, so every lane holds a valid point. The lanes already done are computed
-//! again, to the same values (all arithmetic is lane-wise); stores of them are harmless, and
-//! in the adjoint, where `ū` is *added* to the gradient, they are left out of the sum by a
-//! blend. (Masking `out_bar` to zero instead would turn a `0 · ∞` partial into NaN.) If
-//! `nz < 8` the executor runs one point at a time in `f64`.
+//! Chunking along `z`: with `nz` interior points per row, chunks of `L =` [`LANES`] (8 with
+//! AVX-512, 4 with AVX2) start at `0, L, 2L, …`; if `nz` is not a multiple of `L` the last
+//! chunk starts at `nz − L` and overlaps the previous one, so every lane holds a valid point.
+//! The lanes already done are computed again, to the same values (all arithmetic is
+//! lane-wise); stores of them are harmless, and in the adjoint, where `ū` is *added* to the
+//! gradient, they are left out of the sum by a blend. (Masking `out_bar` to zero instead would
+//! turn a `0 · ∞` partial into NaN.) If `nz < L` the executor runs one point at a time in
+//! `f64`.
 
 use ndarray::{Array2, Array5, ArrayView5, ArrayViewMut5};
 use rayon::prelude::*;

@@ -94,15 +94,19 @@ impl Real for f64 {
     }
 }
 
-/// Number of grid points a [`Lanes`] value holds: one AVX-512 register of `f64`.
-pub const LANES: usize = 8;
+/// Number of grid points a [`Lanes`] value holds: the `f64` of one vector register (8 with
+/// AVX-512, 4 with AVX2 and FMA, 8 in the portable fallback).
+pub const LANES: usize = simd::WIDTH;
 
 /// `LANES` values of `f64` processed together.
 ///
-/// On x86_64 with AVX-512 (the workspace builds with `-C target-cpu=native`) it is one
-/// `__m512d` register and every operation is one vector instruction; with AVX2 and FMA it is
-/// two `__m256d` registers; elsewhere it is a plain array. Generated kernels are long straight-line code: explicit vector operations keep
-/// their compile time low, where arrays would leave LLVM to vectorise thousands of loops.
+/// On x86_64 (the workspace builds with `-C target-cpu=native`) it is one register, `__m512d`
+/// with AVX-512 or `__m256d` with AVX2 and FMA, and every operation is one vector
+/// instruction; elsewhere it is a plain array. Generated kernels are long straight-line code:
+/// explicit vector operations keep their compile time low, where arrays would leave LLVM to
+/// vectorise thousands of loops. One register per value, not two `__m256d` for eight lanes:
+/// the adjoint kernels keep hundreds of values live, and with half as many registers for
+/// them they spill twice as much.
 #[derive(Clone, Copy, Debug)]
 #[repr(transparent)]
 pub struct Lanes(simd::V);
@@ -166,6 +170,7 @@ impl PartialEq for Lanes {
 mod simd {
     //! AVX-512: every operation is one instruction.
     use std::arch::x86_64::*;
+    pub const WIDTH: usize = 8;
     pub type V = __m512d;
     // SAFETY (every function here): the module is compiled only when the target enables
     // AVX-512F, so the intrinsics are available; loads and stores are unaligned and bounded
@@ -245,100 +250,76 @@ mod simd {
     target_feature = "fma"
 ))]
 mod simd {
-    //! AVX2 + FMA: two `__m256d` registers, every operation two instructions.
+    //! AVX2 + FMA: one `__m256d` register, every operation one instruction.
     use std::arch::x86_64::*;
-    pub type V = [__m256d; 2];
+    pub const WIDTH: usize = 4;
+    pub type V = __m256d;
     // SAFETY (every function here): the module is compiled only when the target enables
     // AVX2 and FMA; loads and stores are unaligned and bounded by the asserted lengths.
     #[inline(always)]
-    fn map(a: V, f: impl Fn(__m256d) -> __m256d) -> V {
-        [f(a[0]), f(a[1])]
-    }
-    #[inline(always)]
-    fn zip(a: V, b: V, f: impl Fn(__m256d, __m256d) -> __m256d) -> V {
-        [f(a[0], b[0]), f(a[1], b[1])]
-    }
-    #[inline(always)]
     pub fn load(s: &[f64]) -> V {
-        assert!(s.len() >= 8);
-        unsafe {
-            [
-                _mm256_loadu_pd(s.as_ptr()),
-                _mm256_loadu_pd(s.as_ptr().add(4)),
-            ]
-        }
+        assert!(s.len() >= WIDTH);
+        unsafe { _mm256_loadu_pd(s.as_ptr()) }
     }
     #[inline(always)]
     pub fn store(v: V, d: &mut [f64]) {
-        assert!(d.len() >= 8);
-        unsafe {
-            _mm256_storeu_pd(d.as_mut_ptr(), v[0]);
-            _mm256_storeu_pd(d.as_mut_ptr().add(4), v[1]);
-        }
+        assert!(d.len() >= WIDTH);
+        unsafe { _mm256_storeu_pd(d.as_mut_ptr(), v) }
     }
     #[inline(always)]
     pub fn splat(c: f64) -> V {
-        unsafe { [_mm256_set1_pd(c); 2] }
+        unsafe { _mm256_set1_pd(c) }
     }
     #[inline(always)]
     pub fn add(a: V, b: V) -> V {
-        zip(a, b, |x, y| unsafe { _mm256_add_pd(x, y) })
+        unsafe { _mm256_add_pd(a, b) }
     }
     #[inline(always)]
     pub fn sub(a: V, b: V) -> V {
-        zip(a, b, |x, y| unsafe { _mm256_sub_pd(x, y) })
+        unsafe { _mm256_sub_pd(a, b) }
     }
     #[inline(always)]
     pub fn mul(a: V, b: V) -> V {
-        zip(a, b, |x, y| unsafe { _mm256_mul_pd(x, y) })
+        unsafe { _mm256_mul_pd(a, b) }
     }
     #[inline(always)]
     pub fn div(a: V, b: V) -> V {
-        zip(a, b, |x, y| unsafe { _mm256_div_pd(x, y) })
+        unsafe { _mm256_div_pd(a, b) }
     }
     #[inline(always)]
     pub fn fma(a: V, b: V, c: V) -> V {
-        unsafe {
-            [
-                _mm256_fmadd_pd(a[0], b[0], c[0]),
-                _mm256_fmadd_pd(a[1], b[1], c[1]),
-            ]
-        }
+        unsafe { _mm256_fmadd_pd(a, b, c) }
     }
     #[inline(always)]
     pub fn neg(a: V) -> V {
-        map(a, |x| unsafe { _mm256_sub_pd(_mm256_setzero_pd(), x) })
+        unsafe { _mm256_sub_pd(_mm256_setzero_pd(), a) }
     }
     #[inline(always)]
     pub fn sqrt(a: V) -> V {
-        map(a, |x| unsafe { _mm256_sqrt_pd(x) })
+        unsafe { _mm256_sqrt_pd(a) }
     }
     #[inline(always)]
     pub fn abs(a: V) -> V {
-        map(a, |x| unsafe { _mm256_andnot_pd(_mm256_set1_pd(-0.0), x) })
+        unsafe { _mm256_andnot_pd(_mm256_set1_pd(-0.0), a) }
     }
     /// `a` where `a >= b`, else `b`.
     #[inline(always)]
     pub fn max(a: V, b: V) -> V {
-        zip(a, b, |x, y| unsafe {
-            _mm256_blendv_pd(y, x, _mm256_cmp_pd::<_CMP_GE_OQ>(x, y))
-        })
+        unsafe { _mm256_blendv_pd(b, a, _mm256_cmp_pd::<_CMP_GE_OQ>(a, b)) }
     }
     #[inline(always)]
     pub fn ge01(a: V, b: V) -> V {
-        zip(a, b, |x, y| unsafe {
-            _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(x, y), _mm256_set1_pd(1.0))
-        })
+        unsafe { _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(a, b), _mm256_set1_pd(1.0)) }
     }
     #[inline(always)]
     pub fn signum0(a: V) -> V {
-        map(a, |x| unsafe {
+        unsafe {
             let z = _mm256_setzero_pd();
             let one = _mm256_set1_pd(1.0);
-            let pos = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(x, z), one);
-            let neg = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(x, z), one);
+            let pos = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(a, z), one);
+            let neg = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(a, z), one);
             _mm256_sub_pd(pos, neg)
-        })
+        }
     }
 }
 
@@ -352,6 +333,7 @@ mod simd {
 mod simd {
     //! Portable fallback: plain arrays.
     use crate::real::Real;
+    pub const WIDTH: usize = 8;
     pub type V = [f64; 8];
     #[inline(always)]
     fn zip(a: V, b: V, f: impl Fn(f64, f64) -> f64) -> V {
