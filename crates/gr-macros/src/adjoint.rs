@@ -62,7 +62,7 @@ pub fn adjoint(
             continue;
         }
         let terms = std::mem::take(&mut contrib[n]);
-        let bar = dag.sum(&terms);
+        let bar = dag.chain(&terms);
         if dag.konst(bar) == Some(0.0) {
             continue;
         }

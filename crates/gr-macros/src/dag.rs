@@ -448,4 +448,21 @@ impl Dag {
             }
         }
     }
+
+    /// Sum of many nodes as a chain, `((t0 + t1) + t2) + …`: each product among the terms
+    /// then fuses into a multiply-add with the running sum (a balanced tree fuses only half
+    /// of them), at the price of a longer dependency chain.
+    pub fn chain(&mut self, terms: &[N]) -> N {
+        // Terms that are not products first: a sum that starts with a product pays a plain
+        // multiplication for it.
+        let (mut order, products): (Vec<N>, Vec<N>) = terms
+            .iter()
+            .partition(|&&t| !matches!(self.ops[t as usize], Op::Mul(..)));
+        order.extend(products);
+        let mut acc = self.c(0.0);
+        for t in order {
+            acc = self.add(acc, t);
+        }
+        acc
+    }
 }

@@ -93,11 +93,14 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
     for s in sinks {
         uses[s.node as usize] += 1;
     }
-    let single_mul = |x: N| uses[x as usize] == 1 && matches!(dag.ops[x as usize], Op::Mul(..));
-    // Decide the fusions first: a product used only by one sum becomes part of a `mul_add`.
+    let is_mul = |x: N| matches!(dag.ops[x as usize], Op::Mul(..));
+    let single_mul = |x: N| uses[x as usize] == 1 && is_mul(x);
+    // Decide the fusions first: every sum with a product operand becomes a `mul_add`
+    // (preferring a product that has no other use); a product whose uses are all fused is
+    // never computed on its own.
     // fused[i] = (product, negate the product, other operand, negate the other operand).
     let mut fused: Vec<Option<(N, bool, N, bool)>> = vec![None; n];
-    let mut inlined = vec![false; n];
+    let mut fused_uses = vec![0u32; n];
     for i in 0..n {
         if !live[i] {
             continue;
@@ -107,13 +110,20 @@ pub fn emit(dag: &Dag, sinks: &[Sink], d: &dyn Dialect) -> Body {
             Op::Add(a, b) if single_mul(b) => Some((b, false, a, false)),
             Op::Sub(a, b) if single_mul(b) => Some((b, true, a, false)),
             Op::Sub(a, b) if single_mul(a) => Some((a, false, b, true)),
+            Op::Add(a, b) if is_mul(a) => Some((a, false, b, false)),
+            Op::Add(a, b) if is_mul(b) => Some((b, false, a, false)),
+            Op::Sub(a, b) if is_mul(b) => Some((b, true, a, false)),
+            Op::Sub(a, b) if is_mul(a) => Some((a, false, b, true)),
             _ => None,
         };
         if let Some((m, ..)) = f {
-            inlined[m as usize] = true;
+            fused_uses[m as usize] += 1;
         }
         fused[i] = f;
     }
+    let inlined: Vec<bool> = (0..n)
+        .map(|i| fused_uses[i] > 0 && fused_uses[i] == uses[i])
+        .collect();
     // Each root is stored right after its value is computed, so that it need not stay live
     // (in a register, or spilled) until the end.
     let mut stores: Vec<Vec<&str>> = vec![Vec::new(); n];
