@@ -190,17 +190,14 @@ pub fn project(
         Ok(Boxes::new(data, y.vars.clone())?)
     };
     lbfgs.step(&mut v, |flat| {
-        let b = at(flat).map_err(|e| gr_nn::NnError::InvalidParameter {
+        let objective = || -> Result<(f64, Vec<f64>)> {
+            let (rep, g) = physics.with_gradient(&at(flat)?, dx, Reduction::Total)?;
+            Ok((rep.total.loss / norm, g.iter().map(|x| x / norm).collect()))
+        };
+        objective().map_err(|e| gr_nn::NnError::InvalidParameter {
             name: "projection".into(),
             why: e.to_string(),
-        })?;
-        let (rep, g) = physics
-            .with_gradient(&b, dx, Reduction::Total)
-            .map_err(|e| gr_nn::NnError::InvalidParameter {
-                name: "projection".into(),
-                why: e.to_string(),
-            })?;
-        Ok((rep.total.loss / norm, g.iter().map(|x| x / norm).collect()))
+        })
     })?;
     at(&v)
 }
