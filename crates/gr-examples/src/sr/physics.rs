@@ -108,7 +108,7 @@ impl Physics {
         self.with(Report {
             boxes,
             dx,
-            physics: self,
+            opts: &self.opts,
         })
     }
 
@@ -126,7 +126,7 @@ impl Physics {
             boxes,
             dx,
             reduction,
-            physics: self,
+            opts: &self.opts,
         })
     }
 
@@ -140,7 +140,7 @@ impl Physics {
             tape,
             y,
             dx,
-            physics: self,
+            opts: &self.opts,
         })
     }
 
@@ -152,7 +152,7 @@ impl Physics {
         self.with(Constraints {
             boxes,
             dx,
-            physics: self,
+            opts: &self.opts,
         })
     }
 }
@@ -175,13 +175,13 @@ impl WithKernel for Nothing {
 struct Report<'a> {
     boxes: &'a Boxes,
     dx: f64,
-    physics: &'a Physics,
+    opts: &'a LossOptions,
 }
 
 impl WithKernel for Report<'_> {
     type Output = gr_core::Result<LossReport>;
     fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        loss::kernel_loss_report::<K>(self.boxes, self.dx, p, &self.physics.opts)
+        loss::kernel_loss_report::<K>(self.boxes, self.dx, p, self.opts)
     }
 }
 
@@ -189,14 +189,13 @@ struct Gradient<'a> {
     boxes: &'a Boxes,
     dx: f64,
     reduction: Reduction,
-    physics: &'a Physics,
+    opts: &'a LossOptions,
 }
 
 impl WithKernel for Gradient<'_> {
     type Output = gr_core::Result<(LossReport, Array5<f64>)>;
     fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        let opts = &self.physics.opts;
-        loss::kernel_loss_with_gradient::<K>(self.boxes, self.dx, p, opts, self.reduction)
+        loss::kernel_loss_with_gradient::<K>(self.boxes, self.dx, p, self.opts, self.reduction)
     }
 }
 
@@ -204,28 +203,25 @@ struct OnTape<'a> {
     tape: &'a mut Tape,
     y: Var,
     dx: f64,
-    physics: &'a Physics,
+    opts: &'a LossOptions,
 }
 
 impl WithKernel for OnTape<'_> {
     type Output = gr_core::Result<Var>;
     fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        loss::kernel_loss_on_tape::<K>(self.tape, self.y, self.dx, p, &self.physics.opts)
+        loss::kernel_loss_on_tape::<K>(self.tape, self.y, self.dx, p, self.opts)
     }
 }
 
 struct Constraints<'a> {
     boxes: &'a Boxes,
     dx: f64,
-    physics: &'a Physics,
+    opts: &'a LossOptions,
 }
 
 impl WithKernel for Constraints<'_> {
     type Output = gr_core::Result<Array5<f64>>;
     fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        self.physics
-            .opts
-            .device
-            .forward::<K>(self.boxes, self.dx, p)
+        self.opts.device.forward::<K>(self.boxes, self.dx, p)
     }
 }
