@@ -229,10 +229,9 @@ impl SrModel {
                 )))
             }
         };
-        let v = vars;
         let conv = |i, o| Conv3d::new(i, o, 3, Padding::Same, true);
         let mut net = Sequential::new().push(conv(
-            config.inputs.channels(v, config.factor),
+            config.inputs.channels(vars, config.factor),
             config.hidden,
         )?);
         for k in 0..=config.hidden_layers {
@@ -241,7 +240,7 @@ impl SrModel {
                 ActivationKind::Gelu => net.push(Gelu),
             };
             let out = if k == config.hidden_layers {
-                v
+                vars
             } else {
                 config.hidden
             };
