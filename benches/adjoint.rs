@@ -16,6 +16,15 @@
 //!   (raw little-endian `f64`).
 //! - `GR_ADJOINT_TABLE_ONLY=1`: skips criterion, prints the table only (`GR_ADJOINT_CASE=1x64`
 //!   or `12x16`: of that case only).
+//! - `GR_ADJOINT_POINTWISE=1`: times the generated pointwise functions alone, `forward` and
+//!   `adjoint` (seeded as in the loss) of each kernel on one chunk of `LANES` points whose
+//!   inputs stay in the L1 cache, and prints the nanoseconds per call and their ratio. No
+//!   stencils, no memory traffic: the cost of the straight-line code the macro emits, the
+//!   number to watch when changing how `gr-macros` builds or emits the adjoint. The adjoint's
+//!   time repeats to about 1% even on a busy machine; the forward's takes one of two values
+//!   (on the AVX2 machine here ~255 or ~345 ns for the metric kernel) depending on where the
+//!   stack and the allocator put the buffers, fixed within one process (`setarch -R` repeats
+//!   one layout), so compare several runs.
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -23,7 +32,7 @@ use std::time::{Duration, Instant};
 use criterion::{BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
 use gr::core::cpu;
-use gr::core::{Boxes, PointKernel};
+use gr::core::{Boxes, Lanes, PointKernel, Real};
 use ndarray::Array5;
 
 mod common;
@@ -242,6 +251,72 @@ fn once(case: &str) {
     );
 }
 
+/// Nanoseconds per call of `K::forward` and of `K::adjoint` on one chunk of [`Lanes`], best
+/// of 15 alternated rounds of 20 000 calls each. The inputs are a perturbed flat metric
+/// (`h_ij = δ_ij + O(0.1)`, `χ ≈ 0.5`, everything else `O(0.1)`), so that every value is an
+/// ordinary double (no NaN, no subnormals); the adjoint gets `out_bar = 1` and output weights
+/// 0.1, as in the loss, which seeds it from the outputs.
+fn pointwise<K: PointKernel>() -> (f64, f64) {
+    let info = &K::INFO;
+    let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+    let mut small = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        Lanes::from_f64(0.1 * ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5))
+    };
+    let u: Vec<Lanes> = info
+        .inputs
+        .iter()
+        .map(|name| {
+            let base = match *name {
+                "chi" => 0.5,
+                "h11" | "h22" | "h33" => 1.0,
+                _ => 0.0,
+            };
+            Lanes::from_f64(base) + small()
+        })
+        .collect();
+    let d1: Vec<Lanes> = info.d1.iter().map(|_| small()).collect();
+    let d2: Vec<Lanes> = info.d2.iter().map(|_| small()).collect();
+    let zero = Lanes::from_f64(0.0);
+    let out_bar = vec![Lanes::from_f64(1.0); info.outputs.len()];
+    let out_weight = vec![0.1; info.outputs.len()];
+    let mut out = vec![zero; info.outputs.len()];
+    let (mut u_bar, mut d1_bar, mut d2_bar) = (
+        vec![zero; u.len()],
+        vec![zero; d1.len()],
+        vec![zero; d2.len()],
+    );
+    const CALLS: usize = 20_000;
+    let per_call = |t: Instant| t.elapsed().as_secs_f64() * 1e9 / CALLS as f64;
+    let (mut tf, mut ta) = (f64::MAX, f64::MAX);
+    for _ in 0..15 {
+        let t = Instant::now();
+        for _ in 0..CALLS {
+            K::forward(black_box(&u), &d1, &d2, &LAMBDA, black_box(&mut out));
+        }
+        tf = tf.min(per_call(t));
+        let t = Instant::now();
+        for _ in 0..CALLS {
+            K::adjoint(
+                black_box(&u),
+                &d1,
+                &d2,
+                &LAMBDA,
+                &out_bar,
+                &out_weight,
+                &mut out,
+                &mut u_bar,
+                &mut d1_bar,
+                black_box(&mut d2_bar),
+            );
+        }
+        ta = ta.min(per_call(t));
+    }
+    (tf, ta)
+}
+
 /// The process's peak resident set size so far (`VmHWM` of `/proc/self/status`), in kB (0
 /// where there is no such file).
 fn peak_rss_kb() -> u64 {
@@ -256,6 +331,26 @@ fn peak_rss_kb() -> u64 {
 }
 
 fn main() {
+    if std::env::var_os("GR_ADJOINT_POINTWISE").is_some() {
+        println!(
+            "pointwise functions alone, one chunk of {} points, ns per call:",
+            gr::core::LANES
+        );
+        for (info, (tf, ta)) in [
+            (Ccz4Metric::INFO, pointwise::<Ccz4Metric>()),
+            (Ccz4Evolved::INFO, pointwise::<Ccz4Evolved>()),
+        ] {
+            println!(
+                "{:<12} forward {tf:>6.0}  adjoint {ta:>6.0}  ratio {:.2}  (flops per point {} / {}, ratio {:.2})",
+                info.name,
+                ta / tf,
+                info.forward_ops,
+                info.adjoint_ops,
+                info.adjoint_ops as f64 / info.forward_ops as f64
+            );
+        }
+        return;
+    }
     if let Ok(case) = std::env::var("GR_ADJOINT_ONCE") {
         once(&case);
         return;

@@ -174,15 +174,15 @@ mod simd {
     pub type V = __m512d;
     // SAFETY (every function here): the module is compiled only when the target enables
     // AVX-512F, so the intrinsics are available; loads and stores are unaligned and bounded
-    // by the slice lengths checked by the callers.
+    // by the asserted lengths.
     #[inline(always)]
     pub fn load(s: &[f64]) -> V {
-        assert!(s.len() >= 8);
+        assert!(s.len() >= WIDTH);
         unsafe { _mm512_loadu_pd(s.as_ptr()) }
     }
     #[inline(always)]
     pub fn store(v: V, d: &mut [f64]) {
-        assert!(d.len() >= 8);
+        assert!(d.len() >= WIDTH);
         unsafe { _mm512_storeu_pd(d.as_mut_ptr(), v) }
     }
     #[inline(always)]
