@@ -1116,6 +1116,14 @@ impl Task<'_> {
             (start, z0 - start)
         };
         for var in 0..plan.nv {
+            if plan.var_taps[var].is_empty() {
+                // No slot reads `var`: its rows `ys` of the new plane `qx + 2g` are zeros, and
+                // no other plane gets anything from `qx`.
+                let at = self.gb + ((var * n + qx + 2 * g) * n + ys.start) * n;
+                // SAFETY: rows `ys` are the task's, and lie in the gradient (`zero` checks).
+                unsafe { self.grad.zero(at, ys.len() * n) };
+                continue;
+            }
             // The chunks of a row in groups of up to 4, one pass over the taps each.
             let mut c = 0;
             while c < n_chunks {
