@@ -171,9 +171,10 @@ impl Mask {
 
 /// What the network reads for given boxes `x` ([`SrModel::network_input`]): `x` itself
 /// ([`Inputs::Raw`]) or the features and units of `x` ([`Inputs::Normalised`]), computed once
-/// and reused by every [`SrModel::correct`] of the same boxes.
+/// and reused by every [`SrModel::correct`] of the same boxes. The units are shared with the
+/// tape's mask nodes rather than copied into each.
 #[derive(Clone, Debug)]
-pub struct NetworkInput(Option<(Array5<f64>, Array5<f64>)>);
+pub struct NetworkInput(Option<(Array5<f64>, Arc<ArrayD<f64>>)>);
 
 impl NetworkInput {
     /// The input of the boxes `idx` (along the box axis) of those it was computed for (the
@@ -183,7 +184,7 @@ impl NetworkInput {
         NetworkInput(
             self.0
                 .as_ref()
-                .map(|(f, u)| (f.select(Axis(0), idx), u.select(Axis(0), idx))),
+                .map(|(f, u)| (f.select(Axis(0), idx), Arc::new(u.select(Axis(0), idx)))),
         )
     }
 }
@@ -308,7 +309,10 @@ impl SrModel {
     pub fn network_input(&self, x: &Boxes) -> NetworkInput {
         NetworkInput(match self.config.inputs {
             Inputs::Raw => None,
-            Inputs::Normalised => Some(normalised(x.data.view(), self.config.factor)),
+            Inputs::Normalised => {
+                let (features, units) = normalised(x.data.view(), self.config.factor);
+                Some((features, Arc::new(units.into_dyn())))
+            }
         })
     }
 
@@ -343,7 +347,7 @@ impl SrModel {
                 }
                 let f = tape.constant(features.clone())?;
                 let d = self.net.forward(tape, f, vars)?;
-                tape.mask_mul(d, Arc::new(units.clone().into_dyn()))?
+                tape.mask_mul(d, Arc::clone(units))?
             }
         };
         d = tape.scale(d, self.config.scale)?;
