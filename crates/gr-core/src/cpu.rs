@@ -139,6 +139,30 @@ enum SlotKind {
     Mixed(usize, usize),
 }
 
+/// The x-profile of a [`GatherTap`]: which weights along x multiply it.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum AlongX {
+    /// None: a tap at x-offset 0 (its weight is complete).
+    Centre,
+    /// The first-derivative weights `w₁(ox)`, ox ≠ 0 (slots `d_x` and `d_x d_b`).
+    D1,
+    /// The pure second-derivative weights `w₂(ox)`, ox ≠ 0 (slots `d_x d_x`).
+    D2,
+}
+
+/// A factor of a slot's stencil in the adjoint's gather: the taps of slot `slot` at in-plane
+/// offset `(oy, oz)` (stored shifted, `yz = (oy + g, oz + g)`) are `weight` (scale included)
+/// for [`AlongX::Centre`], or `w(ox) · weight` at every `ox ≠ 0` for the profile `w`. Every
+/// stencil of [`Stencil`] factors so: `d_x`, `d_x d_x` and `d_x d_b` are 1-D along x times
+/// one (`d_x d_b`: a `d_b`) along y or z, and every other tap is at `ox = 0`.
+#[derive(Clone, Copy, Debug)]
+struct GatherTap {
+    slot: usize,
+    along_x: AlongX,
+    yz: [usize; 2],
+    weight: f64,
+}
+
 /// One derivative the kernel reads (d1 slots first, then d2 slots).
 struct Slot {
     /// `1/dx` or `1/dx²`.
@@ -173,9 +197,12 @@ struct Plan {
     u_base: Vec<usize>,
     /// All derivative slots, d1 then d2.
     slots: Vec<Slot>,
-    /// Per variable, the taps of every slot reading it: (slot, offset + g on each axis,
-    /// weight · scale), slots in order. The adjoint's gather tables are built from these.
-    var_taps: Vec<Vec<(usize, [usize; 3], f64)>>,
+    /// Per variable, the transposed stencils of every slot reading it, factored along x
+    /// ([`GatherTap`]), slots in order. The adjoint's gather tables are built from these.
+    var_taps: Vec<Vec<GatherTap>>,
+    /// The profiles of [`AlongX::D1`] and [`AlongX::D2`]: the dimensionless weights of the
+    /// 1-D stencils along x, by shift `ox + g`.
+    x_profiles: [Vec<f64>; 2],
     /// The largest offset (from interior point (0, 0, 0)) of any value the stencils or `u`
     /// read.
     max_offset: usize,
@@ -239,32 +266,65 @@ impl Plan {
         };
         let meta = |e: GrError| kernel_meta_error::<K>(format!("bad derivative slot: {e}"));
         let stride = |axis: usize| [n * n, n, 1][axis.min(2)];
+        // Each stencil with, if it reaches off the plane x = 0, its profile along x and the
+        // axis of its other first derivative (mixed derivatives `d_x d_b`).
         let mut stencils = Vec::with_capacity(info.d1.len() + info.d2.len());
         for d in info.d1 {
             let st = Stencil::d1(info.order, d.axis, dx).map_err(meta)?;
-            stencils.push((check_input(d.input)?, st, SlotKind::D1(stride(d.axis))));
+            let x = (d.axis == 0).then_some((AlongX::D1, None));
+            stencils.push((check_input(d.input)?, st, SlotKind::D1(stride(d.axis)), x));
         }
         for d in info.d2 {
             let st = Stencil::d2(info.order, d.a, d.b, dx).map_err(meta)?;
-            let kind = if d.a == d.b {
-                SlotKind::Pure(stride(d.a))
+            let (kind, x) = if d.a == d.b {
+                let x = (d.a == 0).then_some((AlongX::D2, None));
+                (SlotKind::Pure(stride(d.a)), x)
             } else {
-                SlotKind::Mixed(stride(d.a), stride(d.b))
+                let other = d.a.max(d.b);
+                let x = (d.a.min(d.b) == 0).then_some((AlongX::D1, Some(other)));
+                (SlotKind::Mixed(stride(d.a), stride(d.b)), x)
             };
-            stencils.push((check_input(d.input)?, st, kind));
+            stencils.push((check_input(d.input)?, st, kind, x));
         }
 
         let ni = n - 2 * g;
         let mut slots = Vec::with_capacity(stencils.len());
         let mut max_tap = 0;
-        // Per variable: its slots' taps, (slot, shifted offset, weight · scale).
         let mut var_taps = vec![Vec::new(); nv];
-        for (s, (var, st, kind)) in stencils.into_iter().enumerate() {
+        for (s, (var, st, kind, x)) in stencils.into_iter().enumerate() {
             for &(o, w) in st.taps() {
                 // |o| <= g on every axis, so the shifted offsets are in 0..=2g.
                 let sh = o.map(|k| (k + g as i32) as usize);
                 max_tap = max_tap.max(var * n3 + sh[0] * n * n + sh[1] * n + sh[2]);
-                var_taps[var].push((s, sh, w * st.scale()));
+                if o[0] == 0 {
+                    var_taps[var].push(GatherTap {
+                        slot: s,
+                        along_x: AlongX::Centre,
+                        yz: [sh[1], sh[2]],
+                        weight: w * st.scale(),
+                    });
+                }
+            }
+            match x {
+                None => {}
+                Some((along_x, None)) => var_taps[var].push(GatherTap {
+                    slot: s,
+                    along_x,
+                    yz: [g, g],
+                    weight: st.scale(),
+                }),
+                Some((along_x, Some(b))) => {
+                    let other = Stencil::d1(info.order, b, dx).map_err(meta)?;
+                    for &(o, w) in other.taps() {
+                        let sh = o.map(|k| (k + g as i32) as usize);
+                        var_taps[var].push(GatherTap {
+                            slot: s,
+                            along_x,
+                            yz: [sh[1], sh[2]],
+                            weight: w * st.scale(),
+                        });
+                    }
+                }
             }
             slots.push(Slot {
                 scale: st.scale(),
@@ -273,6 +333,17 @@ impl Plan {
             });
         }
         let max_offset = u_base.iter().copied().fold(max_tap, usize::max);
+        let profile = |st: Stencil| {
+            let mut w = vec![0.0; 2 * g + 1];
+            for &(o, c) in st.taps() {
+                w[(o[0] + g as i32) as usize] = c;
+            }
+            w
+        };
+        let x_profiles = [
+            profile(Stencil::d1(info.order, 0, dx).map_err(meta)?),
+            profile(Stencil::d2(info.order, 0, 0, dx).map_err(meta)?),
+        ];
         Ok(Plan {
             order: info.order,
             n,
@@ -287,6 +358,7 @@ impl Plan {
             slots,
             max_offset,
             var_taps,
+            x_profiles,
         })
     }
 
@@ -366,6 +438,17 @@ unsafe fn load_unchecked<S: Chunk>(db: &[f64], i: usize) -> S {
     debug_assert!(i + S::W <= db.len());
     // SAFETY: guaranteed by the caller.
     S::load(unsafe { db.get_unchecked(i..i + S::W) })
+}
+
+/// Stores `v` to the `S::W` values starting at `dst[i]`, without a bounds check.
+///
+/// # Safety
+/// `i + S::W <= dst.len()`.
+#[inline(always)]
+unsafe fn store_unchecked<S: Chunk>(v: S, dst: &mut [f64], i: usize) {
+    debug_assert!(i + S::W <= dst.len());
+    // SAFETY: guaranteed by the caller.
+    v.store(unsafe { dst.get_unchecked_mut(i..i + S::W) });
 }
 
 /// Per-task buffers of the pointwise calls.
@@ -823,12 +906,14 @@ struct Gather {
     pad: usize,
     /// Length of a ring row: `pad + (N − 2g) + 2g` rounded up to a multiple of [`LANES`].
     row: usize,
-    /// The gather taps of every variable, gridpoint row `y` and source plane shift `sx`:
-    /// range `(var · N + y) · (2g + 1) + sx` of [`Gather::taps`] holds `(offset, weight ·
-    /// scale)` for every tap with `ox + g = sx` of a slot reading `var` whose source row
-    /// `y − g − oy` lies in the interior. Interior plane `qx` adds `Σ c · R[z + offset]`
-    /// over these taps, from its ring `R`, to gridpoint `(qx + sx, y, z)`.
-    rows: Vec<std::ops::Range<usize>>,
+    /// The gather taps of every variable and gridpoint row `y`: entry `var · N + y` holds
+    /// three ranges of [`Gather::taps`], `(offset, weight)` each, of the taps of the slots
+    /// reading `var` whose source row `y − g − oy` lies in the interior: the
+    /// [`AlongX::Centre`], [`AlongX::D1`] and [`AlongX::D2`] ones. Interior plane `qx` sums
+    /// `Σ c · R[z + offset]` over each range, from its ring `R`, into `C`, `P` and `Q`, and
+    /// adds `C` to gridpoint `(qx + g, y, z)` and `w₁(ox) · P + w₂(ox) · Q` to gridpoint
+    /// `(qx + g + ox, y, z)` for `ox ≠ 0`.
+    rows: Vec<[std::ops::Range<usize>; 3]>,
     /// See [`Gather::rows`].
     taps: Vec<(usize, f64)>,
 }
@@ -838,27 +923,25 @@ impl Gather {
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
         let pad = LANES.max(2 * g);
         let row = (pad + n).next_multiple_of(LANES);
-        let nsx = 2 * g + 1;
         let ring_rows = 2 * g + GATHER_ROWS;
         // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): ring row
         // (y − sy) mod ring_rows (y − sy must be interior) of plane x − sx, at padded
         // z + 2g − sz.
-        let mut rows = Vec::with_capacity(plan.nv * n * nsx);
+        let mut rows = Vec::with_capacity(plan.nv * n);
         let mut taps = Vec::new();
         for vt in &plan.var_taps {
             for y in 0..n {
-                for sx in 0..nsx {
+                let mut list = |along_x| {
                     let first = taps.len();
-                    for &(s, sh, c) in vt {
-                        if sh[0] != sx {
-                            continue;
-                        }
-                        if let Some(qy) = y.checked_sub(sh[1]).filter(|&q| q < ni) {
-                            taps.push(((s * ring_rows + qy % ring_rows) * row + pad - sh[2], c));
+                    for t in vt.iter().filter(|t| t.along_x == along_x) {
+                        if let Some(qy) = y.checked_sub(t.yz[0]).filter(|&q| q < ni) {
+                            let ring_row = t.slot * ring_rows + qy % ring_rows;
+                            taps.push((ring_row * row + pad - t.yz[1], t.weight));
                         }
                     }
-                    rows.push(first..taps.len());
-                }
+                    first..taps.len()
+                };
+                rows.push([list(AlongX::Centre), list(AlongX::D1), list(AlongX::D2)]);
             }
         }
         Gather {
@@ -945,10 +1028,12 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
                         task.pointwise_row::<K, S>(qx, next, ring, params, buf);
                         next += 1;
                     }
-                    if n >= LANES {
-                        task.gather_rows::<Lanes>(ring, qx, ys);
+                    if n % LANES == 0 {
+                        task.gather_rows::<Lanes, true>(ring, qx, ys);
+                    } else if n > LANES {
+                        task.gather_rows::<Lanes, false>(ring, qx, ys);
                     } else {
-                        task.gather_rows::<f64>(ring, qx, ys);
+                        task.gather_rows::<f64, true>(ring, qx, ys);
                     }
                 }
             }
@@ -998,20 +1083,6 @@ impl Task<'_> {
         }
     }
 
-    /// The gradient's row `(var, x, y)` of the task's box from `z` on, `w` values.
-    ///
-    /// # Safety
-    /// `y0 <= y < y1` and `z + w <= N`.
-    #[inline(always)]
-    #[allow(clippy::mut_from_ref)]
-    unsafe fn grad_row(&self, var: usize, x: usize, y: usize, z: usize, w: usize) -> &mut [f64] {
-        debug_assert!(self.y0 <= y && y < self.y1 && z + w <= self.plan.n);
-        let n = self.plan.n;
-        // SAFETY: rows y0..y1 of this box belong to this task alone (see `adjoint_run`); in
-        // bounds is checked by `row`.
-        unsafe { self.grad.row(self.gb + ((var * n + x) * n + y) * n + z, w) }
-    }
-
     /// Pointwise adjoint over interior row `yi` of interior x-plane `xi`: adds `ū` to the
     /// gradient (and, for [`BoxSeed::Quadratic`], the outputs' squares to the row sums) if its
     /// gridpoint row `yi + g` is the task's, and stores the slot cotangents in ring row
@@ -1039,7 +1110,14 @@ impl Task<'_> {
             der_bar,
         } = buf;
         let own = (self.y0..self.y1).contains(&(yi + g));
+        // The interior row's first point in gridpoint row (var 0, xi + g, yi + g) of the
+        // gradient; variable `var`'s is `var · N³` further on.
+        let (n3, u_row) = (n * n * n, self.gb + ((xi + g) * n + yi + g) * n + g);
         let ry = yi % nsy;
+        assert!(
+            ring.len() == self.gather.ring_len(plan),
+            "slot ring of the wrong size"
+        );
         let out_weight = match self.seed {
             BoxSeed::Given(_) => &plan.zero_weights[..],
             BoxSeed::Quadratic { weights, .. } => {
@@ -1072,16 +1150,18 @@ impl Task<'_> {
             if own {
                 for (v, &var) in u_bar.iter().zip(&plan.input_var) {
                     // SAFETY: row yi + g is the task's and written before (plane xi + g <=
-                    // xi + 2g), and zs + g + W <= ni + g <= N.
-                    let dst = unsafe { self.grad_row(var, xi + g, yi + g, zs + g, S::W) };
+                    // xi + 2g); `row` checks the bounds.
+                    let dst = unsafe { self.grad.row(var * n3 + u_row + zs, S::W) };
                     v.add_from(dst, skip);
                 }
             }
-            for (s, v) in der_bar.iter().enumerate() {
-                let i = (s * nsy + ry) * row + pad + zs;
+            for (s, &v) in der_bar.iter().enumerate() {
                 // Lanes an earlier chunk did are overwritten with the same values (the
                 // arithmetic is lane-wise, so a point's results do not depend on its lane).
-                v.store(&mut ring[i..i + S::W]);
+                // SAFETY: s < slots, ry < nsy and pad + zs + W <= pad + ni < row, so the
+                // values are in ring row `s · nsy + ry` < slots · nsy, of the ring's size
+                // (checked above).
+                unsafe { store_unchecked(v, ring, (s * nsy + ry) * row + pad + zs) };
             }
         }
     }
@@ -1089,21 +1169,29 @@ impl Task<'_> {
     /// Transposed stencils in gather form, the part of interior x-plane `qx`, for gridpoint rows
     /// `ys` (the task's): for every row `y` and shift `sx`,
     /// `grad[var][qx + sx, y, z] += Σ scale · w · slot_bar[qx, y − g − oy, z − g − oz]` over
-    /// the taps with `ox + g = sx` of every slot reading `var` whose source is interior; the
-    /// sums of `sx = 2g` are the first values of gridpoint plane `qx + 2g`, and are stored
-    /// (zeros where there are no taps) instead of added. The rows are chosen by
-    /// [`Gather::rows`], and the zero padding of the ring rows takes care of `z`. Variable by
-    /// variable and, within one, by groups of chunks along `z`, so that
-    /// the ring rows one variable reads stay in the L1 cache while all the rows of `ys` take
-    /// their taps from them.
+    /// the taps with `ox + g = sx` of every slot reading `var` whose source is interior,
+    /// factored along x ([`Gather::rows`]): three sums over the ring per row and chunk, `C`
+    /// (the taps at `ox = 0`), `P` and `Q`, and `w₁(ox) · P + w₂(ox) · Q` for each `ox ≠ 0`.
+    /// The sums of `sx = 2g` are the first values of gridpoint plane `qx + 2g`, and are stored
+    /// (zeros where there are no taps) instead of added. The zero padding of the ring rows
+    /// takes care of `z`. Variable by variable and, within one, by groups of chunks along
+    /// `z`, so that the ring rows one variable reads stay in the L1 cache while all the rows
+    /// of `ys` take their taps from them. `ALIGNED`: `N` is a multiple of `S::W`, so that no
+    /// chunk overlaps the one before.
     ///
     /// # Panics
     /// If `ring` does not have the size [`adjoint_run`] gives it (an internal error).
-    fn gather_rows<S: Chunk>(&self, ring: &[f64], qx: usize, ys: std::ops::Range<usize>) {
+    fn gather_rows<S: Chunk, const ALIGNED: bool>(
+        &self,
+        ring: &[f64],
+        qx: usize,
+        ys: std::ops::Range<usize>,
+    ) {
         let plan = self.plan;
         let (n, g) = (plan.n, plan.g);
+        let n2 = n * n;
         let gt = self.gather;
-        let nsx = 2 * g + 1;
+        let [w1, w2] = &plan.x_profiles;
         // The size that makes every load below in bounds (see the SAFETY note).
         assert!(
             ring.len() == gt.ring_len(plan),
@@ -1130,33 +1218,56 @@ impl Task<'_> {
                 macro_rules! group {
                     ($k:literal) => {{
                         let z: [(usize, usize); $k] = std::array::from_fn(|i| chunk(c + i));
+                        let sum = |taps: &std::ops::Range<usize>| {
+                            // SAFETY: every tap offset is <= (slots·ring_rows − 1)·row + pad
+                            // and z + W <= n <= row − pad, so z + offset + W <= ring.len().
+                            (!taps.is_empty()).then(|| unsafe {
+                                gather_group::<S, $k>(ring, &gt.taps[taps.clone()], z.map(|t| t.0))
+                            })
+                        };
                         for y in ys.clone() {
-                            let rows = &gt.rows[(var * n + y) * nsx..][..nsx];
-                            for (sx, taps) in rows.iter().enumerate() {
-                                let taps = &gt.taps[taps.clone()];
-                                let first = sx == 2 * g;
-                                if taps.is_empty() && !first {
-                                    continue;
+                            let [centre, p, q] = &gt.rows[var * n + y];
+                            let (centre, p, q) = (sum(centre), sum(p), sum(q));
+                            // What plane qx + sx, sx ≠ g, gets: w₁ · P + w₂ · Q.
+                            let off_centre = |sx: usize| {
+                                let (a, b) = (S::from_f64(w1[sx]), S::from_f64(w2[sx]));
+                                match (p, q) {
+                                    (Some(p), Some(q)) => {
+                                        Some(std::array::from_fn(|i| p[i].mul_add(a, q[i] * b)))
+                                    }
+                                    (Some(p), None) => Some(p.map(|v| v * a)),
+                                    (None, Some(q)) => Some(q.map(|v| v * b)),
+                                    (None, None) => None,
                                 }
-                                let x = qx + sx;
-                                let sums = if taps.is_empty() {
-                                    [S::from_f64(0.0); $k]
-                                } else {
-                                    // SAFETY: every tap offset is <= (slots·ring_rows − 1)·row
-                                    // + pad and z + W <= n <= row − pad, so z + offset + W <=
-                                    // ring.len().
-                                    unsafe { gather_group::<S, $k>(ring, taps, z.map(|t| t.0)) }
-                                };
+                            };
+                            // Row y of gridpoint planes qx ..= qx + 2g (plane qx + sx from
+                            // sx · N² on).
+                            let row0 = self.gb + ((var * n + qx) * n + y) * n;
+                            // SAFETY: row y of every plane of the box is the task's
+                            // (`y0 <= y < y1`), and `row` checks the bounds.
+                            let dst = unsafe { self.grad.row(row0, 2 * g * n2 + n) };
+                            for sx in 0..2 * g {
+                                let sums: Option<[S; $k]> =
+                                    if sx == g { centre } else { off_centre(sx) };
+                                let Some(sums) = sums else { continue };
                                 for (v, (z, skip)) in sums.into_iter().zip(z) {
-                                    // SAFETY: row y is the task's, and z + W <= N.
-                                    let dst = unsafe { self.grad_row(var, x, y, z, S::W) };
-                                    if first {
-                                        // Lanes an earlier chunk stored get the same values.
-                                        v.store(dst);
+                                    // SAFETY: z + W <= N, in row y of plane qx + sx.
+                                    let at = sx * n2 + z;
+                                    let d = unsafe { dst.get_unchecked_mut(at..at + S::W) };
+                                    if ALIGNED {
+                                        v.add_from(d, 0);
                                     } else {
-                                        v.add_from(dst, skip);
+                                        v.add_from(d, skip);
                                     }
                                 }
+                            }
+                            // The first values plane qx + 2g gets: stored.
+                            let sums = off_centre(2 * g).unwrap_or([S::from_f64(0.0); $k]);
+                            for (v, (z, _)) in sums.into_iter().zip(z) {
+                                // Lanes an earlier chunk stored get the same values.
+                                // SAFETY: z + W <= N, in row y of plane qx + 2g.
+                                let at = 2 * g * n2 + z;
+                                v.store(unsafe { dst.get_unchecked_mut(at..at + S::W) });
                             }
                         }
                         c += $k;
