@@ -856,6 +856,9 @@ fn run_adjoint<K: PointKernel>(
 /// pass (rather than `2g + 1` times, once per gridpoint row).
 const GATHER_ROWS: usize = 4;
 
+/// Shifts `ox + g` of the widest stencils (sixth order, `g = 3`).
+const MAX_SHIFTS: usize = 7;
+
 /// Gridpoint rows per block of the adjoint should not be fewer than this (each block
 /// recomputes the pointwise adjoint of `2g` interior rows of the block before).
 const MIN_ADJOINT_ROWS: usize = 16;
@@ -1155,13 +1158,16 @@ impl Task<'_> {
                     v.add_from(dst, skip);
                 }
             }
-            for (s, &v) in der_bar.iter().enumerate() {
+            // Slot s's values go to ring row s · nsy + ry.
+            let mut at = ry * row + pad + zs;
+            for &v in der_bar.iter() {
                 // Lanes an earlier chunk did are overwritten with the same values (the
                 // arithmetic is lane-wise, so a point's results do not depend on its lane).
                 // SAFETY: s < slots, ry < nsy and pad + zs + W <= pad + ni < row, so the
                 // values are in ring row `s · nsy + ry` < slots · nsy, of the ring's size
                 // (checked above).
-                unsafe { store_unchecked(v, ring, (s * nsy + ry) * row + pad + zs) };
+                unsafe { store_unchecked(v, ring, at) };
+                at += nsy * row;
             }
         }
     }
@@ -1192,6 +1198,10 @@ impl Task<'_> {
         let n2 = n * n;
         let gt = self.gather;
         let [w1, w2] = &plan.x_profiles;
+        let (w1, w2): ([S; MAX_SHIFTS], [S; MAX_SHIFTS]) = (
+            std::array::from_fn(|sx| S::from_f64(w1.get(sx).copied().unwrap_or(0.0))),
+            std::array::from_fn(|sx| S::from_f64(w2.get(sx).copied().unwrap_or(0.0))),
+        );
         // The size that makes every load below in bounds (see the SAFETY note).
         assert!(
             ring.len() == gt.ring_len(plan),
@@ -1230,7 +1240,7 @@ impl Task<'_> {
                             let (centre, p, q) = (sum(centre), sum(p), sum(q));
                             // What plane qx + sx, sx ≠ g, gets: w₁ · P + w₂ · Q.
                             let off_centre = |sx: usize| {
-                                let (a, b) = (S::from_f64(w1[sx]), S::from_f64(w2[sx]));
+                                let (a, b) = (w1[sx], w2[sx]);
                                 match (p, q) {
                                     (Some(p), Some(q)) => {
                                         Some(std::array::from_fn(|i| p[i].mul_add(a, q[i] * b)))
