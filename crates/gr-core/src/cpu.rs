@@ -932,19 +932,22 @@ impl Gather {
         // z + 2g − sz.
         let mut rows = Vec::with_capacity(plan.nv * n);
         let mut taps = Vec::new();
+        // Ring row of each interior row, and each variable's taps by their x-profile.
+        let ring_row: Vec<usize> = (0..ni).map(|qy| qy % ring_rows).collect();
+        let kinds = [AlongX::Centre, AlongX::D1, AlongX::D2];
         for vt in &plan.var_taps {
+            let by_kind = kinds.map(|k| vt.iter().filter(|t| t.along_x == k).collect::<Vec<_>>());
             for y in 0..n {
-                let mut list = |along_x| {
+                rows.push(by_kind.each_ref().map(|list| {
                     let first = taps.len();
-                    for t in vt.iter().filter(|t| t.along_x == along_x) {
+                    for t in list {
                         if let Some(qy) = y.checked_sub(t.yz[0]).filter(|&q| q < ni) {
-                            let ring_row = t.slot * ring_rows + qy % ring_rows;
-                            taps.push((ring_row * row + pad - t.yz[1], t.weight));
+                            let r = t.slot * ring_rows + ring_row[qy];
+                            taps.push((r * row + pad - t.yz[1], t.weight));
                         }
                     }
                     first..taps.len()
-                };
-                rows.push([list(AlongX::Centre), list(AlongX::D1), list(AlongX::D2)]);
+                }));
             }
         }
         Gather {
