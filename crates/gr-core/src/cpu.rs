@@ -191,10 +191,10 @@ struct Plan {
     zero_weights: Vec<f64>,
     /// First-derivative slots (the first `n_d1` of `slots`).
     n_d1: usize,
-    /// Variable of each kernel input.
-    input_var: Vec<usize>,
     /// Offset in a box's data of input `i` at interior point (0, 0, 0).
     u_base: Vec<usize>,
+    /// Offset in a box's data of input `i`'s variable: `var · N³`.
+    u_var: Vec<usize>,
     /// All derivative slots, d1 then d2.
     slots: Vec<Slot>,
     /// Per variable, the transposed stencils of every slot reading it, factored along x
@@ -252,7 +252,8 @@ impl Plan {
             .collect::<Result<Vec<_>>>()?;
         let n3 = n * n * n;
         let centre = g * (n * n + n + 1);
-        let u_base: Vec<usize> = input_var.iter().map(|&v| v * n3 + centre).collect();
+        let u_var: Vec<usize> = input_var.iter().map(|&v| v * n3).collect();
+        let u_base: Vec<usize> = u_var.iter().map(|&v| v + centre).collect();
 
         let check_input = |input: usize| {
             if input < info.inputs.len() {
@@ -353,8 +354,8 @@ impl Plan {
             n_out: info.outputs.len(),
             zero_weights: vec![0.0; info.outputs.len()],
             n_d1: info.d1.len(),
-            input_var,
             u_base,
+            u_var,
             slots,
             max_offset,
             var_taps,
@@ -1118,7 +1119,7 @@ impl Task<'_> {
         let own = (self.y0..self.y1).contains(&(yi + g));
         // The interior row's first point in gridpoint row (var 0, xi + g, yi + g) of the
         // gradient; variable `var`'s is `var · N³` further on.
-        let (n3, u_row) = (n * n * n, self.gb + ((xi + g) * n + yi + g) * n + g);
+        let u_row = self.gb + ((xi + g) * n + yi + g) * n + g;
         let ry = yi % nsy;
         assert!(
             ring.len() == self.gather.ring_len(plan),
@@ -1154,10 +1155,11 @@ impl Task<'_> {
                 }
             }
             if own {
-                for (v, &var) in u_bar.iter().zip(&plan.input_var) {
+                let at = u_row + zs;
+                for (v, &var_at) in u_bar.iter().zip(&plan.u_var) {
                     // SAFETY: row yi + g is the task's and written before (plane xi + g <=
                     // xi + 2g); `row` checks the bounds.
-                    let dst = unsafe { self.grad.row(var * n3 + u_row + zs, S::W) };
+                    let dst = unsafe { self.grad.row(var_at + at, S::W) };
                     v.add_from(dst, skip);
                 }
             }
