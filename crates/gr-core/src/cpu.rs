@@ -842,7 +842,7 @@ fn run_adjoint<K: PointKernel>(
         let gather = Gather::new(plan);
         // The tasks of `adjoint_run` cover every (box, row y) once, and each writes its rows
         // of every variable and x-plane (the first `2g` planes by zeroing them, the others in
-        // the gather).
+        // the gather; the variables no slot reads by zeroing them whole).
         if ni >= LANES {
             adjoint_run::<K, Lanes>(plan, &gather, blocks, data, seed, params, grad);
         } else {
@@ -1023,7 +1023,8 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
             let q1 = task.y1.min(ni);
             // Gridpoint plane x first receives from interior plane max(x − 2g, 0): planes
             // 0..2g are zeroed before, and the gather of interior plane qx writes the first
-            // values of plane qx + 2g.
+            // values of plane qx + 2g. The variables no slot reads are zeroed whole.
+            task.zero_unread();
             for x in 0..2 * g {
                 task.zero_plane(x);
             }
@@ -1079,14 +1080,35 @@ enum BoxSeed<'a> {
 }
 
 impl Task<'_> {
-    /// Zeroes the task's rows of box x-plane `x` of every variable.
+    /// Zeroes the task's rows of box x-plane `x` of every variable that a slot reads.
     fn zero_plane(&self, x: usize) {
         let n = self.plan.n;
-        for var in 0..self.plan.nv {
+        for var in (0..self.plan.nv).filter(|&v| !self.plan.var_taps[v].is_empty()) {
             let at = self.gb + ((var * n + x) * n + self.y0) * n;
             // SAFETY: rows y0..y1 of this box belong to this task alone, and they lie in the
             // gradient (`zero` checks the bounds).
             unsafe { self.grad.zero(at, (self.y1 - self.y0) * n) };
+        }
+    }
+
+    /// Zeroes the task's rows of every x-plane of the variables that no slot reads (the gather
+    /// gives them nothing; only `ū` is added to them, later).
+    fn zero_unread(&self) {
+        let n = self.plan.n;
+        let rows = (self.y1 - self.y0) * n;
+        for var in (0..self.plan.nv).filter(|&v| self.plan.var_taps[v].is_empty()) {
+            let first = self.gb + (var * n * n + self.y0) * n;
+            if rows == n * n {
+                // All the rows: the variable's whole box, in one piece.
+                // SAFETY: as below, for every plane at once.
+                unsafe { self.grad.zero(first, n * n * n) };
+                continue;
+            }
+            for x in 0..n {
+                // SAFETY: rows y0..y1 of this box belong to this task alone, and they lie in
+                // the gradient (`zero` checks the bounds).
+                unsafe { self.grad.zero(first + x * n * n, rows) };
+            }
         }
     }
 
@@ -1220,11 +1242,7 @@ impl Task<'_> {
         };
         for var in 0..plan.nv {
             if plan.var_taps[var].is_empty() {
-                // No slot reads `var`: its rows `ys` of the new plane `qx + 2g` are zeros, and
-                // no other plane gets anything from `qx`.
-                let at = self.gb + ((var * n + qx + 2 * g) * n + ys.start) * n;
-                // SAFETY: rows `ys` are the task's, and lie in the gradient (`zero` checks).
-                unsafe { self.grad.zero(at, ys.len() * n) };
+                // No slot reads `var`: nothing to gather (its rows are zeroed whole before).
                 continue;
             }
             // The chunks of a row in groups of up to 4, one pass over the taps each.
