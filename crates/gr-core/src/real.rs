@@ -334,36 +334,36 @@ mod simd {
     //! Portable fallback: plain arrays.
     use crate::real::Real;
     pub const WIDTH: usize = 8;
-    pub type V = [f64; 8];
+    pub type V = [f64; WIDTH];
     #[inline(always)]
     fn zip(a: V, b: V, f: impl Fn(f64, f64) -> f64) -> V {
-        let mut r = [0.0; 8];
-        for k in 0..8 {
+        let mut r = [0.0; WIDTH];
+        for k in 0..WIDTH {
             r[k] = f(a[k], b[k]);
         }
         r
     }
     #[inline(always)]
     fn map(a: V, f: impl Fn(f64) -> f64) -> V {
-        let mut r = [0.0; 8];
-        for k in 0..8 {
+        let mut r = [0.0; WIDTH];
+        for k in 0..WIDTH {
             r[k] = f(a[k]);
         }
         r
     }
     #[inline(always)]
     pub fn load(s: &[f64]) -> V {
-        let mut r = [0.0; 8];
-        r.copy_from_slice(&s[..8]);
+        let mut r = [0.0; WIDTH];
+        r.copy_from_slice(&s[..WIDTH]);
         r
     }
     #[inline(always)]
     pub fn store(v: V, d: &mut [f64]) {
-        d[..8].copy_from_slice(&v);
+        d[..WIDTH].copy_from_slice(&v);
     }
     #[inline(always)]
     pub fn splat(c: f64) -> V {
-        [c; 8]
+        [c; WIDTH]
     }
     #[inline(always)]
     pub fn add(a: V, b: V) -> V {
@@ -383,8 +383,8 @@ mod simd {
     }
     #[inline(always)]
     pub fn fma(a: V, b: V, c: V) -> V {
-        let mut r = [0.0; 8];
-        for k in 0..8 {
+        let mut r = [0.0; WIDTH];
+        for k in 0..WIDTH {
             r[k] = a[k].mul_add(b[k], c[k]);
         }
         r
