@@ -201,8 +201,8 @@ struct Plan {
     /// ([`GatherTap`]), slots in order. The adjoint's gather tables are built from these.
     var_taps: Vec<Vec<GatherTap>>,
     /// The profiles of [`AlongX::D1`] and [`AlongX::D2`]: the dimensionless weights of the
-    /// 1-D stencils along x, by shift `ox + g`.
-    x_profiles: [Vec<f64>; 2],
+    /// 1-D stencils along x, by shift `ox + g` (zero beyond `2g`).
+    x_profiles: [[f64; MAX_SHIFTS]; 2],
     /// The largest offset (from interior point (0, 0, 0)) of any value the stencils or `u`
     /// read.
     max_offset: usize,
@@ -335,7 +335,7 @@ impl Plan {
         }
         let max_offset = u_base.iter().copied().fold(max_tap, usize::max);
         let profile = |st: Stencil| {
-            let mut w = vec![0.0; 2 * g + 1];
+            let mut w = [0.0; MAX_SHIFTS];
             for &(o, c) in st.taps() {
                 w[(o[0] + g as i32) as usize] = c;
             }
@@ -1224,11 +1224,7 @@ impl Task<'_> {
         let (n, g) = (plan.n, plan.g);
         let n2 = n * n;
         let gt = self.gather;
-        let [w1, w2] = &plan.x_profiles;
-        let (w1, w2): ([S; MAX_SHIFTS], [S; MAX_SHIFTS]) = (
-            std::array::from_fn(|sx| S::from_f64(w1.get(sx).copied().unwrap_or(0.0))),
-            std::array::from_fn(|sx| S::from_f64(w2.get(sx).copied().unwrap_or(0.0))),
-        );
+        let [w1, w2] = plan.x_profiles.map(|w| w.map(S::from_f64));
         // The size that makes every load below in bounds (see the SAFETY note).
         assert!(
             ring.len() == gt.ring_len(plan),
