@@ -32,6 +32,7 @@ use std::time::{Duration, Instant};
 use criterion::{BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
 use gr::core::cpu;
+use gr::core::rng::SplitMix64;
 use gr::core::{Boxes, Lanes, PointKernel, Real};
 use ndarray::Array5;
 
@@ -258,13 +259,8 @@ fn once(case: &str) {
 /// 0.1, as in the loss, which seeds it from the outputs.
 fn pointwise<K: PointKernel>() -> (f64, f64) {
     let info = &K::INFO;
-    let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-    let mut small = || {
-        state = state
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        Lanes::from_f64(0.1 * ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5))
-    };
+    let mut rng = SplitMix64(1);
+    let mut small = || Lanes::from_f64(rng.uniform(-0.05, 0.05));
     let u: Vec<Lanes> = info
         .inputs
         .iter()
