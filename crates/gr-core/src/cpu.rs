@@ -1424,13 +1424,8 @@ mod tests {
     }
 
     fn pseudo_random(shape: [usize; 5], seed: u64) -> Array5<f64> {
-        let mut x = seed;
-        Array5::from_shape_simple_fn(shape, || {
-            x = x
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        })
+        let mut rng = crate::rng::SplitMix64(seed);
+        Array5::from_shape_simple_fn(shape, || rng.uniform(-0.5, 0.5))
     }
 
     /// Every block size, down to one row (less than the 2g rows a block recomputes), gives the
