@@ -8,26 +8,27 @@
 //! y) that walk x, so the planes the stencils read stay in cache.
 //!
 //! **Adjoint** ([`adjoint`]) runs in tasks of (box, block of rows along y) that walk the
-//! interior x-planes, and within a plane the rows, so that everything they touch is a few rows
-//! or planes and stays in cache. For each interior row, the *pointwise* step recomputes `u`,
-//! `∂u`, `∂∂u` (same chunks as the forward pass), calls [`PointKernel::adjoint`] with the
-//! output cotangents, adds `ū` to the gradient and keeps the derivative cotangents (*slot
-//! cotangents*) in a ring of the last `2g + 4` rows of the plane (each row along `z` padded
-//! with `2g` zeros on both sides). Then the *gather* step does the transposed stencils for
-//! four gridpoint rows (ghosts included): for each row `y` it collects, in registers,
-//! `Σ scale · w · slot_bar` over the taps of every slot reading each variable whose source
-//! lies in the ring (rows `y − 2g ..= y` of the current plane `qx`), one sum for each x-offset
-//! of the taps, and adds the sum of offset `sx` to gridpoint row `(qx + sx, y)` (the sum of
-//! offset `2g`, the first that row receives, is stored: the gradient is never zeroed as a
-//! whole). So the gradient planes `qx ..= qx + 2g` are the accumulators of the transposed
-//! x-stencils, and the memory besides the inputs and the gradient is one ring
-//! (`slots · (2g + 4) · (N + 2g)` values) per task in flight instead of the slot cotangents of
-//! whole boxes. A block of rows recomputes the
-//! pointwise adjoint of the `2g` interior rows before it that its gather reads; blocks are
-//! only made when there are fewer boxes than threads. Each gradient value is written by one
-//! task, in a fixed order, so the scheme needs no atomics (on a GPU it is one thread per
-//! gridpoint collecting from its neighbours) and the result depends neither on the blocks nor
-//! on the number of threads.
+//! interior x-planes, and within a plane passes of gridpoint rows, so that everything they
+//! touch is a few rows or planes and stays in cache. For each interior row, the *pointwise*
+//! step recomputes `u`, `∂u`, `∂∂u` (same chunks as the forward pass), calls
+//! [`PointKernel::adjoint`] with the output cotangents, adds `ū` to the gradient and keeps the
+//! derivative cotangents (*slot cotangents*) in a *slab*: per slot, the rows of the plane along
+//! z, each of its interior values followed by `2g` zeros, one after the other. Then the
+//! *gather* step does the transposed stencils for the pass's gridpoint rows (ghosts included),
+//! taken as one vector: in that layout every tap is a plain shift of it, and reads outside the
+//! interior read zeros. For each chunk of points it collects, in registers,
+//! `Σ scale · w · slot_bar` over the taps of every slot reading each variable, one sum for
+//! each x-profile of the taps, and adds the part of offset `sx` to gridpoint plane `qx + sx`
+//! (the part of offset `2g`, the first that plane receives, is stored: the gradient is never
+//! zeroed as a whole). So the gradient planes `qx ..= qx + 2g` are the accumulators of the
+//! transposed x-stencils, and the memory besides the inputs and the gradient is one slab (at
+//! most 256 KB, or `2g + 4` rows plus `2g` mirrored ones, see `Gather`) per task in flight
+//! instead of the slot cotangents of whole boxes. A block of rows recomputes the pointwise
+//! adjoint of the `2g` interior rows before it that its gather reads; blocks are only made
+//! when there are fewer boxes than threads. Each gradient value is written by one task, in a
+//! fixed order, so the scheme needs no atomics (on a GPU it is one thread per gridpoint
+//! collecting from its neighbours) and the result depends neither on the blocks nor on the
+//! number of threads.
 //!
 //! Chunking along `z`: with `nz` interior points per row, chunks of `L =` [`LANES`] (8 with
 //! AVX-512, 4 with AVX2) start at `0, L, 2L, …`; if `nz` is not a multiple of `L` the last
@@ -610,9 +611,9 @@ impl SharedOut {
 /// does not read.
 ///
 /// Memory besides the result: per task in flight (a block of rows of one box, see the module
-/// documentation), the derivative cotangents of `2g + 4` rows along `z`, about
-/// `(2g + 4)·(N + 2g)` values per derivative slot of the kernel (387 KB for the CCZ4 metric
-/// kernel at N = 64).
+/// documentation), the derivative cotangents of the task's rows of one x-plane, `(rows + 2g)
+/// · N` values per derivative slot of the kernel, if that is at most 256 KB (218 KB for the
+/// CCZ4 metric kernel at N = 16), else of a ring of about `4 + 4g` rows (519 KB at N = 64).
 ///
 /// # Errors
 /// As [`forward`], and [`GrError::Shape`] if `out_bar` does not have the shape of the forward
@@ -623,7 +624,7 @@ pub fn adjoint<K: PointKernel>(
     params: &[f64],
     out_bar: ArrayView5<f64>,
 ) -> Result<Array5<f64>> {
-    adjoint_in_blocks::<K>(boxes, dx, params, out_bar, None)
+    adjoint_in_blocks::<K>(boxes, dx, params, out_bar, Split::default())
 }
 
 /// The sums of squares of the outputs and the gradient of a weighted sum of them, in one
@@ -645,7 +646,7 @@ pub fn squares_and_gradient<K: PointKernel>(
     params: &[f64],
     weights: &[f64],
 ) -> Result<(Array2<f64>, Array5<f64>)> {
-    squares_and_gradient_in_blocks::<K>(boxes, dx, params, weights, None)
+    squares_and_gradient_in_blocks::<K>(boxes, dx, params, weights, Split::default())
 }
 
 /// [`squares_and_gradient`] that writes the gradient into `grad` (every value of it, so its
@@ -685,25 +686,25 @@ pub fn squares_and_gradient_into<K: PointKernel>(
         boxes,
         params,
         weights,
-        None,
+        Split::default(),
         SharedOut(g.as_mut_ptr(), g.len()),
     )
 }
 
-/// [`squares_and_gradient`] with `blocks` blocks of rows per box (`None`:
-/// [`adjoint_blocks`]). The results do not depend on `blocks`.
+/// [`squares_and_gradient`] with the work divided as `split` says. The results do not depend
+/// on it.
 fn squares_and_gradient_in_blocks<K: PointKernel>(
     boxes: &Boxes,
     dx: f64,
     params: &[f64],
     weights: &[f64],
-    blocks: Option<usize>,
+    split: Split,
 ) -> Result<(Array2<f64>, Array5<f64>)> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
     // SAFETY: `squares_run` writes every value of the gradient (see `run_adjoint`).
     unsafe {
         fresh_gradient(&plan, boxes, |grad| {
-            squares_run::<K>(&plan, boxes, params, weights, blocks, grad)
+            squares_run::<K>(&plan, boxes, params, weights, split, grad)
         })
     }
 }
@@ -715,7 +716,7 @@ fn squares_run<K: PointKernel>(
     boxes: &Boxes,
     params: &[f64],
     weights: &[f64],
-    blocks: Option<usize>,
+    split: Split,
     grad: SharedOut,
 ) -> Result<Array2<f64>> {
     if weights.len() != plan.n_out || weights.iter().any(|w| !w.is_finite()) {
@@ -736,7 +737,7 @@ fn squares_run<K: PointKernel>(
         weights,
         squares: SharedOut(rows.as_mut_ptr(), rows.len()),
     };
-    run_adjoint::<K>(plan, boxes, params, seed, blocks, grad)?;
+    run_adjoint::<K>(plan, boxes, params, seed, split, grad)?;
     Ok(Array2::from_shape_fn((nb, plan.n_out), |(b, k)| {
         (0..ni).map(|y| rows[(b * ni + y) * plan.n_out + k]).sum()
     }))
@@ -755,14 +756,22 @@ enum Seed<'a> {
     },
 }
 
-/// [`adjoint`] with `blocks` blocks of rows per box (`None`: [`adjoint_blocks`]). The result
-/// does not depend on `blocks`.
+/// How the adjoint divides its work (`None`: the default). The results do not depend on it.
+#[derive(Clone, Copy, Default)]
+struct Split {
+    /// Blocks of gridpoint rows along y per box ([`adjoint_blocks`]).
+    blocks: Option<usize>,
+    /// Gridpoint rows per pass of the gather ([`Gather::new`]).
+    pass_rows: Option<usize>,
+}
+
+/// [`adjoint`] with the work divided as `split` says. The result does not depend on it.
 fn adjoint_in_blocks<K: PointKernel>(
     boxes: &Boxes,
     dx: f64,
     params: &[f64],
     out_bar: ArrayView5<f64>,
-    blocks: Option<usize>,
+    split: Split,
 ) -> Result<Array5<f64>> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
     let (nb, n, ni) = (boxes.n_boxes(), plan.n, plan.ni);
@@ -785,7 +794,7 @@ fn adjoint_in_blocks<K: PointKernel>(
     // SAFETY: `run_adjoint` writes every value of the gradient.
     let ((), grad) = unsafe {
         fresh_gradient(&plan, boxes, |grad| {
-            run_adjoint::<K>(&plan, boxes, params, Seed::Given(ob), blocks, grad)
+            run_adjoint::<K>(&plan, boxes, params, Seed::Given(ob), split, grad)
         })?
     };
     Ok(grad)
@@ -829,33 +838,25 @@ fn run_adjoint<K: PointKernel>(
     boxes: &Boxes,
     params: &[f64],
     seed: Seed<'_>,
-    blocks: Option<usize>,
+    split: Split,
     grad: SharedOut,
 ) -> Result<()> {
-    let (nb, n, ni) = (boxes.n_boxes(), plan.n, plan.ni);
     let data = boxes.data.as_standard_layout();
     let data = contiguous(data.as_slice(), "box data")?;
     let len: usize = gradient_shape(plan, boxes).iter().product();
     assert_eq!(grad.1, len, "gradient of the wrong size");
     if len > 0 {
-        let blocks = blocks.unwrap_or_else(|| adjoint_blocks(nb, n, rayon::current_num_threads()));
-        let gather = Gather::new(plan);
         // The tasks of `adjoint_run` cover every (box, row y) once, and each writes its rows
         // of every variable and x-plane (the first `2g` planes by zeroing them, the others in
         // the gather; the variables no slot reads by zeroing them whole).
-        if ni >= LANES {
-            adjoint_run::<K, Lanes>(plan, &gather, blocks, data, seed, params, grad);
+        if plan.ni >= LANES {
+            adjoint_run::<K, Lanes>(plan, split, data, seed, params, grad);
         } else {
-            adjoint_run::<K, f64>(plan, &gather, blocks, data, seed, params, grad);
+            adjoint_run::<K, f64>(plan, split, data, seed, params, grad);
         }
     }
     Ok(())
 }
-
-/// Gridpoint rows that one pass of the adjoint's gather serves: the ring holds `2g +
-/// GATHER_ROWS` rows of slot cotangents, and each of them is read from the L2 cache once per
-/// pass (rather than `2g + 1` times, once per gridpoint row).
-const GATHER_ROWS: usize = 4;
 
 /// Shifts `ox + g` of the widest stencils (sixth order, `g = 3`).
 const MAX_SHIFTS: usize = 7;
@@ -895,93 +896,133 @@ impl AlignedZeros {
     }
 }
 
-/// The adjoint's gather tables.
+/// The adjoint's slab of slot cotangents, and its gather tables.
 ///
-/// A task keeps the slot cotangents of the interior x-plane `qx` it is on in a ring of
-/// [`Gather::ring_rows`] rows along y (interior row `qy` in ring row `qy mod ring_rows`; axes
-/// (slot, ring row, z padded with zeros: [`Gather::pad`] before the interior, at least `2g`
-/// after it)): the taps of gridpoint row `y` read the interior rows `y − 2g ..= y` only. The ring is aligned to
-/// and its rows are a multiple of [`LANES`] values, so that most stores of slot cotangents
-/// are aligned (an unaligned store of [`Lanes`] writes two cache lines).
+/// A task keeps the slot cotangents of the interior x-plane `qx` it is on in a *slab*: per
+/// slot, `2g` zeros, then rows of `N` values, one per interior row `qy` along y: its `N − 2g`
+/// interior values and `2g` zeros. With that layout gridpoint `(y, z)` reads slot `s` at
+/// offset `(y − y_pass)·N + z` plus a constant of the tap, `s · seg + (2g − sy)·N + 2g − sz`
+/// (`sy`, `sz`: the tap's shifted in-plane offset): the rows of a pass of gridpoint rows
+/// `y_pass..` are one vector along which every tap is a plain shift, and reads that fall
+/// outside the interior (along z, or of rows along y that are not interior, which are kept at
+/// zero) read zeros. The rows are kept as a ring of [`Gather::ring_rows`] rows: row
+/// `v = qy − (y0 − 2g)` of the task at position `v mod ring_rows`. A pass of `G` gridpoint rows
+/// reads `G + 2g` consecutive rows; where a task takes several passes, `ring_rows` is a
+/// multiple of `G` and the rows at positions `0..2g` are also stored after the ring (at
+/// `ring_rows..ring_rows + 2g`), so that every pass reads its rows at consecutive positions.
 struct Gather {
-    /// Rows of the ring: `2g +` [`GATHER_ROWS`].
+    /// Gridpoint rows per pass, `G`.
+    pass_rows: usize,
+    /// Rows of the ring.
     ring_rows: usize,
-    /// Zeros before the interior in a ring row: [`LANES`] (at least `2g`).
-    pad: usize,
-    /// Length of a ring row: `pad + (N − 2g) + 2g` rounded up to a multiple of [`LANES`].
-    row: usize,
+    /// Positions `0..2g` are stored again after the ring (the task takes several passes).
+    mirror: bool,
+    /// Values per slot: `2g` zeros and the rows (the ring's and the mirrored ones), rounded up
+    /// to a multiple of [`LANES`].
+    seg: usize,
     /// The gather taps of every variable and gridpoint row `y`: entry `var · N + y` holds
     /// three ranges of [`Gather::taps`], `(offset, weight)` each, of the taps of the slots
-    /// reading `var` whose source row `y − g − oy` lies in the interior: the
-    /// [`AlongX::Centre`], [`AlongX::D1`] and [`AlongX::D2`] ones. Interior plane `qx` sums
-    /// `Σ c · R[z + offset]` over each range, from its ring `R`, into `C`, `P` and `Q`, and
-    /// adds `C` to gridpoint `(qx + g, y, z)` and `w₁(ox) · P + w₂(ox) · Q` to gridpoint
-    /// `(qx + g + ox, y, z)` for `ox ≠ 0`.
+    /// reading `var` whose source row `y − sy` is interior: the [`AlongX::Centre`],
+    /// [`AlongX::D1`] and [`AlongX::D2`] ones. Each of the three lists of a variable is
+    /// ordered by `sy`, so the ranges of rows `ya < yb` span those of the rows between them.
+    /// Interior plane `qx` sums `Σ c · slab[f + offset]` over each range into `C`, `P` and
+    /// `Q`, and adds `C` to gridpoint `(qx + g, y, z)` and `w₁(ox) · P + w₂(ox) · Q` to
+    /// gridpoint `(qx + g + ox, y, z)` for `ox ≠ 0`.
     rows: Vec<[std::ops::Range<usize>; 3]>,
     /// See [`Gather::rows`].
     taps: Vec<(usize, f64)>,
 }
 
+/// The slab of a task that serves all its gridpoint rows in one pass should not take more
+/// bytes than this (it is read from the L2 cache); else a pass serves [`PASS_ROWS`] rows.
+const ONE_PASS_BYTES: usize = 256 * 1024;
+
+/// Gridpoint rows per pass of the gather where one pass per x-plane would need too large a
+/// slab.
+const PASS_ROWS: usize = 4;
+
+/// Chunks of [`Chunk::W`] points that the gather sums at once, one accumulator each.
+const GATHER_CHUNKS: usize = 8;
+
 impl Gather {
-    fn new(plan: &Plan) -> Self {
+    /// The tables for tasks of `task_rows` gridpoint rows, `pass_rows` rows per pass (`None`:
+    /// all of them if the slab takes at most [`ONE_PASS_BYTES`], else [`PASS_ROWS`]).
+    fn new(plan: &Plan, task_rows: usize, pass_rows: Option<usize>) -> Self {
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
-        let pad = LANES.max(2 * g);
-        let row = (pad + n).next_multiple_of(LANES);
-        let ring_rows = 2 * g + GATHER_ROWS;
-        // Gridpoint (x, y, z) reads slot s at interior (x − sx, y − sy, z − sz): ring row
-        // (y − sy) mod ring_rows (y − sy must be interior) of plane x − sx, at padded
-        // z + 2g − sz.
+        let seg_of = |rows: usize| (2 * g + rows * n).next_multiple_of(LANES);
+        let one_pass = seg_of(task_rows + 2 * g) * plan.slots.len() * 8 <= ONE_PASS_BYTES;
+        let pass_rows = pass_rows
+            .unwrap_or(if one_pass { task_rows } else { PASS_ROWS })
+            .clamp(1, task_rows.max(1));
+        let mirror = pass_rows < task_rows;
+        let (ring_rows, stored) = if mirror {
+            let m = pass_rows * (pass_rows + 2 * g).div_ceil(pass_rows);
+            (m, m + 2 * g)
+        } else {
+            (pass_rows + 2 * g, pass_rows + 2 * g)
+        };
+        let seg = seg_of(stored);
         let mut rows = Vec::with_capacity(plan.nv * n);
         let mut taps = Vec::new();
-        // Ring row of each interior row, and each variable's taps by their x-profile.
-        let ring_row: Vec<usize> = (0..ni).map(|qy| qy % ring_rows).collect();
         let kinds = [AlongX::Centre, AlongX::D1, AlongX::D2];
         for vt in &plan.var_taps {
-            let by_kind = kinds.map(|k| vt.iter().filter(|t| t.along_x == k).collect::<Vec<_>>());
+            let by_kind = kinds.map(|k| {
+                let mut list: Vec<&GatherTap> = vt.iter().filter(|t| t.along_x == k).collect();
+                list.sort_by_key(|t| t.yz[0]);
+                let first = taps.len();
+                taps.extend(list.iter().map(|t| {
+                    let [sy, sz] = t.yz;
+                    (t.slot * seg + (2 * g - sy) * n + 2 * g - sz, t.weight)
+                }));
+                (first, list)
+            });
             for y in 0..n {
-                rows.push(by_kind.each_ref().map(|list| {
-                    let first = taps.len();
-                    for t in list {
-                        if let Some(qy) = y.checked_sub(t.yz[0]).filter(|&q| q < ni) {
-                            let r = t.slot * ring_rows + ring_row[qy];
-                            taps.push((r * row + pad - t.yz[1], t.weight));
-                        }
-                    }
-                    first..taps.len()
+                // The taps whose source row y − sy is interior: y − ni < sy <= y.
+                rows.push(by_kind.each_ref().map(|(first, list)| {
+                    let lo = list.partition_point(|t| t.yz[0] + ni <= y);
+                    let hi = list.partition_point(|t| t.yz[0] <= y);
+                    first + lo..first + hi
                 }));
             }
         }
         Gather {
+            pass_rows,
             ring_rows,
-            pad,
-            row,
+            mirror,
+            seg,
             rows,
             taps,
         }
     }
 
-    /// Values in the ring of one task.
-    fn ring_len(&self, plan: &Plan) -> usize {
-        plan.slots.len() * self.ring_rows * self.row
+    /// Values in the slab of one task.
+    fn slab_len(&self, plan: &Plan) -> usize {
+        plan.slots.len() * self.seg
+    }
+
+    /// Offset in a slot's part of the slab of ring position `pos`.
+    fn at(&self, plan: &Plan, pos: usize) -> usize {
+        2 * plan.g + pos * plan.n
     }
 }
 
 /// Runs the adjoint in tasks of (box, block of gridpoint rows `y0..y1`).
 ///
 /// A task owns rows `y0..y1` of every variable and x-plane of the gradient of its box. It
-/// walks the interior x-planes `qx` in order and, within a plane, the gridpoint rows `y`:
-/// first the pointwise adjoint of the interior rows `qy <= y` it has not done yet (from
-/// `max(y0 − 2g, 0)` on, so a block recomputes `2g` rows of the block before), which adds `ū`
-/// to gridpoint row `(qx + g, qy + g)` if that row is the task's and puts the slot cotangents
-/// in the ring; then gridpoint row `y` collects from the ring, for each shift `sx`, the taps
-/// with `ox + g = sx`, and adds them to gridpoint row `(qx + sx, y)`. Every gradient value
-/// thus gathers, from its neighbours and in a fixed order (by `qx`; `ū` before the taps), the
-/// contributions of every tap whose source is interior, and is written by one task only: the
-/// result depends neither on the blocks nor on the number of threads.
+/// walks the interior x-planes `qx` in order and, within a plane, passes of
+/// [`Gather::pass_rows`] gridpoint rows: first the pointwise adjoint of the interior rows
+/// `qy` the pass reads that it has not done yet (from `max(y0 − 2g, 0)` on, so a block
+/// recomputes `2g` rows of the block before), which adds `ū` to gridpoint row
+/// `(qx + g, qy + g)` if that row is the task's and puts the slot cotangents in the slab
+/// ([`Gather`]); then the pass's gridpoint rows collect from the slab, for each shift `sx`,
+/// the taps with `ox + g = sx`, and add them to gridpoint rows `(qx + sx, y)`. Every gradient
+/// value thus gathers, from its neighbours and in a fixed order (by `qx`; `ū` before the
+/// taps; the taps of a sum in the order of [`Gather::rows`]), the contributions of every tap
+/// whose source is interior, and is written by one task only: the result depends neither on
+/// the blocks, nor on the passes, nor on the number of threads.
 fn adjoint_run<K: PointKernel, S: Chunk>(
     plan: &Plan,
-    gather: &Gather,
-    blocks: usize,
+    split: Split,
     data: &[f64],
     seed: Seed<'_>,
     params: &[f64],
@@ -990,18 +1031,23 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
     let (n, g, ni) = (plan.n, plan.g, plan.ni);
     let box_len = plan.nv * n * n * n;
     let obox_len = plan.n_out * ni * ni * ni;
+    let blocks = split
+        .blocks
+        .unwrap_or_else(|| adjoint_blocks(grad.1 / box_len, n, rayon::current_num_threads()));
     let yb = n.div_ceil(blocks.clamp(1, n));
+    let gather = &Gather::new(plan, yb, split.pass_rows);
     let tasks: Vec<(usize, usize)> = (0..grad.1 / box_len)
         .flat_map(|b| (0..n.div_ceil(yb)).map(move |j| (b, j)))
         .collect();
-    let ring_len = gather.ring_len(plan);
+    let slab_len = gather.slab_len(plan);
     tasks.into_par_iter().for_each_init(
         || {
-            // The padding of the ring rows is never written, so it stays zero.
-            (Buffers::<S>::new(plan), AlignedZeros::new(ring_len))
+            // The zeros the slab's layout relies on (before each slot's rows, and after each
+            // row's interior values) are never written.
+            (Buffers::<S>::new(plan), AlignedZeros::new(slab_len))
         },
-        |(buf, ring), (b, j)| {
-            let ring = ring.values_mut();
+        |(buf, slab), (b, j)| {
+            let slab = &mut slab.values_mut()[..slab_len];
             let task = Task {
                 plan,
                 gather,
@@ -1019,8 +1065,6 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
                 y0: j * yb,
                 y1: ((j + 1) * yb).min(n),
             };
-            let q0 = task.y0.saturating_sub(2 * g);
-            let q1 = task.y1.min(ni);
             // Gridpoint plane x first receives from interior plane max(x − 2g, 0): planes
             // 0..2g are zeroed before, and the gather of interior plane qx writes the first
             // values of plane qx + 2g. The variables no slot reads are zeroed whole.
@@ -1028,20 +1072,34 @@ fn adjoint_run<K: PointKernel, S: Chunk>(
             for x in 0..2 * g {
                 task.zero_plane(x);
             }
+            let (rows, m) = (gather.pass_rows, gather.ring_rows);
+            let passes = (task.y1 - task.y0).div_ceil(rows);
+            // Slab row v holds interior row qy = v + y0 − 2g (zeros if it is not interior).
+            let first = task.y0 as isize - 2 * g as isize;
             for qx in 0..ni {
-                let mut next = q0;
-                for y in (task.y0..task.y1).step_by(GATHER_ROWS) {
-                    let ys = y..(y + GATHER_ROWS).min(task.y1);
-                    while next < q1 && next < ys.end {
-                        task.pointwise_row::<K, S>(qx, next, ring, params, buf);
+                // With one pass, the rows that are not interior are at the same positions in
+                // every plane.
+                let zero_again = qx == 0 || passes > 1;
+                let mut next = first;
+                for k in 0..passes {
+                    let ys = task.y0 + k * rows;
+                    let ye = (ys + rows).min(task.y1);
+                    while next < ye as isize {
+                        let pos = (next - first) as usize % m;
+                        match usize::try_from(next) {
+                            Ok(qy) if qy < ni => {
+                                task.pointwise_row::<K, S>(qx, qy, slab, pos, params, buf);
+                            }
+                            _ if zero_again => task.zero_slab_row(slab, pos),
+                            _ => {}
+                        }
                         next += 1;
                     }
-                    if n % LANES == 0 {
-                        task.gather_rows::<Lanes, true>(ring, qx, ys);
-                    } else if n > LANES {
-                        task.gather_rows::<Lanes, false>(ring, qx, ys);
+                    let window = k * rows % m;
+                    if (ye - ys) * n >= LANES {
+                        task.gather_pass::<Lanes>(slab, qx, ys..ye, window);
                     } else {
-                        task.gather_rows::<f64, true>(ring, qx, ys);
+                        task.gather_pass::<f64>(slab, qx, ys..ye, window);
                     }
                 }
             }
@@ -1114,19 +1172,20 @@ impl Task<'_> {
 
     /// Pointwise adjoint over interior row `yi` of interior x-plane `xi`: adds `ū` to the
     /// gradient (and, for [`BoxSeed::Quadratic`], the outputs' squares to the row sums) if its
-    /// gridpoint row `yi + g` is the task's, and stores the slot cotangents in ring row
-    /// `yi mod (2g + 1)`.
+    /// gridpoint row `yi + g` is the task's, and stores the slot cotangents at ring position
+    /// `pos` (and its mirror, see [`Gather`]).
     fn pointwise_row<K: PointKernel, S: Chunk>(
         &self,
         xi: usize,
         yi: usize,
-        ring: &mut [f64],
+        slab: &mut [f64],
+        pos: usize,
         params: &[f64],
         buf: &mut Buffers<S>,
     ) {
         let plan = self.plan;
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
-        let (nsy, row, pad) = (self.gather.ring_rows, self.gather.row, self.gather.pad);
+        let gt = self.gather;
         let ni2 = ni * ni;
         let ni3 = ni2 * ni;
         let zero = S::from_f64(0.0);
@@ -1142,10 +1201,12 @@ impl Task<'_> {
         // The interior row's first point in gridpoint row (var 0, xi + g, yi + g) of the
         // gradient; variable `var`'s is `var · N³` further on.
         let u_row = self.gb + ((xi + g) * n + yi + g) * n + g;
-        let ry = yi % nsy;
+        // Where the row goes in the slab, and how far on its mirror is, if it has one.
+        let row_at = gt.at(plan, pos);
+        let mirror = (gt.mirror && pos < 2 * g).then_some(gt.ring_rows * n);
         assert!(
-            ring.len() == self.gather.ring_len(plan),
-            "slot ring of the wrong size"
+            slab.len() == gt.slab_len(plan) && pos < gt.ring_rows,
+            "slot slab of the wrong size"
         );
         let out_weight = match self.seed {
             BoxSeed::Given(_) => &plan.zero_weights[..],
@@ -1185,168 +1246,244 @@ impl Task<'_> {
                     v.add_from(dst, skip);
                 }
             }
-            // Slot s's values go to ring row s · nsy + ry.
-            let mut at = ry * row + pad + zs;
+            // Slot s's values go to s · seg + row_at.
+            let mut at = row_at + zs;
             for &v in der_bar.iter() {
                 // Lanes an earlier chunk did are overwritten with the same values (the
                 // arithmetic is lane-wise, so a point's results do not depend on its lane).
-                // SAFETY: s < slots, ry < nsy and pad + zs + W <= pad + ni < row, so the
-                // values are in ring row `s · nsy + ry` < slots · nsy, of the ring's size
-                // (checked above).
-                unsafe { store_unchecked(v, ring, at) };
-                at += nsy * row;
+                // SAFETY: s < slots, and row_at + zs + W <= 2g + pos · N + ni, and also with
+                // the mirror's (ring_rows · N) more, is within slot s's seg values (pos <
+                // ring_rows, and a mirrored pos < 2g), of the slab's size (checked above).
+                unsafe { store_unchecked(v, slab, at) };
+                if let Some(m) = mirror {
+                    unsafe { store_unchecked(v, slab, at + m) };
+                }
+                at += gt.seg;
             }
         }
     }
 
-    /// Transposed stencils in gather form, the part of interior x-plane `qx`, for gridpoint rows
-    /// `ys` (the task's): for every row `y` and shift `sx`,
-    /// `grad[var][qx + sx, y, z] += Σ scale · w · slot_bar[qx, y − g − oy, z − g − oz]` over
-    /// the taps with `ox + g = sx` of every slot reading `var` whose source is interior,
-    /// factored along x ([`Gather::rows`]): three sums over the ring per row and chunk, `C`
-    /// (the taps at `ox = 0`), `P` and `Q`, and `w₁(ox) · P + w₂(ox) · Q` for each `ox ≠ 0`.
-    /// The sums of `sx = 2g` are the first values of gridpoint plane `qx + 2g`, and are stored
-    /// (zeros where there are no taps) instead of added. The zero padding of the ring rows
-    /// takes care of `z`. Variable by variable and, within one, by groups of chunks along
-    /// `z`, so that the ring rows one variable reads stay in the L1 cache while all the rows
-    /// of `ys` take their taps from them. `ALIGNED`: `N` is a multiple of `S::W`, so that no
-    /// chunk overlaps the one before.
+    /// Zeroes the interior values of ring position `pos` (and of its mirror) of every slot:
+    /// a row along y that is not interior.
+    fn zero_slab_row(&self, slab: &mut [f64], pos: usize) {
+        let (plan, gt) = (self.plan, self.gather);
+        let at = gt.at(plan, pos);
+        let mirror = (gt.mirror && pos < 2 * plan.g).then(|| gt.at(plan, pos + gt.ring_rows));
+        for slot in slab.chunks_exact_mut(gt.seg) {
+            for a in std::iter::once(at).chain(mirror) {
+                slot[a..a + plan.ni].fill(0.0);
+            }
+        }
+    }
+
+    /// Transposed stencils in gather form, the part of interior x-plane `qx`, for the gridpoint
+    /// rows `ys` of one pass (the task's), whose slab rows start at ring position `window`:
+    /// for every gridpoint `(y, z)` and shift `sx`,
+    /// `grad[var][qx + sx, y, z] += Σ scale · w · slot_bar[qx, y − sy, z − sz]` over the taps
+    /// with `ox + g = sx` of every slot reading `var`, factored along x ([`Gather::rows`]):
+    /// three sums over the slab per chunk, `C` (the taps at `ox = 0`), `P` and `Q`, and
+    /// `w₁(ox) · P + w₂(ox) · Q` for each `ox ≠ 0`. The rows `ys` are one vector of
+    /// `|ys| · N` points, in [`GATHER_CHUNKS`] chunks at a time; a group of chunks takes the
+    /// taps of the rows it spans (the taps of another of those rows read zeros). The sums of
+    /// `sx = 2g` are the first values of gridpoint plane `qx + 2g`, and are stored (zeros
+    /// where there are no taps) instead of added.
     ///
     /// # Panics
-    /// If `ring` does not have the size [`adjoint_run`] gives it (an internal error).
-    fn gather_rows<S: Chunk, const ALIGNED: bool>(
+    /// If `slab` does not have the size [`adjoint_run`] gives it, or the pass has fewer than
+    /// `S::W` points (internal errors).
+    fn gather_pass<S: Chunk>(
         &self,
-        ring: &[f64],
+        slab: &[f64],
         qx: usize,
         ys: std::ops::Range<usize>,
+        window: usize,
     ) {
         let plan = self.plan;
         let (n, g) = (plan.n, plan.g);
         let n2 = n * n;
         let gt = self.gather;
-        let [w1, w2] = plan.x_profiles.map(|w| w.map(S::from_f64));
-        // The size that makes every load below in bounds (see the SAFETY note).
+        let profiles = plan.x_profiles.map(|w| w.map(S::from_f64));
+        // The size and length that make every load below in bounds (see the SAFETY note).
         assert!(
-            ring.len() == gt.ring_len(plan),
-            "slot ring of the wrong size"
+            slab.len() == gt.slab_len(plan) && ys.len() <= gt.pass_rows,
+            "slot slab of the wrong size"
         );
-        let n_chunks = n.div_ceil(S::W);
+        let len = ys.len() * n;
+        assert!(len >= S::W, "gather pass of fewer points than lanes");
+        let base = window * n;
+        let n_chunks = len.div_ceil(S::W);
+        // Chunk c: its start and the lanes an earlier chunk covered; past the last chunk, the
+        // last one with every lane covered (computed, and neither added nor stored anew).
         let chunk = |c: usize| {
-            let z0 = c * S::W;
-            let start = z0.min(n - S::W);
-            (start, z0 - start)
+            let f0 = (c * S::W).min(len);
+            let start = f0.min(len - S::W);
+            (start, f0 - start)
         };
         for var in 0..plan.nv {
             if plan.var_taps[var].is_empty() {
                 // No slot reads `var`: nothing to gather (its rows are zeroed whole before).
                 continue;
             }
-            // The chunks of a row in groups of up to 4, one pass over the taps each.
-            let mut c = 0;
-            while c < n_chunks {
-                macro_rules! group {
-                    ($k:literal) => {{
-                        let z: [(usize, usize); $k] = std::array::from_fn(|i| chunk(c + i));
-                        let sum = |taps: &std::ops::Range<usize>| {
-                            // SAFETY: every tap offset is <= (slots·ring_rows − 1)·row + pad
-                            // and z + W <= n <= row − pad, so z + offset + W <= ring.len().
-                            (!taps.is_empty()).then(|| unsafe {
-                                gather_group::<S, $k>(ring, &gt.taps[taps.clone()], z.map(|t| t.0))
-                            })
-                        };
-                        for y in ys.clone() {
-                            let [centre, p, q] = &gt.rows[var * n + y];
-                            let (centre, p, q) = (sum(centre), sum(p), sum(q));
-                            // What plane qx + sx, sx ≠ g, gets: w₁ · P + w₂ · Q.
-                            let off_centre = |sx: usize| {
-                                let (a, b) = (w1[sx], w2[sx]);
-                                match (p, q) {
-                                    (Some(p), Some(q)) => {
-                                        Some(std::array::from_fn(|i| p[i].mul_add(a, q[i] * b)))
-                                    }
-                                    (Some(p), None) => Some(p.map(|v| v * a)),
-                                    (None, Some(q)) => Some(q.map(|v| v * b)),
-                                    (None, None) => None,
-                                }
-                            };
-                            // Row y of gridpoint planes qx ..= qx + 2g (plane qx + sx from
-                            // sx · N² on).
-                            let row0 = self.gb + ((var * n + qx) * n + y) * n;
-                            // SAFETY: row y of every plane of the box is the task's
-                            // (`y0 <= y < y1`), and `row` checks the bounds.
-                            let dst = unsafe { self.grad.row(row0, 2 * g * n2 + n) };
-                            for sx in 0..2 * g {
-                                let sums: Option<[S; $k]> =
-                                    if sx == g { centre } else { off_centre(sx) };
-                                let Some(sums) = sums else { continue };
-                                for (v, (z, skip)) in sums.into_iter().zip(z) {
-                                    // SAFETY: z + W <= N, in row y of plane qx + sx.
-                                    let at = sx * n2 + z;
-                                    let d = unsafe { dst.get_unchecked_mut(at..at + S::W) };
-                                    if ALIGNED {
-                                        v.add_from(d, 0);
-                                    } else {
-                                        v.add_from(d, skip);
-                                    }
-                                }
-                            }
-                            // The first values plane qx + 2g gets: stored.
-                            let sums = off_centre(2 * g).unwrap_or([S::from_f64(0.0); $k]);
-                            for (v, (z, _)) in sums.into_iter().zip(z) {
-                                // Lanes an earlier chunk stored get the same values.
-                                // SAFETY: z + W <= N, in row y of plane qx + 2g.
-                                let at = 2 * g * n2 + z;
-                                v.store(unsafe { dst.get_unchecked_mut(at..at + S::W) });
-                            }
-                        }
-                        c += $k;
-                    }};
-                }
-                match n_chunks - c {
-                    1 => group!(1),
-                    2 => group!(2),
-                    3 => group!(3),
-                    _ => group!(4),
+            // Rows ys of gridpoint planes qx ..= qx + 2g (plane qx + sx from sx · N² on).
+            let row0 = self.gb + ((var * n + qx) * n + ys.start) * n;
+            // SAFETY: rows ys of every plane of the box are the task's, and `row` checks the
+            // bounds.
+            let dst = unsafe { self.grad.row(row0, 2 * g * n2 + len) };
+            for c in (0..n_chunks).step_by(GATHER_CHUNKS) {
+                let f0 = c * S::W;
+                // The rows the group's chunks span (the first starts before f0 if it is the
+                // overlapping last chunk), and their taps.
+                let end = (f0 + GATHER_CHUNKS * S::W).min(len);
+                let [ca, pa, qa] = &gt.rows[var * n + ys.start + chunk(c).0 / n];
+                let [cb, pb, qb] = &gt.rows[var * n + ys.start + (end - 1) / n];
+                let taps = |a: &std::ops::Range<usize>, b: &std::ops::Range<usize>| {
+                    &gt.taps[a.start..b.end]
+                };
+                let group = Group {
+                    taps: [taps(ca, cb), taps(pa, pb), taps(qa, qb)],
+                    g,
+                    plane: n2,
+                    profiles: &profiles,
+                };
+                // SAFETY: a tap of slot s has offset <= s · seg + 2g·N + 2g, and base + f + W
+                // <= (window + |ys|)·N with window + pass_rows + 2g no more than the stored
+                // rows (see `Gather`), so every load ends within slot s's `seg = 2g + stored
+                // rows · N` (rounded up) values. Every chunk is in rows ys of the planes
+                // qx ..= qx + 2g of `dst`.
+                unsafe {
+                    if end - f0 == GATHER_CHUNKS * S::W {
+                        // Every chunk whole and after the one before (the common case).
+                        group.run::<true>(
+                            slab,
+                            dst,
+                            base,
+                            std::array::from_fn(|i| (f0 + i * S::W, 0)),
+                        );
+                    } else {
+                        group.run::<false>(slab, dst, base, std::array::from_fn(|i| chunk(c + i)));
+                    }
                 }
             }
         }
     }
 }
 
-/// The gather sums of `C` chunks of one gridpoint row, starting at `z[c]`: `Σ c ·
-/// ring[z + offset ..]` over the taps `(offset, c)`, in two accumulators per chunk (even taps
-/// in the first, odd ones in the second). One pass over the taps serves all `C` chunks.
-///
-/// # Safety
-/// `z[c] + offset + S::W <= ring.len()` for every tap and chunk.
-#[inline(always)]
-unsafe fn gather_group<S: Chunk, const C: usize>(
-    ring: &[f64],
-    taps: &[(usize, f64)],
-    z: [usize; C],
-) -> [S; C] {
-    let mut a0 = [S::from_f64(0.0); C];
-    let mut a1 = [S::from_f64(0.0); C];
-    let mut pairs = taps.chunks_exact(2);
-    for p in &mut pairs {
-        let ((o0, w0), (o1, w1)) = (p[0], p[1]);
-        let (w0, w1) = (S::from_f64(w0), S::from_f64(w1));
-        for c in 0..C {
-            // SAFETY: guaranteed by the caller.
-            unsafe {
-                a0[c] = load_unchecked::<S>(ring, z[c] + o0).mul_add(w0, a0[c]);
-                a1[c] = load_unchecked::<S>(ring, z[c] + o1).mul_add(w1, a1[c]);
+/// The taps and x-profiles of one variable for one group of [`GATHER_CHUNKS`] chunks of a
+/// gather pass ([`Task::gather_pass`]).
+struct Group<'a, S> {
+    /// The `C`, `P` and `Q` taps of the rows the group spans.
+    taps: [&'a [(usize, f64)]; 3],
+    /// Ghost width.
+    g: usize,
+    /// Values per gridpoint plane, `N²`.
+    plane: usize,
+    /// [`Plan::x_profiles`], in lanes.
+    profiles: &'a [[S; MAX_SHIFTS]; 2],
+}
+
+impl<S: Chunk> Group<'_, S> {
+    /// Gathers the chunks `(f, skip)` (gridpoint `f` of the pass, and the lanes an earlier
+    /// chunk covered; `WHOLE`: each chunk starts `W` after the one before and has no such
+    /// lanes) from the slab values at `base + f`, and adds them to the planes of `dst`, which
+    /// starts at the pass's first gridpoint of plane `qx`: `C` to plane `qx + g`,
+    /// `w₁(sx) · P + w₂(sx) · Q` to plane `qx + sx` for `sx ≠ g`, and stores them to plane
+    /// `qx + 2g` (its first values; lanes an earlier chunk stored get the same values).
+    /// `Q` (of `d_x d_x`: at most one tap unless the kernel reads that derivative twice) is
+    /// read again for each plane.
+    ///
+    /// # Safety
+    /// `base + f + offset + W <= slab.len()` for every tap and chunk, and
+    /// `2g · plane + f + W <= dst.len()` for every chunk.
+    #[inline(always)]
+    unsafe fn run<const WHOLE: bool>(
+        &self,
+        slab: &[f64],
+        dst: &mut [f64],
+        base: usize,
+        chunks: [(usize, usize); GATHER_CHUNKS],
+    ) {
+        let g = self.g;
+        let [w1, w2] = self.profiles;
+        let start = |i: usize| {
+            if WHOLE {
+                chunks[0].0 + i * S::W
+            } else {
+                chunks[i].0
+            }
+        };
+        let at: [usize; GATHER_CHUNKS] = std::array::from_fn(|i| base + start(i));
+        // SAFETY (every load from the slab and from or to `dst`): guaranteed by the caller.
+        let sum = |taps: &[(usize, f64)]| unsafe { gather_group::<S>(slab, taps, at) };
+        let mut add = |sx: usize, i: usize, v: S| {
+            let f = sx * self.plane + start(i);
+            let d = unsafe { dst.get_unchecked_mut(f..f + S::W) };
+            if WHOLE {
+                (S::load(d) + v).store(d);
+            } else {
+                v.add_from(d, chunks[i].1);
+            }
+        };
+        let [centre, pt, qt] = self.taps;
+        if !centre.is_empty() {
+            for (i, v) in sum(centre).into_iter().enumerate() {
+                add(g, i, v);
+            }
+        }
+        let p = sum(pt);
+        macro_rules! spread {
+            ($q:expr) => {{
+                let q = $q;
+                for sx in (0..2 * g).filter(|&sx| sx != g) {
+                    let w = w1[sx];
+                    for (i, &p) in p.iter().enumerate() {
+                        add(sx, i, p.mul_add(w, q(sx, i)));
+                    }
+                }
+                let (sx, w) = (2 * g, w1[2 * g]);
+                for (i, &p) in p.iter().enumerate() {
+                    let f = sx * self.plane + start(i);
+                    p.mul_add(w, q(sx, i))
+                        .store(unsafe { dst.get_unchecked_mut(f..f + S::W) });
+                }
+            }};
+        }
+        match *qt {
+            [] => spread!(|_, _| S::from_f64(0.0)),
+            [(o, c)] => {
+                let wq = w2.map(|w| w * S::from_f64(c));
+                spread!(
+                    |sx: usize, i: usize| unsafe { load_unchecked::<S>(slab, at[i] + o) } * wq[sx]
+                )
+            }
+            _ => {
+                let q = sum(qt);
+                spread!(|sx: usize, i: usize| q[i] * w2[sx])
             }
         }
     }
-    for &(o, w) in pairs.remainder() {
+}
+
+/// The gather sums of [`GATHER_CHUNKS`] chunks starting at `at[c]`: `Σ c · slab[at + offset
+/// ..]` over the taps `(offset, c)` in their order, one accumulator per chunk. One pass over
+/// the taps serves all the chunks.
+///
+/// # Safety
+/// `at[c] + offset + S::W <= slab.len()` for every tap and chunk.
+#[inline(always)]
+unsafe fn gather_group<S: Chunk>(
+    slab: &[f64],
+    taps: &[(usize, f64)],
+    at: [usize; GATHER_CHUNKS],
+) -> [S; GATHER_CHUNKS] {
+    let mut acc = [S::from_f64(0.0); GATHER_CHUNKS];
+    for &(o, w) in taps {
         let w = S::from_f64(w);
-        for c in 0..C {
+        for (a, &at) in acc.iter_mut().zip(&at) {
             // SAFETY: guaranteed by the caller.
-            a0[c] = unsafe { load_unchecked::<S>(ring, z[c] + o) }.mul_add(w, a0[c]);
+            *a = unsafe { load_unchecked::<S>(slab, at + o) }.mul_add(w, *a);
         }
     }
-    std::array::from_fn(|c| a0[c] + a1[c])
+    acc
 }
 
 #[cfg(test)]
@@ -1428,6 +1565,71 @@ mod tests {
         Array5::from_shape_simple_fn(shape, || rng.uniform(-0.5, 0.5))
     }
 
+    /// The gradient of `Σ w · o` by the reference stencils: `Mix`'s pointwise adjoint at every
+    /// interior point, `ū` added there and each slot's cotangents spread by
+    /// [`Stencil::apply_transposed`]. Vars as in [`check`]: b, x, a.
+    fn reference_adjoint<const SIXTH: bool>(
+        boxes: &Boxes,
+        dx: f64,
+        w: &Array5<f64>,
+    ) -> Array5<f64> {
+        let info = &Mix::<SIXTH>::INFO;
+        let var = |input: usize| [2, 0][input];
+        let mut grad = Array5::zeros(boxes.data.raw_dim());
+        let ni = w.shape()[2];
+        for b in 0..boxes.n_boxes() {
+            let field = |input: usize| boxes.data.slice(ndarray::s![b, var(input), .., .., ..]);
+            let stencils: Vec<(usize, Stencil)> = (info.d1.iter())
+                .map(|d| (d.input, Stencil::d1(info.order, d.axis, dx).unwrap()))
+                .chain(
+                    (info.d2.iter())
+                        .map(|d| (d.input, Stencil::d2(info.order, d.a, d.b, dx).unwrap())),
+                )
+                .collect();
+            let der: Vec<ndarray::Array3<f64>> = stencils
+                .iter()
+                .map(|(input, st)| {
+                    let mut d = ndarray::Array3::zeros([ni; 3]);
+                    st.apply(field(*input), d.view_mut()).unwrap();
+                    d
+                })
+                .collect();
+            let g = info.order.ghost();
+            let mut bars = vec![ndarray::Array3::zeros([ni; 3]); stencils.len()];
+            for (x, y, z) in ndarray::indices([ni; 3]) {
+                let u = [0, 1].map(|i| field(i)[[x + g, y + g, z + g]]);
+                let d: Vec<f64> = der.iter().map(|d| d[[x, y, z]]).collect();
+                let (d1, d2) = d.split_at(info.d1.len());
+                let (mut out, mut u_bar) = ([0.0], [0.0; 2]);
+                let (mut d1_bar, mut d2_bar) = (vec![0.0; d1.len()], vec![0.0; d2.len()]);
+                let seed = [w[[b, 0, x, y, z]]];
+                Mix::<SIXTH>::adjoint(
+                    &u,
+                    d1,
+                    d2,
+                    &[],
+                    &seed,
+                    &[0.0],
+                    &mut out,
+                    &mut u_bar,
+                    &mut d1_bar,
+                    &mut d2_bar,
+                );
+                for (i, v) in u_bar.into_iter().enumerate() {
+                    grad[[b, var(i), x + g, y + g, z + g]] += v;
+                }
+                for (bar, v) in bars.iter_mut().zip(d1_bar.into_iter().chain(d2_bar)) {
+                    bar[[x, y, z]] = v;
+                }
+            }
+            for ((input, st), bar) in stencils.iter().zip(&bars) {
+                let out = grad.slice_mut(ndarray::s![b, var(*input), .., .., ..]);
+                st.apply_transposed(bar.view(), out).unwrap();
+            }
+        }
+        grad
+    }
+
     /// Every block size, down to one row (less than the 2g rows a block recomputes), gives the
     /// same gradient bit for bit, with SIMD lanes and in the scalar fallback.
     fn check<const SIXTH: bool>(n: usize) {
@@ -1439,17 +1641,34 @@ mod tests {
         )
         .unwrap();
         let w = pseudo_random([2, 1, ni, ni, ni], 2 + n as u64);
-        let adj = |blocks| {
-            adjoint_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], w.view(), Some(blocks)).unwrap()
+        let split = |blocks, pass_rows| Split {
+            blocks: Some(blocks),
+            pass_rows,
         };
-        let one = adj(1);
-        assert!(one.iter().all(|v| v.is_finite()));
+        // Every block size with one pass per x-plane, and for one and two blocks every
+        // number of rows per pass.
+        let splits: Vec<Split> = (2..=n)
+            .map(|b| split(b, None))
+            .chain((1..=2).flat_map(|b| (1..n).map(move |r| split(b, Some(r)))))
+            .collect();
+        let adj =
+            |split| adjoint_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], w.view(), split).unwrap();
+        let one = adj(split(1, None));
+        let reference = reference_adjoint::<SIXTH>(&boxes, 0.3, &w);
+        let big = reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in one.iter().zip(&reference) {
+            assert!(
+                (a - b).abs() <= 1e-14 * big,
+                "N = {n}: gradient {a} vs reference {b}"
+            );
+        }
         assert!(one
             .slice(ndarray::s![.., 1, .., .., ..])
             .iter()
             .all(|&v| v == 0.0));
-        for blocks in 2..=n {
-            assert_eq!(adj(blocks), one, "N = {n}, {blocks} blocks");
+        for &sp in &splits {
+            let (b, r) = (sp.blocks, sp.pass_rows);
+            assert_eq!(adj(sp), one, "N = {n}, {b:?} blocks, {r:?} rows per pass");
         }
 
         // The one-pass loss gradient: the sums of squares of the forward's outputs, and the
@@ -1458,16 +1677,17 @@ mod tests {
         let out = forward::<Mix<SIXTH>>(&boxes, 0.3, &[]).unwrap();
         let seeded = out.mapv(|v| weight * v);
         let want_grad =
-            adjoint_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], seeded.view(), Some(1)).unwrap();
+            adjoint_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], seeded.view(), split(1, None))
+                .unwrap();
         let want_sq: Vec<f64> = out
             .outer_iter()
             .map(|b| b.iter().map(|v| v * v).sum())
             .collect();
-        let fused = |blocks| {
-            squares_and_gradient_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], &[weight], Some(blocks))
+        let fused = |split| {
+            squares_and_gradient_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], &[weight], split)
                 .unwrap()
         };
-        let (sq, grad) = fused(1);
+        let (sq, grad) = fused(split(1, None));
         // Into an array of NaNs: every value is written.
         let mut into = Array5::from_elem(grad.raw_dim(), f64::NAN);
         let sq_into =
@@ -1481,11 +1701,12 @@ mod tests {
         for (a, b) in sq.iter().zip(&want_sq) {
             assert!(((a - b) / b).abs() < 1e-14, "N = {n}: squares {a} vs {b}");
         }
-        for blocks in 2..=n {
+        for &sp in &splits {
+            let (b, r) = (sp.blocks, sp.pass_rows);
             assert_eq!(
-                fused(blocks),
+                fused(sp),
                 (sq.clone(), grad.clone()),
-                "N = {n}, {blocks} blocks"
+                "N = {n}, {b:?} blocks, {r:?} rows per pass"
             );
         }
     }
