@@ -59,8 +59,10 @@ trait Chunk: Real {
     fn store(self, dst: &mut [f64]);
     /// `dst[k] += self[k]` for `k` in `skip..W` (`dst.len() == W`).
     fn add_from(self, dst: &mut [f64], skip: usize);
-    /// `Σ self[k]²` over `k` in `skip..W`.
-    fn sum_squares_from(self, skip: usize) -> f64;
+    /// `self[k]²` for `k` in `skip..W`, and 0 for the other lanes.
+    fn squares_from(self, skip: usize) -> Self;
+    /// `Σ self[k]` over the lanes.
+    fn lane_sum(self) -> f64;
 }
 
 impl Chunk for f64 {
@@ -80,12 +82,16 @@ impl Chunk for f64 {
         }
     }
     #[inline(always)]
-    fn sum_squares_from(self, skip: usize) -> f64 {
+    fn squares_from(self, skip: usize) -> Self {
         if skip == 0 {
             self * self
         } else {
             0.0
         }
+    }
+    #[inline(always)]
+    fn lane_sum(self) -> f64 {
+        self
     }
 }
 
@@ -114,8 +120,17 @@ impl Chunk for Lanes {
         }
     }
     #[inline(always)]
-    fn sum_squares_from(self, skip: usize) -> f64 {
-        self.to_array()[skip..].iter().map(|v| v * v).sum()
+    fn squares_from(self, skip: usize) -> Self {
+        let sq = self * self;
+        if skip == 0 {
+            sq
+        } else {
+            Lanes::select(std::array::from_fn(|k| k >= skip), sq, Lanes::from_f64(0.0))
+        }
+    }
+    #[inline(always)]
+    fn lane_sum(self) -> f64 {
+        self.to_array().iter().sum()
     }
 }
 
@@ -196,6 +211,8 @@ struct Plan {
     u_base: Vec<usize>,
     /// Offset in a box's data of input `i`'s variable: `var · N³`.
     u_var: Vec<usize>,
+    /// The largest of `u_var`.
+    u_var_max: usize,
     /// All derivative slots, d1 then d2.
     slots: Vec<Slot>,
     /// Per variable, the transposed stencils of every slot reading it, factored along x
@@ -356,6 +373,7 @@ impl Plan {
             zero_weights: vec![0.0; info.outputs.len()],
             n_d1: info.d1.len(),
             u_base,
+            u_var_max: u_var.iter().copied().max().unwrap_or(0),
             u_var,
             slots,
             max_offset,
@@ -458,6 +476,8 @@ struct Buffers<S> {
     u: Vec<S>,
     der: Vec<S>,
     out: Vec<S>,
+    /// Per output, the squares of a row summed lane by lane.
+    out_sq: Vec<S>,
     out_bar: Vec<S>,
     u_bar: Vec<S>,
     der_bar: Vec<S>,
@@ -470,6 +490,7 @@ impl<S: Chunk> Buffers<S> {
             u: vec![z; plan.u_base.len()],
             der: vec![z; plan.slots.len()],
             out: vec![z; plan.n_out],
+            out_sq: vec![z; plan.n_out],
             out_bar: vec![z; plan.n_out],
             u_bar: vec![z; plan.u_base.len()],
             der_bar: vec![z; plan.slots.len()],
@@ -586,6 +607,18 @@ impl SharedOut {
     unsafe fn row(&self, at: usize, w: usize) -> &mut [f64] {
         assert!(at + w <= self.1, "output row out of range");
         // SAFETY: in bounds (checked) and exclusive (guaranteed by the caller).
+        unsafe { self.row_unchecked(at, w) }
+    }
+
+    /// [`SharedOut::row`] without the bounds check.
+    ///
+    /// # Safety
+    /// As [`SharedOut::row`].
+    #[inline(always)]
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn row_unchecked(&self, at: usize, w: usize) -> &mut [f64] {
+        debug_assert!(at + w <= self.1, "output row out of range");
+        // SAFETY: guaranteed by the caller.
         unsafe { std::slice::from_raw_parts_mut(self.0.add(at), w) }
     }
 
@@ -1193,11 +1226,13 @@ impl Task<'_> {
             u,
             der,
             out,
+            out_sq,
             out_bar,
             u_bar,
             der_bar,
         } = buf;
         let own = (self.y0..self.y1).contains(&(yi + g));
+        out_sq.fill(zero);
         // The interior row's first point in gridpoint row (var 0, xi + g, yi + g) of the
         // gradient; variable `var`'s is `var · N³` further on.
         let u_row = self.gb + ((xi + g) * n + yi + g) * n + g;
@@ -1229,20 +1264,20 @@ impl Task<'_> {
             K::adjoint(
                 u, d1, d2, params, out_bar, out_weight, out, u_bar, d1_bar, d2_bar,
             );
-            if let (true, BoxSeed::Quadratic { squares, at, .. }) = (own, self.seed) {
-                // SAFETY: row yi of this box is the task's (`own`), and lies in `squares`
-                // (`row` checks the bounds).
-                let sums = unsafe { squares.row(at + yi * plan.n_out, plan.n_out) };
-                for (sum, v) in sums.iter_mut().zip(out.iter()) {
-                    *sum += v.sum_squares_from(skip);
-                }
+            for (sq, &v) in out_sq.iter_mut().zip(out.iter()) {
+                *sq = *sq + v.squares_from(skip);
             }
             if own {
                 let at = u_row + zs;
+                // One check for every variable's values.
+                assert!(
+                    at + plan.u_var_max + S::W <= self.grad.1,
+                    "gradient row out of range"
+                );
                 for (v, &var_at) in u_bar.iter().zip(&plan.u_var) {
                     // SAFETY: row yi + g is the task's and written before (plane xi + g <=
-                    // xi + 2g); `row` checks the bounds.
-                    let dst = unsafe { self.grad.row(var_at + at, S::W) };
+                    // xi + 2g), and in bounds (checked above).
+                    let dst = unsafe { self.grad.row_unchecked(var_at + at, S::W) };
                     v.add_from(dst, skip);
                 }
             }
@@ -1259,6 +1294,14 @@ impl Task<'_> {
                     unsafe { store_unchecked(v, slab, at + m) };
                 }
                 at += gt.seg;
+            }
+        }
+        if let (true, BoxSeed::Quadratic { squares, at, .. }) = (own, self.seed) {
+            // SAFETY: row yi of this box is the task's (`own`), and lies in `squares`
+            // (`row` checks the bounds).
+            let sums = unsafe { squares.row(at + yi * plan.n_out, plan.n_out) };
+            for (sum, sq) in sums.iter_mut().zip(out_sq.iter()) {
+                *sum += sq.lane_sum();
             }
         }
     }
@@ -1319,6 +1362,15 @@ impl Task<'_> {
             let start = f0.min(len - S::W);
             (start, f0 - start)
         };
+        // Each group of chunks, and the gridpoint rows its chunks span (the first starts
+        // before the group if it is the overlapping last chunk).
+        let groups: Vec<(usize, [usize; 2])> = (0..n_chunks)
+            .step_by(GATHER_CHUNKS)
+            .map(|c| {
+                let end = ((c + GATHER_CHUNKS) * S::W).min(len);
+                (c, [chunk(c).0, end - 1].map(|f| ys.start + f / n))
+            })
+            .collect();
         for var in 0..plan.nv {
             if plan.var_taps[var].is_empty() {
                 // No slot reads `var`: nothing to gather (its rows are zeroed whole before).
@@ -1329,13 +1381,11 @@ impl Task<'_> {
             // SAFETY: rows ys of every plane of the box are the task's, and `row` checks the
             // bounds.
             let dst = unsafe { self.grad.row(row0, 2 * g * n2 + len) };
-            for c in (0..n_chunks).step_by(GATHER_CHUNKS) {
+            for &(c, [ya, yb]) in &groups {
                 let f0 = c * S::W;
-                // The rows the group's chunks span (the first starts before f0 if it is the
-                // overlapping last chunk), and their taps.
-                let end = (f0 + GATHER_CHUNKS * S::W).min(len);
-                let [ca, pa, qa] = &gt.rows[var * n + ys.start + chunk(c).0 / n];
-                let [cb, pb, qb] = &gt.rows[var * n + ys.start + (end - 1) / n];
+                // The taps of the rows the group spans.
+                let [ca, pa, qa] = &gt.rows[var * n + ya];
+                let [cb, pb, qb] = &gt.rows[var * n + yb];
                 let taps = |a: &std::ops::Range<usize>, b: &std::ops::Range<usize>| {
                     &gt.taps[a.start..b.end]
                 };
@@ -1351,7 +1401,7 @@ impl Task<'_> {
                 // rows · N` (rounded up) values. Every chunk is in rows ys of the planes
                 // qx ..= qx + 2g of `dst`.
                 unsafe {
-                    if end - f0 == GATHER_CHUNKS * S::W {
+                    if f0 + GATHER_CHUNKS * S::W <= len {
                         // Every chunk whole and after the one before (the common case).
                         group.run::<true>(
                             slab,
