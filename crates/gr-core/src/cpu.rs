@@ -1265,7 +1265,7 @@ impl Task<'_> {
                 u, d1, d2, params, out_bar, out_weight, out, u_bar, d1_bar, d2_bar,
             );
             for (sq, &v) in out_sq.iter_mut().zip(out.iter()) {
-                *sq = *sq + v.squares_from(skip);
+                *sq += v.squares_from(skip);
             }
             if own {
                 let at = u_row + zs;
