@@ -22,7 +22,7 @@
 //! (the part of offset `2g`, the first that plane receives, is stored: the gradient is never
 //! zeroed as a whole). So the gradient planes `qx ..= qx + 2g` are the accumulators of the
 //! transposed x-stencils, and the memory besides the inputs and the gradient is one slab (at
-//! most 256 KB, or `2g + 4` rows plus `2g` mirrored ones, see `Gather`) per task in flight
+//! most 4 MiB, else a ring of `32` rows plus `2g` mirrored ones, see `Gather`) per task in flight
 //! instead of the slot cotangents of whole boxes. A block of rows recomputes the pointwise
 //! adjoint of the `2g` interior rows before it that its gather reads; blocks are only made
 //! when there are fewer boxes than threads. Each gradient value is written by one task, in a
@@ -645,8 +645,9 @@ impl SharedOut {
 ///
 /// Memory besides the result: per task in flight (a block of rows of one box, see the module
 /// documentation), the derivative cotangents of the task's rows of one x-plane, `(rows + 2g)
-/// · N` values per derivative slot of the kernel, if that is at most 256 KB (218 KB for the
-/// CCZ4 metric kernel at N = 16), else of a ring of about `4 + 4g` rows (519 KB at N = 64).
+/// · N` values per derivative slot of the kernel, if that is at most 4 MiB (218 KB for the CCZ4
+/// metric kernel at N = 16 on any number of threads, 1.5 MB at N = 64 on 2 threads), else of a
+/// ring of `32 + 2g` rows (3.1 MB at N = 128).
 ///
 /// # Errors
 /// As [`forward`], and [`GrError::Shape`] if `out_bar` does not have the shape of the forward
@@ -967,12 +968,14 @@ struct Gather {
 }
 
 /// The slab of a task that serves all its gridpoint rows in one pass should not take more
-/// bytes than this (it is read from the L2 cache); else a pass serves [`PASS_ROWS`] rows.
-const ONE_PASS_BYTES: usize = 256 * 1024;
+/// bytes than this; else a pass serves [`PASS_ROWS`] rows. (Fewer, longer passes are faster
+/// even where the slab outgrows the L2 cache: at N = 64 on 2 threads, one pass of 32 rows, a
+/// slab of 1.5 MB, takes 5% less time than passes of 4 rows, 0.5 MB.)
+const ONE_PASS_BYTES: usize = 4 << 20;
 
 /// Gridpoint rows per pass of the gather where one pass per x-plane would need too large a
 /// slab.
-const PASS_ROWS: usize = 4;
+const PASS_ROWS: usize = 16;
 
 /// Chunks of [`Chunk::W`] points that the gather sums at once, one accumulator each.
 const GATHER_CHUNKS: usize = 8;
