@@ -1466,7 +1466,7 @@ impl<S: Chunk> Group<'_, S> {
         };
         let at: [usize; GATHER_CHUNKS] = std::array::from_fn(|i| base + start(i));
         // SAFETY (every load from the slab and from or to `dst`): guaranteed by the caller.
-        let sum = |taps: &[(usize, f64)]| unsafe { gather_group::<S>(slab, taps, at) };
+        let sum = |taps: &[(usize, f64)]| unsafe { gather_group::<S, WHOLE>(slab, taps, at) };
         let mut add = |sx: usize, i: usize, v: S| {
             let f = sx * self.plane + start(i);
             let d = unsafe { dst.get_unchecked_mut(f..f + S::W) };
@@ -1521,9 +1521,10 @@ impl<S: Chunk> Group<'_, S> {
 /// the taps serves all the chunks.
 ///
 /// # Safety
-/// `at[c] + offset + S::W <= slab.len()` for every tap and chunk.
+/// `at[c] + offset + S::W <= slab.len()` for every tap and chunk, and if `WHOLE`,
+/// `at[c] = at[0] + c · S::W`.
 #[inline(always)]
-unsafe fn gather_group<S: Chunk>(
+unsafe fn gather_group<S: Chunk, const WHOLE: bool>(
     slab: &[f64],
     taps: &[(usize, f64)],
     at: [usize; GATHER_CHUNKS],
@@ -1531,9 +1532,23 @@ unsafe fn gather_group<S: Chunk>(
     let mut acc = [S::from_f64(0.0); GATHER_CHUNKS];
     for &(o, w) in taps {
         let w = S::from_f64(w);
-        for (a, &at) in acc.iter_mut().zip(&at) {
-            // SAFETY: guaranteed by the caller.
-            *a = unsafe { load_unchecked::<S>(slab, at + o) }.mul_add(w, *a);
+        // WHOLE: chunk i is W · i after chunk 0, which the addressing can fold in.
+        // SAFETY: o < slab.len() (guaranteed by the caller).
+        let first = unsafe { slab.as_ptr().add(o) };
+        for (i, a) in acc.iter_mut().enumerate() {
+            let v = if WHOLE {
+                // SAFETY: guaranteed by the caller (at[i] = at[0] + W · i).
+                unsafe {
+                    S::load(std::slice::from_raw_parts(
+                        first.add(at[0] + i * S::W),
+                        S::W,
+                    ))
+                }
+            } else {
+                // SAFETY: guaranteed by the caller.
+                unsafe { load_unchecked::<S>(slab, at[i] + o) }
+            };
+            *a = v.mul_add(w, *a);
         }
     }
     acc
