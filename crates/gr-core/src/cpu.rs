@@ -970,7 +970,7 @@ struct Gather {
 /// The slab of a task that serves all its gridpoint rows in one pass should not take more
 /// bytes than this; else a pass serves [`PASS_ROWS`] rows. (Fewer, longer passes are faster
 /// even where the slab outgrows the L2 cache: at N = 64 on 2 threads, one pass of 32 rows, a
-/// slab of 1.5 MB, takes 5% less time than passes of 4 rows, 0.5 MB.)
+/// slab of 1.5 MB, takes 3–5% less time than passes of 4 rows, 0.5 MB.)
 const ONE_PASS_BYTES: usize = 4 << 20;
 
 /// Gridpoint rows per pass of the gather where one pass per x-plane would need too large a
