@@ -137,11 +137,14 @@ impl Chunk for Lanes {
 /// The chunks `(start, skip)` of a row of `n >= w` points: `start` of each chunk of `w`
 /// points and how many of its leading lanes an earlier chunk already covered.
 fn chunks(n: usize, w: usize) -> impl Iterator<Item = (usize, usize)> {
-    (0..n.div_ceil(w)).map(move |c| {
-        let z0 = c * w;
-        let start = z0.min(n - w);
-        (start, z0 - start)
-    })
+    (0..n.div_ceil(w)).map(move |c| chunk(n, w, c))
+}
+
+/// Chunk `c` of [`chunks`]; past the last one, the last one with every lane covered.
+fn chunk(n: usize, w: usize, c: usize) -> (usize, usize) {
+    let z0 = (c * w).min(n);
+    let start = z0.min(n - w);
+    (start, z0 - start)
 }
 
 /// The shape of a derivative slot, with the strides in a box's data of its axes.
@@ -1036,9 +1039,12 @@ impl Gather {
         plan.slots.len() * self.seg
     }
 
-    /// Offset in a slot's part of the slab of ring position `pos`.
-    fn at(&self, plan: &Plan, pos: usize) -> usize {
-        2 * plan.g + pos * plan.n
+    /// Offsets in a slot's part of the slab of ring position `pos`, and of its mirror if it
+    /// has one.
+    fn at(&self, plan: &Plan, pos: usize) -> (usize, Option<usize>) {
+        let at = |pos: usize| 2 * plan.g + pos * plan.n;
+        let mirrored = self.mirror && pos < 2 * plan.g;
+        (at(pos), mirrored.then(|| at(pos + self.ring_rows)))
     }
 }
 
@@ -1240,8 +1246,8 @@ impl Task<'_> {
         // gradient; variable `var`'s is `var · N³` further on.
         let u_row = self.gb + ((xi + g) * n + yi + g) * n + g;
         // Where the row goes in the slab, and how far on its mirror is, if it has one.
-        let row_at = gt.at(plan, pos);
-        let mirror = (gt.mirror && pos < 2 * g).then_some(gt.ring_rows * n);
+        let (row_at, mirror_at) = gt.at(plan, pos);
+        let mirror = mirror_at.map(|m| m - row_at);
         assert!(
             slab.len() == gt.slab_len(plan) && pos < gt.ring_rows,
             "slot slab of the wrong size"
@@ -1313,8 +1319,7 @@ impl Task<'_> {
     /// a row along y that is not interior.
     fn zero_slab_row(&self, slab: &mut [f64], pos: usize) {
         let (plan, gt) = (self.plan, self.gather);
-        let at = gt.at(plan, pos);
-        let mirror = (gt.mirror && pos < 2 * plan.g).then(|| gt.at(plan, pos + gt.ring_rows));
+        let (at, mirror) = gt.at(plan, pos);
         for slot in slab.chunks_exact_mut(gt.seg) {
             for a in std::iter::once(at).chain(mirror) {
                 slot[a..a + plan.ni].fill(0.0);
@@ -1358,13 +1363,9 @@ impl Task<'_> {
         assert!(len >= S::W, "gather pass of fewer points than lanes");
         let base = window * n;
         let n_chunks = len.div_ceil(S::W);
-        // Chunk c: its start and the lanes an earlier chunk covered; past the last chunk, the
-        // last one with every lane covered (computed, and neither added nor stored anew).
-        let chunk = |c: usize| {
-            let f0 = (c * S::W).min(len);
-            let start = f0.min(len - S::W);
-            (start, f0 - start)
-        };
+        // Chunk c of the pass ([`chunk`]); one past the last is computed and stored again with
+        // the same values, and not added.
+        let chunk = |c: usize| chunk(len, S::W, c);
         // Each group of chunks, and the gridpoint rows its chunks span (the first starts
         // before the group if it is the overlapping last chunk).
         let groups: Vec<(usize, [usize; 2])> = (0..n_chunks)
