@@ -1,0 +1,220 @@
+//! Validation of [`Boxes`] before they are used: finiteness, and the inputs of the CCZ4
+//! constraints (χ > 0 and a positive definite conformal metric).
+//!
+//! Each check reports the first offending point (box, `(x, y, z)` and variable) with its
+//! values, so that a bad file can be traced. `origin` names where the data came from (a file
+//! name or a description) and starts every message.
+
+use rayon::prelude::*;
+
+use crate::boxes::Boxes;
+use crate::error::{GrError, Result};
+
+/// Kernel name used in [`GrError::MissingField`] by [`check_constraint_inputs`].
+pub const CCZ4_CONSTRAINTS_KERNEL: &str = "CCZ4 constraints";
+
+/// The variables [`check_constraint_inputs`] reads: χ and the six stored components of `h_ij`.
+pub const CONSTRAINT_CHECK_VARS: [&str; 7] = ["chi", "h11", "h12", "h13", "h22", "h23", "h33"];
+
+/// Checks that every value is finite (neither NaN nor infinite).
+///
+/// "First" is in the memory order of [`Boxes::data`]: lowest box, then variable (in the order
+/// of [`Boxes::vars`]), then x, y, z.
+///
+/// # Errors
+/// [`GrError::NonFinite`] with the box, point, variable name and value of the first
+/// non-finite value.
+pub fn check_finite(boxes: &Boxes, origin: &str) -> Result<()> {
+    let data = boxes.data.as_standard_layout();
+    let shape = data.shape().to_vec();
+    let found = match data.as_slice() {
+        // Chunks in parallel, each scanned sequentially (vectorisable); then the exact index.
+        Some(s) => s
+            .par_chunks(1 << 14)
+            .position_first(|c| !c.iter().all(|v| v.is_finite()))
+            .and_then(|c| {
+                let start = c << 14;
+                s[start..]
+                    .iter()
+                    .position(|v| !v.is_finite())
+                    .map(|i| start + i)
+            }),
+        None => data.iter().position(|v| !v.is_finite()),
+    };
+    let Some(k) = found else {
+        return Ok(());
+    };
+    let (nv, nx, ny, nz) = (shape[1], shape[2], shape[3], shape[4]);
+    let z = k % nz;
+    let y = (k / nz) % ny;
+    let x = (k / (nz * ny)) % nx;
+    let var = (k / (nz * ny * nx)) % nv;
+    let boxi = k / (nz * ny * nx * nv);
+    Err(GrError::NonFinite {
+        origin: origin.to_string(),
+        var: boxes
+            .vars
+            .get(var)
+            .cloned()
+            .unwrap_or_else(|| format!("variable #{var}")),
+        boxi,
+        x,
+        y,
+        z,
+        value: data[[boxi, var, x, y, z]],
+    })
+}
+
+/// Checks the inputs of the CCZ4 constraints at every point: χ > 0 (the constraints divide by
+/// χ) and the conformal metric `h_ij` positive definite (it is inverted), by Sylvester's
+/// criterion on the leading principal minors: h11 > 0, h11 h22 − h12² > 0, det h > 0.
+///
+/// Only `chi` and `h11, h12, h13, h22, h23, h33` are read (any other variables may be present
+/// or absent). NaN fails both conditions. The first bad point is the first in the order box,
+/// x, y, z; the message gives its values and how many points fail each condition.
+///
+/// # Errors
+/// * [`GrError::MissingField`] (kernel `"CCZ4 constraints"`) if one of the seven variables is
+///   not in `boxes.vars`;
+/// * [`GrError::BadState`] at the first point where χ ≤ 0 or h is not positive definite.
+pub fn check_constraint_inputs(boxes: &Boxes, origin: &str) -> Result<()> {
+    let mut idx = [0_usize; 7];
+    for (slot, name) in idx.iter_mut().zip(CONSTRAINT_CHECK_VARS) {
+        *slot = boxes.var_index(name).ok_or_else(|| GrError::MissingField {
+            kernel: CCZ4_CONSTRAINTS_KERNEL.into(),
+            field: name.into(),
+            available: boxes.vars.join(", "),
+        })?;
+    }
+    let data = boxes.data.as_standard_layout();
+    let s = data.shape();
+    let (n_boxes, nv, n3) = (s[0], s[1], s[2] * s[3] * s[4]);
+    let (ny, nz) = (s[3], s[4]);
+    let Some(values) = data.as_slice() else {
+        return Err(GrError::Shape {
+            what: format!("{origin}: box data"),
+            expected: "standard layout".into(),
+            got: "non-contiguous array".into(),
+        });
+    };
+    if n3 == 0 {
+        return Ok(());
+    }
+
+    // Per box: (points with bad chi, points with bad h, first bad point in the box).
+    let per_box: Vec<(usize, usize, Option<usize>)> = values
+        .par_chunks(nv * n3)
+        .map(|b| {
+            let field = |i: usize| &b[idx[i] * n3..(idx[i] + 1) * n3];
+            let f: [&[f64]; 7] = std::array::from_fn(field);
+            let (mut bad_chi, mut bad_h, mut first) = (0, 0, None);
+            // One index into seven slices: a range loop is the clear form here.
+            #[allow(clippy::needless_range_loop)]
+            for p in 0..n3 {
+                let u: [f64; 7] = std::array::from_fn(|i| f[i][p]);
+                let (chi_ok, h_ok) = (chi_ok(u[0]), metric_ok(&u[1..]));
+                bad_chi += usize::from(!chi_ok);
+                bad_h += usize::from(!h_ok);
+                if first.is_none() && !(chi_ok && h_ok) {
+                    first = Some(p);
+                }
+            }
+            (bad_chi, bad_h, first)
+        })
+        .collect();
+
+    let bad_chi: usize = per_box.iter().map(|r| r.0).sum();
+    let bad_h: usize = per_box.iter().map(|r| r.1).sum();
+    let Some((boxi, p)) = per_box
+        .iter()
+        .enumerate()
+        .find_map(|(b, r)| r.2.map(|p| (b, p)))
+    else {
+        return Ok(());
+    };
+    let total = n_boxes * n3;
+    let at = |i: usize| values[(boxi * nv + idx[i]) * n3 + p];
+    let u: [f64; 7] = std::array::from_fn(at);
+    let mut what = Vec::new();
+    if !chi_ok(u[0]) {
+        what.push(format!(
+            "chi = {} is not > 0 (the constraints divide by chi)",
+            num(u[0])
+        ));
+    }
+    if !metric_ok(&u[1..]) {
+        let (m1, m2, m3) = minors(&u[1..]);
+        what.push(format!(
+            "conformal metric h is not positive definite: (h11, h12, h13, h22, h23, h33) = ({}, {}, {}, {}, {}, {}), leading minors h11 = {}, h11 h22 - h12^2 = {}, det h = {} (all must be > 0)",
+            num(u[1]), num(u[2]), num(u[3]), num(u[4]), num(u[5]), num(u[6]),
+            num(m1), num(m2), num(m3)
+        ));
+    }
+    let what = format!(
+        "{} [chi <= 0 at {bad_chi} and h not positive definite at {bad_h} of {total} points]",
+        what.join("; ")
+    );
+    Err(GrError::BadState {
+        origin: origin.to_string(),
+        what,
+        boxi,
+        x: p / (ny * nz),
+        y: (p / nz) % ny,
+        z: p % nz,
+    })
+}
+
+/// Checks the inputs of a kernel that reads the components `inputs`: every value of those
+/// variables finite ([`check_finite`] on them alone), and, where the kernel reads χ and the
+/// conformal metric (`chi`, `h11 .. h33`), [`check_constraint_inputs`].
+///
+/// Variables the kernel does not read are not looked at (a box file may carry anything in
+/// them); an input the boxes lack is left to the kernel, whose error names it.
+///
+/// # Errors
+/// [`GrError::NonFinite`] or [`GrError::BadState`] at the first bad point.
+pub fn check_kernel_inputs(boxes: &Boxes, inputs: &[&str], origin: &str) -> Result<()> {
+    let read: Vec<usize> = inputs.iter().filter_map(|n| boxes.var_index(n)).collect();
+    if read.len() == boxes.vars.len() {
+        check_finite(boxes, origin)?;
+    } else {
+        let data = boxes.data.select(ndarray::Axis(1), &read);
+        let vars = read.iter().map(|&i| boxes.vars[i].clone()).collect();
+        check_finite(&Boxes::new(data, vars)?, origin)?;
+    }
+    let reads = |n: &str| inputs.contains(&n) && boxes.var_index(n).is_some();
+    if CONSTRAINT_CHECK_VARS.iter().all(|n| reads(n)) {
+        check_constraint_inputs(boxes, origin)?;
+    }
+    Ok(())
+}
+
+/// Leading principal minors of the symmetric 3×3 matrix stored as (11, 12, 13, 22, 23, 33).
+fn minors(h: &[f64]) -> (f64, f64, f64) {
+    let (h11, h12, h13, h22, h23, h33) = (h[0], h[1], h[2], h[3], h[4], h[5]);
+    let m2 = h11 * h22 - h12 * h12;
+    let det = h11 * (h22 * h33 - h23 * h23) - h12 * (h12 * h33 - h23 * h13)
+        + h13 * (h12 * h23 - h22 * h13);
+    (h11, m2, det)
+}
+
+/// χ > 0; false for NaN.
+fn chi_ok(chi: f64) -> bool {
+    chi > 0.0
+}
+
+/// Sylvester's criterion; false for NaN.
+fn metric_ok(h: &[f64]) -> bool {
+    let (m1, m2, m3) = minors(h);
+    m1 > 0.0 && m2 > 0.0 && m3 > 0.0
+}
+
+/// Formats a value compactly and exactly (shortest round-trip digits).
+fn num(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || (1e-4..1e6).contains(&a) || !v.is_finite() {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
