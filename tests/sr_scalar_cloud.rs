@@ -51,9 +51,12 @@ fn orders(gen: &Physics, score: &Physics) -> Vec<Option<f64>> {
 #[test]
 fn scalar_cloud_data_satisfy_the_formulations_at_fourth_order() {
     for p in [
-        physics(Formulation::ScalarField, &[("m", 0.3)]),
-        physics(Formulation::Horndeski, &[("g2", 0.5), ("G_Newton", 0.8)]),
-        physics(Formulation::GaussBonnet, &[("lambda_GB", 0.0), ("g2", 0.5)]),
+        physics(Formulation::SCALAR_FIELD, &[("m", 0.3)]),
+        physics(Formulation::HORNDESKI, &[("g2", 0.5), ("G_Newton", 0.8)]),
+        physics(
+            Formulation::GAUSS_BONNET,
+            &[("lambda_GB", 0.0), ("g2", 0.5)],
+        ),
     ] {
         let o = orders(&p, &p);
         println!(
@@ -79,10 +82,10 @@ fn scalar_cloud_data_satisfy_the_formulations_at_fourth_order() {
 fn data_for_another_coupling_do_not_converge() {
     // The test can fail: data made for g2 = 0.5 violate the g2 = 0 constraints at O(1)
     // (order ~0), and data for G = 1 those with G = 2.
-    let made = physics(Formulation::Horndeski, &[("g2", 0.5)]);
+    let made = physics(Formulation::HORNDESKI, &[("g2", 0.5)]);
     for other in [
-        physics(Formulation::Horndeski, &[]),
-        physics(Formulation::Horndeski, &[("g2", 0.5), ("G_Newton", 2.0)]),
+        physics(Formulation::HORNDESKI, &[]),
+        physics(Formulation::HORNDESKI, &[("g2", 0.5), ("G_Newton", 2.0)]),
     ] {
         let h = orders(&made, &other)[0].unwrap();
         assert!(h.abs() < 0.5, "order {h}");
@@ -92,29 +95,29 @@ fn data_for_another_coupling_do_not_converge() {
 #[test]
 fn scenario_and_formulation_must_fit() {
     let e = |p: Physics| cloud().check_physics(&p).unwrap_err().to_string();
-    let m = e(physics(Formulation::Ccz4, &[]));
+    let m = e(physics(Formulation::CCZ4, &[]));
     assert!(
         m.contains("scalar-cloud") && m.contains("scalar-field"),
         "{m}"
     );
-    let m = e(physics(Formulation::Horndeski, &[("g3", 1.0)]));
+    let m = e(physics(Formulation::HORNDESKI, &[("g3", 1.0)]));
     assert!(m.contains("data.params.g3 = 1"), "{m}");
     // The Gauss–Bonnet default λ_GB = 0.00035 couples f′ to ∂Π.
-    let m = e(physics(Formulation::GaussBonnet, &[]));
+    let m = e(physics(Formulation::GAUSS_BONNET, &[]));
     assert!(m.contains("lambda_GB"), "{m}");
     // Vacuum data (φ = Π = 0) fit every formulation.
     Scenario::default()
-        .check_physics(&physics(Formulation::GaussBonnet, &[]))
+        .check_physics(&physics(Formulation::GAUSS_BONNET, &[]))
         .unwrap();
     let bad = |f, ricci, p: &[(&str, f64)]| {
         let p: BTreeMap<String, f64> = p.iter().map(|(k, v)| ((*k).into(), *v)).collect();
         Physics::new(f, ricci, &p).unwrap_err().to_string()
     };
-    let m = bad(Formulation::Horndeski, Ricci::Evolved, &[]);
+    let m = bad(Formulation::HORNDESKI, Ricci::Evolved, &[]);
     assert!(m.contains("ricci = \"metric\""), "{m}");
-    let m = bad(Formulation::Ccz4, Ricci::Metric, &[("g2", 1.0)]);
+    let m = bad(Formulation::CCZ4, Ricci::Metric, &[("g2", 1.0)]);
     assert!(m.contains("no parameters"), "{m}");
-    let m = bad(Formulation::ScalarField, Ricci::Metric, &[("g2", 1.0)]);
+    let m = bad(Formulation::SCALAR_FIELD, Ricci::Metric, &[("g2", 1.0)]);
     assert!(m.contains("g2") && m.contains("G_Newton, m"), "{m}");
 }
 
@@ -126,14 +129,14 @@ fn vacuum_data_give_every_formulation_the_vacuum_loss() {
         boxes: [1, 1, 1],
         ..Region::default()
     };
-    let ccz4 = physics(Formulation::Ccz4, &[]);
+    let ccz4 = physics(Formulation::CCZ4, &[]);
     let base = generate(&Scenario::default(), 0.4884, &region, None, &ccz4).unwrap();
     let l0 = ccz4.report(&base.coarse, region.dx).unwrap().total.loss;
     assert!(l0 > 0.0);
     for p in [
-        physics(Formulation::ScalarField, &[]),
-        physics(Formulation::Horndeski, &[("g2", 1.0), ("g3", 1.0)]),
-        physics(Formulation::GaussBonnet, &[]),
+        physics(Formulation::SCALAR_FIELD, &[]),
+        physics(Formulation::HORNDESKI, &[("g2", 1.0), ("g3", 1.0)]),
+        physics(Formulation::GAUSS_BONNET, &[]),
     ] {
         let s = generate(&Scenario::default(), 0.4884, &region, None, &p).unwrap();
         assert_eq!(s.coarse.vars[25..], ["phi", "Pi"]);
@@ -153,7 +156,7 @@ fn tiny(dir: &Path) -> RunConfig {
         ..RunConfig::default()
     };
     c.data.scenario = cloud();
-    c.data.formulation = Formulation::ScalarField;
+    c.data.formulation = Formulation::SCALAR_FIELD;
     c.data.ricci = Ricci::Metric;
     c.data.region.boxes = [1, 1, 1];
     c.model = ModelConfig {
@@ -231,12 +234,12 @@ fn gr_sr_trains_and_applies_a_scalar_field_model() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     assert!(text.contains("after 2 projection iterations"), "{text}");
-    let y = grtl::read_with_vars(&output, 22, &Formulation::ScalarField.vars()).unwrap();
+    let y = grtl::read_with_vars(&output, 22, &Formulation::SCALAR_FIELD.vars()).unwrap();
     assert_eq!((y.n_boxes(), y.vars.len()), (1, 27));
 
     // A file of the 25 CCZ4 variables is not a state of this model.
     let vacuum = dir.join("vacuum.dat");
-    let ccz4 = physics(Formulation::Ccz4, &[]);
+    let ccz4 = physics(Formulation::CCZ4, &[]);
     let v = generate(&Scenario::default(), 0.4884, &c.data.region, None, &ccz4).unwrap();
     grtl::write(&vacuum, &v.coarse).unwrap();
     let args = [
@@ -260,7 +263,7 @@ fn the_scalar_cloud_config_file_runs_the_scalar_field_formulation() {
         "/configs/sr-scalar-cloud.toml"
     ));
     let c = RunConfig::load(path).unwrap();
-    assert_eq!(c.data.formulation, Formulation::ScalarField);
+    assert_eq!(c.data.formulation, Formulation::SCALAR_FIELD);
     assert_eq!(c.data.scenario, cloud());
     assert_eq!(c.data.physics().unwrap().vars().len(), 27);
 }

@@ -14,10 +14,9 @@
 use ndarray::Array5;
 
 use crate::boxes::Boxes;
-use crate::cpu;
 use crate::device::Device;
 use crate::error::Result;
-use crate::kernel::PointKernel;
+use crate::handle::Kernel;
 
 /// Which Γ^i the Ricci tensor of the Hamiltonian constraint uses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -88,12 +87,34 @@ gr_macros::constraint! {
                       + abs(3/2 h^jk A_ij d_k chi / chi) + abs(2/3 d_i K);
 }
 
+/// The handle of the vacuum constraint kernel of a Ricci variant ([`Ccz4Metric`] or
+/// [`Ccz4Evolved`]).
+#[must_use]
+pub const fn kernel(ricci: Ricci) -> Kernel {
+    match ricci {
+        Ricci::Metric => Kernel::of::<Ccz4Metric>(),
+        Ricci::Evolved => Kernel::of::<Ccz4Evolved>(),
+    }
+}
+
+/// The handle of the constraint kernel with matter sources ρ and `S_i` of a Ricci variant
+/// ([`Ccz4MetricMatter`] or [`Ccz4EvolvedMatter`]).
+#[must_use]
+pub const fn matter_kernel(ricci: Ricci) -> Kernel {
+    match ricci {
+        Ricci::Metric => Kernel::of::<Ccz4MetricMatter>(),
+        Ricci::Evolved => Kernel::of::<Ccz4EvolvedMatter>(),
+    }
+}
+
 /// H and M_i on the interior of every box: axes (box, [Ham, Mom1, Mom2, Mom3], x, y, z).
 ///
-/// `lambda` is the cosmological constant (0 for the usual vacuum).
+/// `lambda` is the cosmological constant (0 for the usual vacuum). The inputs are validated
+/// first (finite, χ > 0, `h_ij` positive definite: [`Call::validate`]).
 ///
 /// # Errors
-/// If the boxes lack a CCZ4 variable, are smaller than 5³, or `dx` is not positive.
+/// If the inputs are invalid, the boxes lack a CCZ4 variable, are smaller than 5³, or `dx`
+/// is not positive.
 pub fn constraints(boxes: &Boxes, dx: f64, ricci: Ricci, lambda: f64) -> Result<Array5<f64>> {
     constraints_on(Device::Cpu, boxes, dx, ricci, lambda)
 }
@@ -109,10 +130,11 @@ pub fn constraints_on(
     ricci: Ricci,
     lambda: f64,
 ) -> Result<Array5<f64>> {
-    match ricci {
-        Ricci::Metric => device.forward::<Ccz4Metric>(boxes, dx, &[lambda]),
-        Ricci::Evolved => device.forward::<Ccz4Evolved>(boxes, dx, &[lambda]),
-    }
+    kernel(ricci)
+        .call()
+        .param("Lambda", lambda)?
+        .device(device)
+        .forward(boxes, dx)
 }
 
 /// H and M_i with matter: the boxes must also hold `rho` and `S1..S3`.
@@ -126,23 +148,14 @@ pub fn constraints_with_matter(
     lambda: f64,
     g_newton: f64,
 ) -> Result<Array5<f64>> {
-    let p = [lambda, g_newton];
-    match ricci {
-        Ricci::Metric => cpu::forward::<Ccz4MetricMatter>(boxes, dx, &p),
-        Ricci::Evolved => cpu::forward::<Ccz4EvolvedMatter>(boxes, dx, &p),
-    }
+    matter_kernel(ricci)
+        .call()
+        .param("Lambda", lambda)?
+        .param("G_Newton", g_newton)?
+        .forward(boxes, dx)
 }
 
 /// Names of the four outputs of the constraint kernels.
 pub const CONSTRAINT_NAMES: [&str; 4] = ["Ham", "Mom1", "Mom2", "Mom3"];
 
-/// Metadata of the constraint kernel of a Ricci variant.
-#[must_use]
-pub fn kernel_info(ricci: Ricci) -> crate::kernel::KernelInfo {
-    match ricci {
-        Ricci::Metric => Ccz4Metric::INFO,
-        Ricci::Evolved => Ccz4Evolved::INFO,
-    }
-}
-
-pub use crate::loss::{constraint_loss, constraint_loss_with, LossOptions, LossWeights};
+pub use crate::loss::{constraint_loss, Loss, LossWeights};

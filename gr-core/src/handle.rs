@@ -182,6 +182,25 @@ impl Params {
         Ok(())
     }
 
+    /// Sets every parameter, in the kernel's order ([`KernelInfo::params`]).
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] unless `values` has one finite value per parameter.
+    pub fn set_all(&mut self, values: &[f64]) -> Result<()> {
+        if values.len() != self.names.len() || !values.iter().all(|v| v.is_finite()) {
+            return Err(GrError::InvalidParameter {
+                name: format!("params of kernel {}", self.kernel),
+                why: format!(
+                    "the kernel takes {} finite value(s) [{}], got {values:?}",
+                    self.names.len(),
+                    self.names.join(", ")
+                ),
+            });
+        }
+        self.values.copy_from_slice(values);
+        Ok(())
+    }
+
     /// The value of parameter `name`, if the kernel has it.
     #[must_use]
     pub fn get(&self, name: &str) -> Option<f64> {
@@ -222,6 +241,15 @@ impl Call {
     /// As [`Params::set`].
     pub fn param(mut self, name: &str, value: f64) -> Result<Self> {
         self.params.set(name, value)?;
+        Ok(self)
+    }
+
+    /// With every parameter set from `values`, in the kernel's order.
+    ///
+    /// # Errors
+    /// As [`Params::set_all`].
+    pub fn values(mut self, values: &[f64]) -> Result<Self> {
+        self.params.set_all(values)?;
         Ok(self)
     }
 

@@ -14,12 +14,14 @@
 //! interior point of every box ([`Reduction::Total`]), which for boxes of one size is the mean
 //! of the per-box losses. [`Reduction::PerBox`] gives each box its own loss `L_b` instead.
 //!
-//! The gradient `dL/d(input)` is computed by the generated adjoint of the constraint kernel
-//! ([`cpu::adjoint`](crate::cpu::adjoint), or the GPU's with [`LossOptions::device`]) with the
-//! output cotangents `2 w_H H / n_H` and `2 w_M M_i / n_M`; it has
-//! the shape of the boxes, (box, variable, x, y, z), and covers every point, ghosts included
-//! (the stencils read the ghosts). The same loss is also available as a node graph on a
-//! [`Tape`] ([`constraint_loss_on_tape`]), to compose with other differentiable operations.
+//! A [`Loss`] is the kernel [`Call`] (any kernel whose outputs are `Ham, Mom1, Mom2, Mom3`:
+//! the CCZ4 constraints of [`Loss::ccz4`], or a formulation's) and the weights. The gradient
+//! `dL/d(input)` is computed by the kernel's generated adjoint (on the CPU in the same pass as
+//! the loss, [`Call::squares_and_gradient`]; on the GPU with [`Loss::device`]) with the output
+//! cotangents `2 w_H H / n_H` and `2 w_M M_i / n_M`; it has the shape of the boxes, (box,
+//! variable, x, y, z), and covers every point, ghosts included (the stencils read the
+//! ghosts). The same loss is also available as a node graph on a [`Tape`]
+//! ([`Loss::on_tape`]), to compose with other differentiable operations.
 //!
 //! ```no_run
 //! use gr_core::ccz4::{self, Ricci};
@@ -35,11 +37,10 @@
 use ndarray::{s, Array5, Axis};
 
 use crate::boxes::Boxes;
-use crate::ccz4::{self, Ccz4Evolved, Ccz4Metric, Ricci};
-use crate::cpu;
+use crate::ccz4::{self, Ricci};
 use crate::device::Device;
 use crate::error::{GrError, Result};
-use crate::kernel::PointKernel;
+use crate::handle::Call;
 use crate::tape::{Tape, Var};
 
 /// The weights `w_H` and `w_M` of the two terms of the loss.
@@ -58,51 +59,105 @@ impl Default for LossWeights {
     }
 }
 
-/// Everything that defines the loss besides the data and `dx`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct LossOptions {
-    /// Which Ricci tensor H uses (default [`Ricci::Metric`]).
-    pub ricci: Ricci,
-    /// The weights of the two terms (default 1 and 1).
-    pub weights: LossWeights,
-    /// The cosmological constant Λ of the constraints (default 0).
-    pub lambda: f64,
-    /// Where the constraint kernel and its adjoint run (default [`Device::Cpu`]).
-    pub device: Device,
+/// The constraint loss: a constraint kernel whose outputs are `Ham, Mom1, Mom2, Mom3` (a
+/// [`Call`]: the kernel, its parameters, its device, whether its inputs are validated) and
+/// the weights of the two terms. Every entry point of the loss is a method of it.
+///
+/// ```no_run
+/// use gr_core::ccz4::Ricci;
+/// use gr_core::loss::{Loss, Reduction};
+/// # fn f(boxes: &gr_core::Boxes, dx: f64) -> gr_core::Result<()> {
+/// let loss = Loss::ccz4(Ricci::Metric).weights(1.0, 0.5).param("Lambda", 0.1)?;
+/// let (report, grad) = loss.with_gradient(boxes, dx, Reduction::Total)?;
+/// # let _ = (report, grad); Ok(()) }
+/// ```
+#[derive(Clone, Debug, PartialEq)]
+#[must_use]
+pub struct Loss {
+    call: Call,
+    weights: LossWeights,
 }
 
-impl LossOptions {
-    /// The loss with Ricci variant `ricci`, weights 1 and Λ = 0.
-    #[must_use]
-    pub fn new(ricci: Ricci) -> Self {
-        LossOptions {
-            ricci,
-            ..LossOptions::default()
+impl Loss {
+    /// The loss of the kernel call `call`, weights 1 and 1.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] if the kernel's outputs are not `Ham, Mom1, Mom2, Mom3`.
+    pub fn new(call: Call) -> Result<Self> {
+        let info = call.kernel().info();
+        if info.outputs != ccz4::CONSTRAINT_NAMES {
+            return Err(GrError::InvalidParameter {
+                name: format!("constraint kernel {}", info.name),
+                why: format!(
+                    "the loss needs the outputs {:?}, the kernel has {:?}",
+                    ccz4::CONSTRAINT_NAMES,
+                    info.outputs
+                ),
+            });
+        }
+        Ok(Loss {
+            call,
+            weights: LossWeights::default(),
+        })
+    }
+
+    /// The loss of the vacuum CCZ4 constraints with Ricci variant `ricci`: weights 1, Λ = 0,
+    /// on the CPU, inputs validated.
+    pub fn ccz4(ricci: Ricci) -> Self {
+        Loss {
+            call: ccz4::kernel(ricci).call(),
+            weights: LossWeights::default(),
         }
     }
 
-    /// With the weights `w_H = h`, `w_M = m`.
-    #[must_use]
+    /// With the weights `w_H = h`, `w_M = m` (checked when the loss is evaluated).
     pub fn weights(self, h: f64, m: f64) -> Self {
-        LossOptions {
+        Loss {
             weights: LossWeights { h, m },
             ..self
         }
     }
 
-    /// With the cosmological constant Λ.
-    #[must_use]
-    pub fn lambda(self, lambda: f64) -> Self {
-        LossOptions { lambda, ..self }
+    /// With the kernel parameter `name` set to `value` (e.g. `"Lambda"`).
+    ///
+    /// # Errors
+    /// As [`Call::param`].
+    pub fn param(self, name: &str, value: f64) -> Result<Self> {
+        Ok(Loss {
+            call: self.call.param(name, value)?,
+            ..self
+        })
     }
 
     /// Running on `device`.
-    #[must_use]
     pub fn device(self, device: Device) -> Self {
-        LossOptions { device, ..self }
+        Loss {
+            call: self.call.device(device),
+            ..self
+        }
     }
 
-    /// Checks that the weights are finite and `>= 0` and Λ is finite.
+    /// Without validating the inputs (see [`Call::unchecked`]).
+    pub fn unchecked(self) -> Self {
+        Loss {
+            call: self.call.unchecked(),
+            ..self
+        }
+    }
+
+    /// The kernel call.
+    #[must_use]
+    pub fn call(&self) -> &Call {
+        &self.call
+    }
+
+    /// The weights.
+    #[must_use]
+    pub fn loss_weights(&self) -> LossWeights {
+        self.weights
+    }
+
+    /// Checks that the weights are finite and `>= 0`.
     ///
     /// # Errors
     /// [`GrError::InvalidParameter`] naming the bad value.
@@ -114,12 +169,6 @@ impl LossOptions {
                     why: format!("{w} must be finite and >= 0"),
                 });
             }
-        }
-        if !self.lambda.is_finite() {
-            return Err(GrError::InvalidParameter {
-                name: "cosmological constant Lambda".into(),
-                why: format!("{} must be finite", self.lambda),
-            });
         }
         Ok(())
     }
@@ -158,10 +207,9 @@ pub struct LossReport {
     pub interior_points: usize,
 }
 
-/// Checks the options and that there are boxes.
-fn check(boxes: &Boxes, opts: &LossOptions) -> Result<()> {
-    opts.validate()?;
-    if boxes.n_boxes() == 0 {
+/// Checks that there are boxes.
+fn check_boxes(n_boxes: usize) -> Result<()> {
+    if n_boxes == 0 {
         return Err(GrError::InvalidParameter {
             name: "boxes of the loss".into(),
             why: "there are no boxes: the means of the loss are over no points".into(),
@@ -204,127 +252,136 @@ fn report(sums: &[(f64, f64)], points: usize, w: LossWeights) -> LossReport {
     }
 }
 
-/// The loss of every box and of all boxes together, without the gradient.
-///
-/// # Errors
-/// [`GrError::InvalidParameter`] for bad options (see [`LossOptions::validate`]), no boxes,
-/// or a bad `dx`; the errors of [`ccz4::constraints`] (a missing CCZ4 variable, boxes smaller
-/// than 5³).
-pub fn loss_report(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<LossReport> {
-    let p = [opts.lambda];
-    match opts.ricci {
-        Ricci::Metric => kernel_loss_report::<Ccz4Metric>(boxes, dx, &p, opts),
-        Ricci::Evolved => kernel_loss_report::<Ccz4Evolved>(boxes, dx, &p, opts),
+impl Loss {
+    /// The loss of every box and of all boxes together, without the gradient.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] for bad weights (see [`Loss::validate`]), no boxes, or a
+    /// bad `dx`; the errors of [`Call::forward`] (invalid inputs, a missing variable, boxes
+    /// too small).
+    pub fn report(&self, boxes: &Boxes, dx: f64) -> Result<LossReport> {
+        self.validate()?;
+        check_boxes(boxes.n_boxes())?;
+        let c = self.call.forward(boxes, dx)?;
+        let points = c.shape()[2..].iter().product();
+        Ok(report(&box_sums(&c), points, self.weights))
     }
-}
 
-/// Checks that the outputs of `K` are the four constraints the loss is made of.
-fn check_kernel<K: PointKernel>() -> Result<()> {
-    if K::INFO.outputs == ccz4::CONSTRAINT_NAMES {
-        Ok(())
-    } else {
-        Err(GrError::InvalidParameter {
-            name: format!("constraint kernel {}", K::INFO.name),
-            why: format!(
-                "the loss needs the outputs {:?}, the kernel has {:?}",
-                ccz4::CONSTRAINT_NAMES,
-                K::INFO.outputs
-            ),
+    /// The loss and its gradient with respect to every value of `boxes`, axes (box,
+    /// variable, x, y, z) like `boxes.data`: `dL/d(input)` for [`Reduction::Total`], and for
+    /// [`Reduction::PerBox`] box `b` of the gradient is `dL_b/d(box b)`. On the CPU one pass
+    /// of the generated adjoint computes both.
+    ///
+    /// # Errors
+    /// As [`Loss::report`].
+    pub fn with_gradient(
+        &self,
+        boxes: &Boxes,
+        dx: f64,
+        reduction: Reduction,
+    ) -> Result<(LossReport, Array5<f64>)> {
+        self.validate()?;
+        check_boxes(boxes.n_boxes())?;
+        // Boxes without an interior are rejected by the kernel (hence the `max(1)`, which
+        // only keeps the coefficients finite until then).
+        let ghost = self.call.kernel().info().order.ghost();
+        let ni = boxes.n().saturating_sub(2 * ghost);
+        let points = ni * ni * ni;
+        let n = match reduction {
+            Reduction::Total => points * boxes.n_boxes(),
+            Reduction::PerBox => points,
+        }
+        .max(1);
+        // L = w_H Σ H² / n_H + w_M Σ M_i² / n_M with n_M = 3 n_H.
+        let ch = self.weights.h / n as f64;
+        let cm = self.weights.m / (3 * n) as f64;
+        let (squares, grad) = self
+            .call
+            .squares_and_gradient(boxes, dx, &[ch, cm, cm, cm])?;
+        let sums: Vec<(f64, f64)> = squares
+            .rows()
+            .into_iter()
+            .map(|r| (r[0], r[1] + r[2] + r[3]))
+            .collect();
+        Ok((report(&sums, points, self.weights), grad))
+    }
+
+    /// The loss of all boxes together and its gradient `dL/d(input)`.
+    ///
+    /// # Errors
+    /// As [`Loss::report`].
+    pub fn value_and_gradient(&self, boxes: &Boxes, dx: f64) -> Result<(f64, Array5<f64>)> {
+        let (rep, grad) = self.with_gradient(boxes, dx, Reduction::Total)?;
+        Ok((rep.total.loss, grad))
+    }
+
+    /// The loss of each box, `L_b`, and the gradient whose box `b` is `dL_b/d(box b)`.
+    ///
+    /// # Errors
+    /// As [`Loss::report`].
+    pub fn per_box(&self, boxes: &Boxes, dx: f64) -> Result<(Vec<f64>, Array5<f64>)> {
+        let (rep, grad) = self.with_gradient(boxes, dx, Reduction::PerBox)?;
+        Ok((rep.per_box.iter().map(|t| t.loss).collect(), grad))
+    }
+
+    /// The loss of all boxes together as a node graph on `tape`: one kernel node
+    /// ([`Call::on_tape`]), then `w_H · mean(square(H)) + w_M · mean(square(M))`. `boxes`
+    /// must carry the variable names ([`Tape::input_boxes`]). The result is a scalar; its
+    /// backward gives the same gradient as [`Loss::value_and_gradient`]. Values on a tape are
+    /// not validated (see [`Call::on_tape`]).
+    ///
+    /// # Errors
+    /// As [`Loss::report`], and the errors of [`Tape::constraint_on`].
+    pub fn on_tape(&self, tape: &mut Tape, boxes: Var, dx: f64) -> Result<Var> {
+        self.validate()?;
+        let c = self.call.on_tape(tape, boxes, dx)?;
+        check_boxes(c.shape()[0])?;
+        let h = tape.slice_axis(c, 1, 0..1)?;
+        let m = tape.slice_axis(c, 1, 1..4)?;
+        let h2 = tape.square(h)?;
+        let m2 = tape.square(m)?;
+        let lh = tape.mean(h2)?;
+        let lm = tape.mean(m2)?;
+        let lh = tape.scale(lh, self.weights.h)?;
+        let lm = tape.scale(lm, self.weights.m)?;
+        tape.add(lh, lm)
+    }
+
+    /// `L(corrected) / L(baseline)` (both the loss of all their boxes together, at the same
+    /// `dx`) and its gradient with respect to `corrected`.
+    ///
+    /// # Errors
+    /// As [`Loss::report`] for either state, and [`GrError::InvalidParameter`] if
+    /// `L(baseline)` is not finite and `> 0` (the ratio would be undefined).
+    pub fn normalised(
+        &self,
+        corrected: &Boxes,
+        baseline: &Boxes,
+        dx: f64,
+    ) -> Result<NormalisedLoss> {
+        let base = self.report(baseline, dx)?.total.loss;
+        if !(base.is_finite() && base > 0.0) {
+            return Err(GrError::InvalidParameter {
+                name: "baseline loss".into(),
+                why: format!(
+                    "L(baseline) = {base}: the normalised loss needs a finite baseline loss > 0"
+                ),
+            });
+        }
+        let (l, mut grad) = self.value_and_gradient(corrected, dx)?;
+        grad.mapv_inplace(|g| g / base);
+        Ok(NormalisedLoss {
+            ratio: l / base,
+            corrected: l,
+            baseline: base,
+            grad,
         })
     }
 }
 
-/// [`loss_report`] of any constraint kernel `K` whose outputs are `Ham, Mom1, Mom2, Mom3`
-/// (e.g. a modified-gravity formulation written with the DSL), with the kernel's run-time
-/// parameters `params`: `opts.ricci` and `opts.lambda` are not used (the kernel and its
-/// parameters say which Ricci tensor and which Λ).
-///
-/// # Errors
-/// As [`loss_report`], and [`GrError::InvalidParameter`] if `K` has other outputs.
-pub fn kernel_loss_report<K: PointKernel>(
-    boxes: &Boxes,
-    dx: f64,
-    params: &[f64],
-    opts: &LossOptions,
-) -> Result<LossReport> {
-    check(boxes, opts)?;
-    check_kernel::<K>()?;
-    let c = opts.device.forward::<K>(boxes, dx, params)?;
-    let points = c.shape()[2..].iter().product();
-    Ok(report(&box_sums(&c), points, opts.weights))
-}
-
-/// The loss and its gradient with respect to every value of `boxes`, axes (box, variable,
-/// x, y, z) like `boxes.data`: `dL/d(input)` for [`Reduction::Total`], and for
-/// [`Reduction::PerBox`] box `b` of the gradient is `dL_b/d(box b)`.
-///
-/// # Errors
-/// As [`loss_report`].
-pub fn loss_with_gradient(
-    boxes: &Boxes,
-    dx: f64,
-    opts: &LossOptions,
-    reduction: Reduction,
-) -> Result<(LossReport, Array5<f64>)> {
-    let p = [opts.lambda];
-    match opts.ricci {
-        Ricci::Metric => kernel_loss_with_gradient::<Ccz4Metric>(boxes, dx, &p, opts, reduction),
-        Ricci::Evolved => kernel_loss_with_gradient::<Ccz4Evolved>(boxes, dx, &p, opts, reduction),
-    }
-}
-
-/// [`loss_with_gradient`] of any constraint kernel `K` whose outputs are `Ham, Mom1, Mom2,
-/// Mom3`, with the kernel's parameters `params` (as [`kernel_loss_report`]).
-///
-/// # Errors
-/// As [`kernel_loss_report`].
-pub fn kernel_loss_with_gradient<K: PointKernel>(
-    boxes: &Boxes,
-    dx: f64,
-    params: &[f64],
-    opts: &LossOptions,
-    reduction: Reduction,
-) -> Result<(LossReport, Array5<f64>)> {
-    check(boxes, opts)?;
-    check_kernel::<K>()?;
-    // Boxes without an interior are rejected by the kernel (hence the `max(1)`, which only
-    // keeps the weights finite until then).
-    let ni = boxes.n().saturating_sub(2 * K::INFO.order.ghost());
-    let points = ni * ni * ni;
-    let n = match reduction {
-        Reduction::Total => points * boxes.n_boxes(),
-        Reduction::PerBox => points,
-    }
-    .max(1);
-    // d/dH (w_H Σ H² / n_H) = 2 w_H H / n_H, and likewise for M_i with n_M = 3 n_H.
-    let ch = 2.0 * opts.weights.h / n as f64;
-    let cm = 2.0 * opts.weights.m / (3 * n) as f64;
-    let weights = [ch, cm, cm, cm];
-    if opts.device != Device::Cpu {
-        // Two passes: the constraints, then the adjoint with `out_bar = weights · out`.
-        let mut out_bar = opts.device.forward::<K>(boxes, dx, params)?;
-        let rep = report(&box_sums(&out_bar), points, opts.weights);
-        for (mut c, w) in out_bar.axis_iter_mut(Axis(1)).zip(weights) {
-            c.mapv_inplace(|v| w * v);
-        }
-        let grad = opts
-            .device
-            .adjoint::<K>(boxes, dx, params, out_bar.view())?;
-        return Ok((rep, grad));
-    }
-    // One pass on the CPU: the adjoint computes H and M itself and seeds them with the
-    // weights.
-    let (squares, grad) = cpu::squares_and_gradient::<K>(boxes, dx, params, &weights)?;
-    let sums: Vec<(f64, f64)> = squares
-        .rows()
-        .into_iter()
-        .map(|r| (r[0], r[1] + r[2] + r[3]))
-        .collect();
-    Ok((report(&sums, points, opts.weights), grad))
-}
-
-/// The loss of all boxes together with weights 1 and Λ = 0, and its gradient `dL/d(input)`,
-/// axes (box, variable, x, y, z) over the full boxes: the one-line API,
+/// The loss of all boxes together of the vacuum CCZ4 constraints with Ricci variant
+/// `ricci`, weights 1 and Λ = 0, and its gradient `dL/d(input)`, axes (box, variable, x, y,
+/// z) over the full boxes: the one-line API,
 ///
 /// ```no_run
 /// # use gr_core::ccz4::{self, Ricci};
@@ -334,85 +391,9 @@ pub fn kernel_loss_with_gradient<K: PointKernel>(
 /// ```
 ///
 /// # Errors
-/// As [`loss_report`].
+/// As [`Loss::report`].
 pub fn constraint_loss(boxes: &Boxes, dx: f64, ricci: Ricci) -> Result<(f64, Array5<f64>)> {
-    constraint_loss_with(boxes, dx, &LossOptions::new(ricci))
-}
-
-/// [`constraint_loss`] with any [`LossOptions`] (weights, Λ).
-///
-/// # Errors
-/// As [`loss_report`].
-pub fn constraint_loss_with(
-    boxes: &Boxes,
-    dx: f64,
-    opts: &LossOptions,
-) -> Result<(f64, Array5<f64>)> {
-    let (rep, grad) = loss_with_gradient(boxes, dx, opts, Reduction::Total)?;
-    Ok((rep.total.loss, grad))
-}
-
-/// The loss of each box, `L_b`, and the gradient whose box `b` is `dL_b/d(box b)`.
-///
-/// # Errors
-/// As [`loss_report`].
-pub fn per_box_loss(boxes: &Boxes, dx: f64, opts: &LossOptions) -> Result<(Vec<f64>, Array5<f64>)> {
-    let (rep, grad) = loss_with_gradient(boxes, dx, opts, Reduction::PerBox)?;
-    Ok((rep.per_box.iter().map(|t| t.loss).collect(), grad))
-}
-
-/// The loss of all boxes together as a node graph on `tape`: one constraint node
-/// ([`Tape::constraint`]), then `w_H · mean(square(H)) + w_M · mean(square(M))`. `boxes` must
-/// carry the CCZ4 variable names ([`Tape::input_boxes`]). The result is a scalar; its
-/// backward gives the same gradient as [`constraint_loss_with`].
-///
-/// # Errors
-/// As [`loss_report`], and the errors of [`Tape::constraint`].
-pub fn constraint_loss_on_tape(
-    tape: &mut Tape,
-    boxes: Var,
-    dx: f64,
-    opts: &LossOptions,
-) -> Result<Var> {
-    let p = [opts.lambda];
-    match opts.ricci {
-        Ricci::Metric => kernel_loss_on_tape::<Ccz4Metric>(tape, boxes, dx, &p, opts),
-        Ricci::Evolved => kernel_loss_on_tape::<Ccz4Evolved>(tape, boxes, dx, &p, opts),
-    }
-}
-
-/// [`constraint_loss_on_tape`] of any constraint kernel `K` whose outputs are `Ham, Mom1,
-/// Mom2, Mom3`, with the kernel's parameters `params` (as [`kernel_loss_report`]): the loss a
-/// training loop of a modified-gravity formulation differentiates.
-///
-/// # Errors
-/// As [`constraint_loss_on_tape`], and [`GrError::InvalidParameter`] if `K` has other
-/// outputs.
-pub fn kernel_loss_on_tape<K: PointKernel>(
-    tape: &mut Tape,
-    boxes: Var,
-    dx: f64,
-    params: &[f64],
-    opts: &LossOptions,
-) -> Result<Var> {
-    opts.validate()?;
-    check_kernel::<K>()?;
-    let c = tape.constraint_on::<K>(opts.device, boxes, dx, params)?;
-    if c.shape()[0] == 0 {
-        return Err(GrError::InvalidParameter {
-            name: "boxes of the loss".into(),
-            why: "there are no boxes: the means of the loss are over no points".into(),
-        });
-    }
-    let h = tape.slice_axis(c, 1, 0..1)?;
-    let m = tape.slice_axis(c, 1, 1..4)?;
-    let h2 = tape.square(h)?;
-    let m2 = tape.square(m)?;
-    let lh = tape.mean(h2)?;
-    let lm = tape.mean(m2)?;
-    let lh = tape.scale(lh, opts.weights.h)?;
-    let lm = tape.scale(lm, opts.weights.m)?;
-    tape.add(lh, lm)
+    Loss::ccz4(ricci).value_and_gradient(boxes, dx)
 }
 
 /// The normalised loss `L(corrected) / L(baseline)` and its gradient with respect to
@@ -429,35 +410,4 @@ pub struct NormalisedLoss {
     pub baseline: f64,
     /// `d ratio / d(corrected)`, axes (box, variable, x, y, z) of the corrected boxes.
     pub grad: Array5<f64>,
-}
-
-/// `L(corrected) / L(baseline)` (both the loss of all their boxes together, with the same
-/// `dx` and options) and its gradient with respect to `corrected`.
-///
-/// # Errors
-/// As [`loss_report`] for either state, and [`GrError::InvalidParameter`] if `L(baseline)`
-/// is not finite and `> 0` (the ratio would be undefined).
-pub fn normalised_loss(
-    corrected: &Boxes,
-    baseline: &Boxes,
-    dx: f64,
-    opts: &LossOptions,
-) -> Result<NormalisedLoss> {
-    let base = loss_report(baseline, dx, opts)?.total.loss;
-    if !(base.is_finite() && base > 0.0) {
-        return Err(GrError::InvalidParameter {
-            name: "baseline loss".into(),
-            why: format!(
-                "L(baseline) = {base}: the normalised loss needs a finite baseline loss > 0"
-            ),
-        });
-    }
-    let (l, mut grad) = constraint_loss_with(corrected, dx, opts)?;
-    grad.mapv_inplace(|g| g / base);
-    Ok(NormalisedLoss {
-        ratio: l / base,
-        corrected: l,
-        baseline: base,
-        grad,
-    })
 }

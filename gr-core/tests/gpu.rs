@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 
 use gr_core::ccz4::{Ccz4AbsTerms, Ccz4Evolved, Ccz4Metric, Ricci};
 use gr_core::gpu::GpuContext;
-use gr_core::loss::{self, LossOptions, Reduction};
+use gr_core::loss::{Loss, Reduction};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
 use gr_core::{cpu, grtl, npy, Boxes, Device, GrError, PointKernel, Precision};
@@ -209,8 +209,8 @@ fn golden_loss_gradient_on_gpu_f64() {
         .insert_axis(ndarray::Axis(0))
         .as_standard_layout()
         .into_owned();
-    let opts = LossOptions::new(Ricci::Evolved).device(Device::gpu(Precision::F64));
-    let (rep, grad) = loss::loss_with_gradient(&box0, DX, &opts, Reduction::Total).unwrap();
+    let opts = Loss::ccz4(Ricci::Evolved).device(Device::gpu(Precision::F64));
+    let (rep, grad) = opts.with_gradient(&box0, DX, Reduction::Total).unwrap();
     let rel = rel_max(&grad, &golden);
     println!("dL/d(box 0) on the GPU: max |g - golden| / max |golden| = {rel:e}");
     assert!(rel <= 1e-12, "{rel:e}");
@@ -253,17 +253,17 @@ fn split_batches_and_tiles_give_the_same_results() {
 fn tape_constraint_node_on_gpu() {
     ctx();
     let boxes = random_state();
-    let gpu = LossOptions::new(Ricci::Metric).device(Device::gpu(Precision::F64));
-    let run = |opts: &LossOptions| {
+    let gpu = Loss::ccz4(Ricci::Metric).device(Device::gpu(Precision::F64));
+    let run = |opts: &Loss| {
         let mut tape = Tape::new();
         let x = tape.input_boxes(boxes.clone(), true).unwrap();
-        let l = loss::constraint_loss_on_tape(&mut tape, x, DX, opts).unwrap();
+        let l = opts.on_tape(&mut tape, x, DX).unwrap();
         let g = tape.backward(l).unwrap();
         let g = g.get(x).unwrap().clone().into_dimensionality().unwrap();
         (tape.scalar(l).unwrap(), g)
     };
     let (lg, gg) = run(&gpu);
-    let (lc, gc) = run(&LossOptions::new(Ricci::Metric));
+    let (lc, gc) = run(&Loss::ccz4(Ricci::Metric));
     let (rl, rg) = (((lg - lc) / lc).abs(), rel_max(&gg, &gc));
     println!("tape on the GPU: L rel {rl:e}, gradient rel {rg:e}");
     assert!(rl <= F64_TOL && rg <= F64_TOL, "{rl:e} {rg:e}");

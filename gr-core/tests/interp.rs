@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use gr_core::ccz4::Ricci;
 use gr_core::interp::{Interp, Method, Weights};
-use gr_core::loss::{constraint_loss_on_tape, LossOptions};
+use gr_core::loss::Loss;
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
 use gr_core::{grtl, npy, Boxes, GrError};
@@ -506,12 +506,12 @@ fn tape_node_under_the_constraint_loss() {
     let coarse = random_box0();
     let it = interp(LS_EXACT, 2, false);
     let dx = 1.0 / 16.0;
-    let opts = LossOptions::new(Ricci::Evolved);
+    let opts = Loss::ccz4(Ricci::Evolved);
     let loss = |b: &Boxes, grad: bool| {
         let mut tape = Tape::new();
         let x = tape.input_boxes(b.clone(), grad).unwrap();
         let y = it.record(&mut tape, x).unwrap();
-        let l = constraint_loss_on_tape(&mut tape, y, it.output_dx(dx), &opts).unwrap();
+        let l = opts.on_tape(&mut tape, y, it.output_dx(dx)).unwrap();
         let g = grad.then(|| tape.backward(l).unwrap().remove(x).unwrap());
         (tape.scalar(l).unwrap(), g)
     };

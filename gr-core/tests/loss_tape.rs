@@ -8,10 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use gr_core::ccz4::{self, Ccz4Evolved, Ccz4Metric, Ricci};
-use gr_core::loss::{
-    self, constraint_loss_on_tape, loss_report, loss_with_gradient, normalised_loss, per_box_loss,
-    LossOptions, LossReport, Reduction,
-};
+use gr_core::loss::{Loss, LossReport, Reduction};
 use gr_core::tape::{Tape, Var, MAX_NDIM};
 use gr_core::{grtl, npy, Boxes, GrError, PointKernel, Stencil, CCZ4_VARS};
 use ndarray::{s, Array, Array5, ArrayD, IxDyn};
@@ -105,8 +102,8 @@ fn rel_max<'a>(a: impl IntoIterator<Item = &'a f64>, b: impl IntoIterator<Item =
     d / m
 }
 
-fn evolved() -> LossOptions {
-    LossOptions::new(Ricci::Evolved)
+fn evolved() -> Loss {
+    Loss::ccz4(Ricci::Evolved)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -120,10 +117,10 @@ fn loss_of_box0_matches_the_golden() {
     let (l, grad) = ccz4::constraint_loss(&one_box(&boxes, 0), DX, Ricci::Evolved).unwrap();
     assert_eq!(grad.shape(), &[1, 25, 16, 16, 16]);
     // The per-box loss of the two-box state, and the tape.
-    let (per_box, _) = per_box_loss(&boxes, DX, &evolved()).unwrap();
+    let (per_box, _) = evolved().per_box(&boxes, DX).unwrap();
     let mut tape = Tape::new();
     let x = tape.input_boxes(one_box(&boxes, 0), true).unwrap();
-    let lt = constraint_loss_on_tape(&mut tape, x, DX, &evolved()).unwrap();
+    let lt = evolved().on_tape(&mut tape, x, DX).unwrap();
     let lt = tape.scalar(lt).unwrap();
     for (what, v) in [
         ("constraint_loss", l),
@@ -144,7 +141,7 @@ fn gradient_of_box0_matches_the_golden() {
     let golden = golden_grad();
     let boxes = random_state();
     let (_, g1) = ccz4::constraint_loss(&one_box(&boxes, 0), DX, Ricci::Evolved).unwrap();
-    let (_, gpb) = per_box_loss(&boxes, DX, &evolved()).unwrap();
+    let (_, gpb) = evolved().per_box(&boxes, DX).unwrap();
     // The loss of both boxes together: its gradient for box 0 is dL_0/d(box 0) / 2.
     let (_, gt) = ccz4::constraint_loss(&boxes, DX, Ricci::Evolved).unwrap();
     let gt0 = gt.slice(s![0, .., .., .., ..]).mapv(|v| 2.0 * v);
@@ -186,7 +183,7 @@ fn gradient_of_box0_matches_the_golden() {
 fn gradient_matches_central_finite_differences() {
     let mut boxes = random_state();
     for ricci in [Ricci::Evolved, Ricci::Metric] {
-        let opts = LossOptions::new(ricci);
+        let opts = Loss::ccz4(ricci);
         let (_, grad) = ccz4::constraint_loss(&boxes, DX, ricci).unwrap();
         let max = grad.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         let mut rng = Rng(0x5EED_0001 + ricci as u64);
@@ -204,7 +201,7 @@ fn gradient_matches_central_finite_differences() {
             let h = 1e-5 * x0.abs().max(0.1);
             let mut at = |x: f64| {
                 boxes.data[idx] = x;
-                loss_report(&boxes, DX, &opts).unwrap().total.loss
+                opts.report(&boxes, DX).unwrap().total.loss
             };
             let fd = (at(x0 + h) - at(x0 - h)) / (2.0 * h);
             boxes.data[idx] = x0;
@@ -324,13 +321,13 @@ fn assert_reports_close(a: &LossReport, b: &LossReport) {
 fn total_and_per_box_losses_are_consistent() {
     let boxes = random_state();
     let opts = evolved();
-    let rep = loss_report(&boxes, DX, &opts).unwrap();
+    let rep = opts.report(&boxes, DX).unwrap();
     assert_eq!(rep.interior_points, 12 * 12 * 12);
     assert_eq!(rep.per_box.len(), 2);
     let mean = (rep.per_box[0].loss + rep.per_box[1].loss) / 2.0;
     assert!(((rep.total.loss - mean) / mean).abs() < 1e-15);
-    let (lt, gt) = loss_with_gradient(&boxes, DX, &opts, Reduction::Total).unwrap();
-    let (lp, gp) = loss_with_gradient(&boxes, DX, &opts, Reduction::PerBox).unwrap();
+    let (lt, gt) = opts.with_gradient(&boxes, DX, Reduction::Total).unwrap();
+    let (lp, gp) = opts.with_gradient(&boxes, DX, Reduction::PerBox).unwrap();
     // The gradient pass computes H and M in the adjoint's code (other multiply-add fusions)
     // and sums them row by row: the same numbers to rounding.
     assert_reports_close(&lt, &rep);
@@ -352,21 +349,30 @@ fn total_and_per_box_losses_are_consistent() {
 #[test]
 fn weights_and_lambda_enter_as_documented() {
     let boxes = one_box(&random_state(), 0);
-    let base = loss_report(&boxes, DX, &evolved()).unwrap().total;
+    let base = evolved().report(&boxes, DX).unwrap().total;
     let (wh, wm) = (0.25, 3.0);
     let opts = evolved().weights(wh, wm);
-    let t = loss_report(&boxes, DX, &opts).unwrap().total;
+    let t = opts.report(&boxes, DX).unwrap().total;
     assert_eq!((t.mean_h2, t.mean_m2), (base.mean_h2, base.mean_m2));
     assert_eq!(t.loss, wh * base.mean_h2 + wm * base.mean_m2);
     // The gradient is linear in the weights.
-    let (_, gh) = ccz4::constraint_loss_with(&boxes, DX, &evolved().weights(1.0, 0.0)).unwrap();
-    let (_, gm) = ccz4::constraint_loss_with(&boxes, DX, &evolved().weights(0.0, 1.0)).unwrap();
-    let (_, g) = ccz4::constraint_loss_with(&boxes, DX, &opts).unwrap();
+    let (_, gh) = evolved()
+        .weights(1.0, 0.0)
+        .value_and_gradient(&boxes, DX)
+        .unwrap();
+    let (_, gm) = evolved()
+        .weights(0.0, 1.0)
+        .value_and_gradient(&boxes, DX)
+        .unwrap();
+    let (_, g) = opts.value_and_gradient(&boxes, DX).unwrap();
     assert!(rel_max(&g, &(&gh * wh + &gm * wm)) < 1e-14);
     // Λ shifts H by −2Λ and leaves M alone.
     let lam = 0.7;
     let c0 = ccz4::constraints(&boxes, DX, Ricci::Evolved, 0.0).unwrap();
-    let tl = loss_report(&boxes, DX, &evolved().lambda(lam))
+    let tl = evolved()
+        .param("Lambda", lam)
+        .unwrap()
+        .report(&boxes, DX)
         .unwrap()
         .total;
     let h = c0.slice(s![.., 0, .., .., ..]);
@@ -379,11 +385,14 @@ fn weights_and_lambda_enter_as_documented() {
 fn tape_and_direct_adjoint_agree() {
     let boxes = random_state();
     for ricci in [Ricci::Evolved, Ricci::Metric] {
-        let opts = LossOptions::new(ricci).weights(0.3, 2.0).lambda(0.1);
-        let (l, g) = ccz4::constraint_loss_with(&boxes, DX, &opts).unwrap();
+        let opts = Loss::ccz4(ricci)
+            .weights(0.3, 2.0)
+            .param("Lambda", 0.1)
+            .unwrap();
+        let (l, g) = opts.value_and_gradient(&boxes, DX).unwrap();
         let mut tape = Tape::new();
         let x = tape.input_boxes(boxes.clone(), true).unwrap();
-        let lv = constraint_loss_on_tape(&mut tape, x, DX, &opts).unwrap();
+        let lv = opts.on_tape(&mut tape, x, DX).unwrap();
         assert_eq!(lv.shape(), &[] as &[usize]);
         let grads = tape.backward(lv).unwrap();
         let gt = grads.get(x).unwrap();
@@ -413,7 +422,7 @@ fn super_resolution_step_composes_on_the_tape() {
     let smd = tape.scale(md, s_scale).unwrap();
     let y = tape.add(x, smd).unwrap();
     assert_eq!(tape.names(y).unwrap().unwrap()[0], "chi");
-    let l = constraint_loss_on_tape(&mut tape, y, DX, &evolved()).unwrap();
+    let l = evolved().on_tape(&mut tape, y, DX).unwrap();
     let grads = tape.backward(l).unwrap();
     assert!(grads.get(x).is_none(), "x is a constant");
     let gd = grads.get(dx_var).unwrap();
@@ -432,8 +441,8 @@ fn super_resolution_step_composes_on_the_tape() {
 fn normalised_loss_is_the_ratio_with_its_gradient() {
     let boxes = random_state();
     let opts = evolved();
-    let (l, g) = ccz4::constraint_loss_with(&boxes, DX, &opts).unwrap();
-    let same = normalised_loss(&boxes, &boxes, DX, &opts).unwrap();
+    let (l, g) = opts.value_and_gradient(&boxes, DX).unwrap();
+    let same = opts.normalised(&boxes, &boxes, DX).unwrap();
     assert_eq!(same.ratio, 1.0);
     assert_eq!((same.corrected, same.baseline), (l, l));
     assert!(rel_max(&same.grad, &g.mapv(|v| v / l)) < 1e-15);
@@ -443,8 +452,8 @@ fn normalised_loss_is_the_ratio_with_its_gradient() {
         .data
         .slice_mut(s![.., 8..14, .., .., ..])
         .mapv_inplace(|v| 0.5 * v);
-    let lc = loss_report(&smooth, DX, &opts).unwrap().total.loss;
-    let r = normalised_loss(&smooth, &boxes, DX, &opts).unwrap();
+    let lc = opts.report(&smooth, DX).unwrap().total.loss;
+    let r = opts.normalised(&smooth, &boxes, DX).unwrap();
     assert!(((r.ratio - lc / l) / r.ratio).abs() < 1e-15);
     // Flat space: L is rounding only (the stencil weights of a constant do not cancel exactly
     // in floating point).
@@ -453,10 +462,14 @@ fn normalised_loss_is_the_ratio_with_its_gradient() {
         let v = flat.var_index(name).unwrap();
         flat.data.slice_mut(s![.., v, .., .., ..]).fill(1.0);
     }
-    let lf = loss_report(&flat, DX, &opts).unwrap().total.loss;
+    let lf = opts.report(&flat, DX).unwrap().total.loss;
     assert!(lf < 1e-20, "{lf}");
     // A zero baseline loss (both weights 0) has no ratio.
-    let e = normalised_loss(&boxes, &flat, DX, &opts.weights(0.0, 0.0)).unwrap_err();
+    let e = opts
+        .clone()
+        .weights(0.0, 0.0)
+        .normalised(&boxes, &flat, DX)
+        .unwrap_err();
     assert!(matches!(e, GrError::InvalidParameter { .. }), "{e}");
     assert!(e.to_string().contains("L(baseline) = 0"), "{e}");
 }
@@ -646,7 +659,7 @@ fn no_grad_fast_path_stores_nothing() {
     let mask = ArrayD::from_elem(IxDyn(&[1, 25, 1, 1, 1]), 0.5);
     let m = tape.mask_mul(x, mask.clone()).unwrap();
     let y = tape.add(x, m).unwrap();
-    let l = constraint_loss_on_tape(&mut tape, y, DX, &evolved()).unwrap();
+    let l = evolved().on_tape(&mut tape, y, DX).unwrap();
     let st = tape.stats();
     println!("{st:?}");
     assert_eq!(st.requires_grad, 0);
@@ -661,7 +674,7 @@ fn no_grad_fast_path_stores_nothing() {
     // The value is the plain forward: the same loss as the direct path on 1.5 x.
     let mut b15 = boxes.clone();
     b15.data.mapv_inplace(|v| 1.5 * v);
-    let direct = loss_report(&b15, DX, &evolved()).unwrap().total.loss;
+    let direct = evolved().report(&b15, DX).unwrap().total.loss;
     assert_eq!(tape.scalar(l).unwrap(), direct);
 
     // Mixed: only the branch that depends on a gradient input keeps a backward.
@@ -769,18 +782,18 @@ fn tape_errors_are_clear() {
 fn loss_errors_are_clear() {
     let boxes = one_box(&random_state(), 0);
     let opts = evolved();
-    let e = loss::loss_report(&boxes, 0.0, &opts).unwrap_err();
+    let e = opts.report(&boxes, 0.0).unwrap_err();
     assert!(e.to_string().contains("dx"), "{e}");
-    let e = loss::loss_report(&boxes, f64::NAN, &opts).unwrap_err();
+    let e = opts.report(&boxes, f64::NAN).unwrap_err();
     assert!(e.to_string().contains("dx"), "{e}");
     for bad in [
         evolved().weights(-1.0, 1.0),
         evolved().weights(1.0, f64::NAN),
     ] {
-        let e = ccz4::constraint_loss_with(&boxes, DX, &bad).unwrap_err();
+        let e = bad.value_and_gradient(&boxes, DX).unwrap_err();
         assert!(e.to_string().contains("loss weight"), "{e}");
     }
-    let e = loss::loss_report(&boxes, DX, &evolved().lambda(f64::INFINITY)).unwrap_err();
+    let e = evolved().param("Lambda", f64::INFINITY).unwrap_err();
     assert!(e.to_string().contains("Lambda"), "{e}");
     let none = Boxes::zeros_ccz4(0, 16);
     let e = ccz4::constraint_loss(&none, DX, Ricci::Metric).unwrap_err();
@@ -800,6 +813,6 @@ fn loss_errors_are_clear() {
     );
     let mut tape = Tape::new();
     let x = tape.input_boxes(none, true).unwrap();
-    let e = constraint_loss_on_tape(&mut tape, x, DX, &opts).unwrap_err();
+    let e = opts.on_tape(&mut tape, x, DX).unwrap_err();
     assert!(e.to_string().contains("no boxes"), "{e}");
 }

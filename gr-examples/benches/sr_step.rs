@@ -16,7 +16,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use gr_core::loss::{self, LossOptions, Reduction};
+use gr_core::loss::{Loss, Reduction};
 use gr_core::tape::Tape;
 use gr_examples::sr::config::RunConfig;
 use gr_examples::sr::model::ModelConfig;
@@ -105,10 +105,11 @@ fn main() {
         let g = tape.backward(s).expect("backward");
         black_box(params.flat_gradient(&vars, &g).expect("gradient"));
     });
-    let opts = LossOptions::new(config.data.ricci);
+    let opts = Loss::ccz4(config.data.ricci).unchecked();
     let loss_only = best(repeat, || {
         black_box(
-            loss::loss_with_gradient(&x, sample.fine_dx, &opts, Reduction::Total).expect("loss"),
+            opts.with_gradient(&x, sample.fine_dx, Reduction::Total)
+                .expect("loss"),
         );
     });
     let step = best(repeat, || {

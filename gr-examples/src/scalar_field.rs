@@ -160,7 +160,7 @@ pub fn constraints(
     // The matter is only valid on the interior of ScalarFieldMatter: the constraint kernel
     // must have the same interior (it does: both use 4th-order stencils).
     let g = ScalarFieldMatter::INFO.order.ghost();
-    let gc = ccz4::kernel_info(ricci).order.ghost();
+    let gc = ccz4::kernel(ricci).info().order.ghost();
     if g != gc {
         return Err(GrError::InvalidParameter {
             name: "stencil orders".into(),

@@ -17,10 +17,10 @@ use std::f64::consts::PI;
 
 use clap::Parser;
 use gr_core::ccz4::Ricci;
-use gr_core::loss::{self, LossOptions, Reduction};
+use gr_core::loss::{Loss, Reduction};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
-use gr_core::{cpu, grtl, Boxes, KernelInfo, PointKernel, CCZ4_VARS};
+use gr_core::{cpu, grtl, Boxes, Kernel, KernelInfo, PointKernel, CCZ4_VARS};
 use gr_examples::cli::{self, Cli, Command};
 use gr_examples::formulations::gauss_bonnet::{GaussBonnet, GaussBonnetAdm, GaussBonnetMatter};
 use gr_examples::formulations::horndeski::Horndeski;
@@ -670,13 +670,11 @@ fn the_loss_of_a_formulation_on_the_tape_has_the_executors_gradient() {
     let dx = 0.05;
     let boxes = State::new(9).boxes(11, dx, ORIGIN);
     let p = gb_params(0.7, 0.4, 2.5);
-    let opts = LossOptions::default();
-    let (rep, grad) =
-        loss::kernel_loss_with_gradient::<GaussBonnet>(&boxes, dx, &p, &opts, Reduction::Total)
-            .unwrap();
+    let opts = Loss::new(Kernel::of::<GaussBonnet>().call().values(&p).unwrap()).unwrap();
+    let (rep, grad) = opts.with_gradient(&boxes, dx, Reduction::Total).unwrap();
     let mut tape = Tape::new();
     let x = tape.input_boxes(boxes.clone(), true).unwrap();
-    let l = loss::kernel_loss_on_tape::<GaussBonnet>(&mut tape, x, dx, &p, &opts).unwrap();
+    let l = opts.on_tape(&mut tape, x, dx).unwrap();
     let lv = tape.scalar(l).unwrap();
     assert!(
         (lv - rep.total.loss).abs() <= 1e-14 * lv,
@@ -690,6 +688,6 @@ fn the_loss_of_a_formulation_on_the_tape_has_the_executors_gradient() {
     );
     assert!(e < 1e-12, "tape vs one-pass gradient: {e:e}");
     // A kernel whose outputs are not H and M_i is refused.
-    let e = loss::kernel_loss_report::<GaussBonnetMatter>(&boxes, dx, &p, &opts).unwrap_err();
+    let e = Loss::new(Kernel::of::<GaussBonnetMatter>().call()).unwrap_err();
     assert!(e.to_string().contains("Ham"), "{e}");
 }

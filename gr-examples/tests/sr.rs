@@ -152,7 +152,7 @@ fn training_on_the_constraint_loss_lowers_it() {
 fn normalised_inputs_refuse_boxes_that_require_a_gradient() {
     let model = SrModel::new(ModelConfig::default(), 25).unwrap();
     let params = model.init_params(1);
-    let physics = Physics::new(Formulation::Ccz4, Ricci::Evolved, &Default::default()).unwrap();
+    let physics = Physics::new(Formulation::CCZ4, Ricci::Evolved, &Default::default()).unwrap();
     let region = Region {
         boxes: [1, 1, 1],
         ..Region::default()
@@ -235,7 +235,7 @@ fn checkers_mask_zeroes_one_point_in_p_cubed_on_the_spatial_axes() {
 
 #[test]
 fn generated_states_satisfy_the_constraints_at_fourth_order() {
-    let physics = Physics::new(Formulation::Ccz4, Ricci::Metric, &Default::default()).unwrap();
+    let physics = Physics::new(Formulation::CCZ4, Ricci::Metric, &Default::default()).unwrap();
     for scenario in [
         Scenario::default(),
         Scenario::BrillLindquist {

@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
-use gr_core::ccz4::{self, Ricci};
-use gr_core::{grtl, npy, validate, Boxes, Device, GrError, PointKernel, Precision};
+use gr_core::ccz4::Ricci;
+use gr_core::{grtl, npy, validate, Boxes, Call, Device, GrError, Precision};
 use ndarray::{Array5, Axis};
 
 use super::{CliError, Result};
-use crate::formulations::{Formulation, WithKernel};
+use crate::formulations::{formulation_parser, Formulation};
 
 /// The description of the outputs, shown by `--help`.
 pub const OUTPUT_HELP: &str = "\
@@ -115,11 +115,16 @@ pub struct StateArgs {
     pub precision: Option<PrecisionArg>,
     /// The theory whose constraints are computed; all but ccz4 read box files with `phi` and
     /// `Pi` after the 25 CCZ4 variables, and use the metric Ricci tensor.
-    #[arg(long, value_enum, default_value_t = Formulation::Ccz4)]
+    #[arg(long, default_value = "ccz4", value_parser = formulation_parser())]
     pub formulation: Formulation,
     /// A parameter of the formulation, NAME=VALUE (repeatable), e.g. `--param lambda_GB=0.1`.
     #[arg(long = "param", value_name = "NAME=VALUE", value_parser = parse_param)]
     pub params: Vec<(String, f64)>,
+    /// Compute on the state as it is, without checking that it is physical (every value
+    /// finite, χ > 0, h_ij positive definite): for states that are not, on purpose or in
+    /// their ghost layers (GRChombo computes its constraints on such states too).
+    #[arg(long)]
+    pub unchecked: bool,
 }
 
 /// Parses `NAME=VALUE` of `--param`.
@@ -179,6 +184,30 @@ impl StateArgs {
     /// As [`read_state`], and [`CliError::Compute`] for `--ricci evolved` with a formulation
     /// other than ccz4 (their kernels use the metric Ricci tensor) or `--param` with ccz4.
     pub fn read(&self) -> Result<Boxes> {
+        // The call's own checks (--ricci, --param) come before the file is read.
+        let _ = self.call(Device::Cpu)?;
+        let vars = self.formulation.vars();
+        if self.unchecked {
+            grtl::read_with_vars(&self.input, self.box_size, &vars).map_err(|source| {
+                CliError::Read {
+                    path: self.input.clone(),
+                    source,
+                }
+            })
+        } else {
+            read_state_vars(&self.input, self.box_size, &vars)
+        }
+    }
+
+    /// The kernel call of `--formulation`, `--ricci`, `--param` and `--unchecked` on
+    /// `device`.
+    ///
+    /// # Errors
+    /// [`CliError::Compute`] for `--ricci evolved` with a formulation other than ccz4 (their
+    /// kernels use the metric Ricci tensor), `--param` with ccz4, or a parameter the
+    /// formulation does not have.
+    pub fn call(&self, device: Device) -> Result<Call> {
+        let f = self.formulation;
         let bad = |name: &str, why: String| CliError::Compute {
             path: self.input.clone(),
             source: GrError::InvalidParameter {
@@ -186,30 +215,23 @@ impl StateArgs {
                 why,
             },
         };
-        let f = self.formulation;
-        if f != Formulation::Ccz4 && self.ricci != RicciArg::Metric {
-            let why = format!("the {f:?} formulation uses the metric Ricci tensor");
+        if f != Formulation::CCZ4 && self.ricci != RicciArg::Metric {
+            let why = format!("the {f} formulation uses the metric Ricci tensor");
             return Err(bad("--ricci", why));
         }
-        if f == Formulation::Ccz4 && !self.params.is_empty() {
+        if f == Formulation::CCZ4 && !self.params.is_empty() {
             let why = "the ccz4 formulation has no parameters (pick one with --formulation)";
             return Err(bad("--param", why.into()));
         }
-        read_state_vars(&self.input, self.box_size, &self.formulation.vars())
-    }
-}
-
-/// The constraints of a formulation's kernel on a device.
-struct Forward<'a> {
-    device: Device,
-    boxes: &'a Boxes,
-    dx: f64,
-}
-
-impl WithKernel for Forward<'_> {
-    type Output = gr_core::Result<Array5<f64>>;
-    fn run<K: PointKernel>(self, params: &[f64]) -> Self::Output {
-        self.device.forward::<K>(self.boxes, self.dx, params)
+        let call = f
+            .call(self.ricci.into(), &self.params)
+            .map_err(|source| CliError::Compute {
+                path: self.input.clone(),
+                source,
+            })?
+            .device(device);
+        // `read` has validated the state already (with the file's name in the errors).
+        Ok(call.unchecked())
     }
 }
 
@@ -292,8 +314,8 @@ impl fmt::Display for ConstraintsReport {
             self.dx,
             self.ricci.describe()
         )?;
-        if self.formulation != Formulation::Ccz4 {
-            writeln!(f, "formulation: {:?}", self.formulation)?;
+        if self.formulation != Formulation::CCZ4 {
+            writeln!(f, "formulation: {}", self.formulation)?;
         }
         writeln!(
             f,
@@ -418,22 +440,9 @@ pub fn read_state_vars(path: &Path, n: usize, vars: &[&str]) -> Result<Boxes> {
 pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
     let (device, device_line) = args.state.open_device()?;
     let boxes = args.state.read()?;
+    let call = args.state.call(device)?;
     let start = Instant::now();
-    let c = match args.state.formulation {
-        Formulation::Ccz4 => {
-            ccz4::constraints_on(device, &boxes, args.state.dx, args.state.ricci.into(), 0.0)
-        }
-        f => f
-            .run(
-                &args.state.params,
-                Forward {
-                    device,
-                    boxes: &boxes,
-                    dx: args.state.dx,
-                },
-            )
-            .and_then(|r| r),
-    };
+    let c = call.forward(&boxes, args.state.dx);
     let kernel_time = start.elapsed();
     let c = c.map_err(|source| CliError::Compute {
         path: args.state.input.clone(),

@@ -59,8 +59,9 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> Result<()> {
             ricci: RicciArg::Metric,
             device: DeviceArg::Cpu,
             precision: None,
-            formulation: Formulation::Ccz4,
+            formulation: Formulation::CCZ4,
             params: Vec::new(),
+            unchecked: false,
         },
         output: Some(npy),
     };

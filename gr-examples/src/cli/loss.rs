@@ -6,13 +6,12 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use gr_core::loss::{self, LossOptions, LossReport, Reduction};
-use gr_core::{npy, Boxes, PointKernel};
-use ndarray::Array5;
+use gr_core::loss::{Loss, LossReport, Reduction};
+use gr_core::npy;
 
 use super::constraints::{RicciArg, StateArgs};
 use super::{CliError, Result};
-use crate::formulations::{Formulation, WithKernel};
+use crate::formulations::Formulation;
 
 /// The description of the loss and of the outputs, shown by `--help`.
 pub const OUTPUT_HELP: &str = "\
@@ -86,8 +85,8 @@ impl fmt::Display for LossCliReport {
             self.dx,
             self.ricci.describe()
         )?;
-        if self.formulation != Formulation::Ccz4 {
-            writeln!(f, "formulation: {:?}", self.formulation)?;
+        if self.formulation != Formulation::CCZ4 {
+            writeln!(f, "formulation: {}", self.formulation)?;
         }
         writeln!(
             f,
@@ -146,21 +145,17 @@ impl fmt::Display for LossCliReport {
 pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     let (device, device_line) = args.state.open_device()?;
     let boxes = args.state.read()?;
-    let opts = LossOptions::new(args.state.ricci.into()).device(device);
     let compute_err = |source| CliError::Compute {
         path: args.state.input.clone(),
         source,
     };
+    let loss = Loss::new(args.state.call(device)?).map_err(compute_err)?;
     let start = Instant::now();
-    let loss = Loss {
-        boxes: &boxes,
-        dx: args.state.dx,
-        opts: &opts,
-        gradient: args.grad_out.is_some(),
-    };
-    let (report, grad) = match args.state.formulation {
-        Formulation::Ccz4 => loss.ccz4(),
-        f => f.run(&args.state.params, loss).and_then(|r| r),
+    let (report, grad) = if args.grad_out.is_some() {
+        loss.with_gradient(&boxes, args.state.dx, Reduction::Total)
+            .map(|(r, g)| (r, Some(g)))
+    } else {
+        loss.report(&boxes, args.state.dx).map(|r| (r, None))
     }
     .map_err(compute_err)?;
     let time = start.elapsed();
@@ -184,40 +179,4 @@ pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     };
     write!(out, "{report}").map_err(CliError::Report)?;
     Ok(report)
-}
-
-/// The loss of a formulation's constraints, and its gradient if asked for.
-struct Loss<'a> {
-    boxes: &'a Boxes,
-    dx: f64,
-    opts: &'a LossOptions,
-    gradient: bool,
-}
-
-/// A loss report and the gradient, if one was asked for.
-type LossAndGradient = gr_core::Result<(LossReport, Option<Array5<f64>>)>;
-
-impl Loss<'_> {
-    /// The CCZ4 loss (with the Ricci variant and Λ of the options).
-    fn ccz4(self) -> LossAndGradient {
-        if self.gradient {
-            loss::loss_with_gradient(self.boxes, self.dx, self.opts, Reduction::Total)
-                .map(|(r, g)| (r, Some(g)))
-        } else {
-            loss::loss_report(self.boxes, self.dx, self.opts).map(|r| (r, None))
-        }
-    }
-}
-
-impl WithKernel for Loss<'_> {
-    type Output = LossAndGradient;
-    fn run<K: PointKernel>(self, params: &[f64]) -> Self::Output {
-        if self.gradient {
-            let (b, dx, o) = (self.boxes, self.dx, self.opts);
-            loss::kernel_loss_with_gradient::<K>(b, dx, params, o, Reduction::Total)
-                .map(|(r, g)| (r, Some(g)))
-        } else {
-            loss::kernel_loss_report::<K>(self.boxes, self.dx, params, self.opts).map(|r| (r, None))
-        }
-    }
 }

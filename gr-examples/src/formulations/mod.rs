@@ -9,6 +9,9 @@
 //! * [`horndeski`]: cubic Horndeski (GRFolres `CubicHorndeski`), couplings G₂(φ, X),
 //!   G₃(φ, X) as user functions, with G₂_X, G₃_X and G₃_φ obtained by `diff`.
 //!
+//! [`Formulation`] is the registry of the theories the `gr` tool and the configuration files
+//! accept, each a handle of its constraint kernel.
+//!
 //! Both read the 25 CCZ4 variables (of which χ, h_ij, K, A_ij and Γ^i) followed by the scalar
 //! field `phi` and its momentum `Pi` ([`crate::scalar_field::FIELD_VARS`]), and give the modified constraints in
 //! GRFolres' `ModifiedGravityConstraints` form, `H = H_GR − 16πG ρ`,
@@ -35,127 +38,221 @@ pub(crate) use scalar_tensor_kernel;
 pub mod gauss_bonnet;
 pub mod horndeski;
 
-use gr_core::{ccz4::Ccz4Metric, GrError, PointKernel, Result, CCZ4_VARS};
+use std::fmt;
+use std::str::FromStr;
 
-use crate::scalar_field::FIELD_VARS;
+use gr_core::ccz4::{self, Ricci};
+use gr_core::{Call, GrError, Kernel, Result, CCZ4_VARS};
+
+use gauss_bonnet::GaussBonnet;
 use horndeski::Horndeski;
 
-/// The formulations the `gr` tool can compute the constraints of (`--formulation`).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-)]
-#[serde(rename_all = "kebab-case")]
-pub enum Formulation {
-    /// Vacuum CCZ4 (`gr_core::ccz4`): the 25 CCZ4 variables.
-    #[default]
-    Ccz4,
-    /// GR with a minimally coupled scalar field, V = ½m²φ² (the Horndeski kernel with
-    /// G₂ = G₃ = 0). Parameters G_Newton (default 1), m (0).
-    ScalarField,
-    /// 4∂ST / Einstein–scalar–Gauss–Bonnet ([`gauss_bonnet::GaussBonnet`]). Parameters
-    /// G_Newton (1), lambda_GB (0.00035), beta_GB (0), cutoff_GB (0.1), factor_GB (100),
-    /// g2 (2.5), m (0): GRFolres' BinaryBH4dST example.
-    GaussBonnet,
-    /// Cubic Horndeski, G₂ = g2 X², G₃ = g3 X ([`horndeski::Horndeski`]). Parameters
-    /// G_Newton (1), g2 (0), g3 (0), m (0).
-    Horndeski,
-}
-
-/// A computation generic over the constraint kernel, run by [`Formulation::run`] with the
-/// kernel of a formulation and its parameter vector.
-pub trait WithKernel {
-    /// What the computation returns.
-    type Output;
-    /// Runs the computation with kernel `K` and its parameters (in `K::INFO.params` order).
-    fn run<K: PointKernel>(self, params: &[f64]) -> Self::Output;
+/// A theory whose constraints the `gr` tool computes (`--formulation`, `data.formulation`):
+/// its name, its constraint kernels and the parameters a user may set. Every formulation is
+/// an entry of [`Formulation::ALL`], the one registry the command line and the configuration
+/// files read; parameter defaults are the kernel's own (the DSL's `params { name = value }`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Formulation {
+    name: &'static str,
+    summary: &'static str,
+    /// The kernel with the metric Ricci tensor in H.
+    metric: Kernel,
+    /// The kernel with the evolved-Γ̂ Ricci tensor, where the formulation has one.
+    evolved: Option<Kernel>,
+    /// Parameters of the kernel held at their defaults (not settable).
+    fixed: &'static [&'static str],
 }
 
 impl Formulation {
-    /// The variables a box file of this formulation holds: the 25 CCZ4 variables, then for
-    /// the scalar-field theories `phi` and `Pi`.
+    /// Vacuum CCZ4 (`gr_core::ccz4`): the 25 CCZ4 variables, either Ricci tensor, Λ = 0.
+    pub const CCZ4: Formulation = Formulation {
+        name: "ccz4",
+        summary: "vacuum CCZ4",
+        metric: ccz4::kernel(Ricci::Metric),
+        evolved: Some(ccz4::kernel(Ricci::Evolved)),
+        fixed: &["Lambda"],
+    };
+    /// GR with a minimally coupled scalar field, V = ½m²φ²: the Horndeski kernel with
+    /// G₂ = G₃ = 0. Parameters `G_Newton` (default 1), `m` (0).
+    pub const SCALAR_FIELD: Formulation = Formulation {
+        name: "scalar-field",
+        summary: "GR with a minimally coupled scalar field",
+        metric: Kernel::of::<Horndeski>(),
+        evolved: None,
+        fixed: &["g2", "g3"],
+    };
+    /// 4∂ST / Einstein–scalar–Gauss–Bonnet ([`gauss_bonnet::GaussBonnet`]); defaults those
+    /// of GRFolres' BinaryBH4dST example.
+    pub const GAUSS_BONNET: Formulation = Formulation {
+        name: "gauss-bonnet",
+        summary: "4∂ST / Einstein-scalar-Gauss-Bonnet",
+        metric: Kernel::of::<GaussBonnet>(),
+        evolved: None,
+        fixed: &[],
+    };
+    /// Cubic Horndeski, G₂ = g2 X², G₃ = g3 X ([`horndeski::Horndeski`]).
+    pub const HORNDESKI: Formulation = Formulation {
+        name: "horndeski",
+        summary: "cubic Horndeski",
+        metric: Kernel::of::<Horndeski>(),
+        evolved: None,
+        fixed: &[],
+    };
+
+    /// Every formulation, in the order `--help` lists them.
+    pub const ALL: [Formulation; 4] = [
+        Formulation::CCZ4,
+        Formulation::SCALAR_FIELD,
+        Formulation::GAUSS_BONNET,
+        Formulation::HORNDESKI,
+    ];
+
+    /// The name on the command line and in configuration files (`scalar-field`).
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        self.name
+    }
+
+    /// A few words on the theory.
+    #[must_use]
+    pub fn summary(self) -> &'static str {
+        self.summary
+    }
+
+    /// The names of [`Formulation::ALL`].
+    #[must_use]
+    pub fn names() -> Vec<&'static str> {
+        Formulation::ALL.iter().map(|f| f.name).collect()
+    }
+
+    /// The formulation called `name`.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] listing the known names.
+    pub fn by_name(name: &str) -> Result<Self> {
+        Formulation::ALL
+            .into_iter()
+            .find(|f| f.name == name)
+            .ok_or_else(|| GrError::InvalidParameter {
+                name: format!("formulation {name:?}"),
+                why: format!("unknown (known: {})", Formulation::names().join(", ")),
+            })
+    }
+
+    /// The variables a box file of this formulation holds: the 25 CCZ4 variables, then the
+    /// other inputs of its kernel (`phi` and `Pi` for the scalar-field theories).
     #[must_use]
     pub fn vars(self) -> Vec<&'static str> {
         let mut v = CCZ4_VARS.to_vec();
-        if self != Formulation::Ccz4 {
-            v.extend(FIELD_VARS);
-        }
+        let extra = self
+            .metric
+            .info()
+            .inputs
+            .iter()
+            .filter(|n| !CCZ4_VARS.contains(n));
+        v.extend(extra);
         v
     }
 
-    /// The parameters that can be set, with their defaults (none for CCZ4, whose Λ is 0).
+    /// The parameters that can be set, with their defaults.
     #[must_use]
-    pub fn defaults(self) -> &'static [(&'static str, f64)] {
-        match self {
-            Formulation::Ccz4 => &[],
-            Formulation::ScalarField => &[("G_Newton", 1.0), ("m", 0.0)],
-            Formulation::GaussBonnet => &[
-                ("G_Newton", 1.0),
-                ("lambda_GB", 0.00035),
-                ("beta_GB", 0.0),
-                ("cutoff_GB", 0.1),
-                ("factor_GB", 100.0),
-                ("g2", 2.5),
-                ("m", 0.0),
-            ],
-            Formulation::Horndeski => &[("G_Newton", 1.0), ("g2", 0.0), ("g3", 0.0), ("m", 0.0)],
+    pub fn defaults(self) -> Vec<(&'static str, f64)> {
+        let p = self.metric.params();
+        p.names()
+            .iter()
+            .zip(p.values())
+            .filter(|(n, _)| !self.fixed.contains(n))
+            .map(|(n, v)| (*n, *v))
+            .collect()
+    }
+
+    /// The constraint kernel with the Ricci tensor `ricci` in H.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] for [`Ricci::Evolved`] with a formulation that uses the
+    /// metric Ricci tensor only.
+    pub fn kernel(self, ricci: Ricci) -> Result<Kernel> {
+        match ricci {
+            Ricci::Metric => Ok(self.metric),
+            Ricci::Evolved => self.evolved.ok_or_else(|| GrError::InvalidParameter {
+                name: "ricci".into(),
+                why: format!(
+                    "the {} formulation uses the metric Ricci tensor (ricci = metric)",
+                    self.name
+                ),
+            }),
         }
     }
 
-    /// Runs `f` with the formulation's constraint kernel (metric Ricci tensor in H) and its
-    /// parameter vector: the defaults, with `values` (name, value) replacing them.
+    /// The call of the formulation's kernel with the Ricci tensor `ricci` and the parameter
+    /// values `values` (name, value) over the defaults (a later value of a name wins).
     ///
     /// # Errors
-    /// [`GrError::InvalidParameter`] if a name is not a parameter of the formulation or a
-    /// value is not finite.
-    pub fn run<F: WithKernel>(self, values: &[(String, f64)], f: F) -> Result<F::Output> {
-        let defaults = self.defaults();
+    /// As [`Formulation::kernel`], and [`GrError::InvalidParameter`] if a name is not a
+    /// settable parameter of the formulation (the message lists those it has) or a value is
+    /// not finite.
+    pub fn call(self, ricci: Ricci, values: &[(String, f64)]) -> Result<Call> {
+        let mut call = self.kernel(ricci)?.call();
         for (name, v) in values {
-            if !defaults.iter().any(|(d, _)| d == name) {
-                let known: Vec<&str> = defaults.iter().map(|(d, _)| *d).collect();
+            if self.fixed.contains(&name.as_str()) || self.metric.params().get(name).is_none() {
+                let known: Vec<&str> = self.defaults().iter().map(|(d, _)| *d).collect();
                 return Err(GrError::InvalidParameter {
                     name: name.clone(),
                     why: format!(
-                        "not a parameter of the formulation {self:?} (its parameters: {})",
-                        known.join(", ")
+                        "not a parameter of the formulation {} (its parameters: {})",
+                        self.name,
+                        if known.is_empty() {
+                            "none".to_string()
+                        } else {
+                            known.join(", ")
+                        }
                     ),
                 });
             }
-            if !v.is_finite() {
-                return Err(GrError::InvalidParameter {
-                    name: name.clone(),
-                    why: format!("{v} must be finite"),
-                });
-            }
+            call = call.param(name, *v)?;
         }
-        // Every kernel parameter: given, else its default, else 0 (the couplings the
-        // scalar field switches off).
-        let vector = |params: &[&str]| -> Vec<f64> {
-            params
-                .iter()
-                .map(|p| {
-                    let given = values.iter().rev().find(|(n, _)| n == p).map(|x| x.1);
-                    let default = defaults.iter().find(|(n, _)| n == p).map(|x| x.1);
-                    given.or(default).unwrap_or(0.0)
-                })
-                .collect()
-        };
-        Ok(match self {
-            Formulation::Ccz4 => f.run::<Ccz4Metric>(&vector(Ccz4Metric::INFO.params)),
-            Formulation::ScalarField | Formulation::Horndeski => {
-                f.run::<Horndeski>(&vector(Horndeski::INFO.params))
-            }
-            Formulation::GaussBonnet => {
-                let info = gauss_bonnet::GaussBonnet::INFO;
-                f.run::<gauss_bonnet::GaussBonnet>(&vector(info.params))
-            }
-        })
+        Ok(call)
     }
+}
+
+impl fmt::Display for Formulation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name)
+    }
+}
+
+impl Default for Formulation {
+    /// [`Formulation::CCZ4`].
+    fn default() -> Self {
+        Formulation::CCZ4
+    }
+}
+
+impl FromStr for Formulation {
+    type Err = GrError;
+    fn from_str(s: &str) -> Result<Self> {
+        Formulation::by_name(s)
+    }
+}
+
+impl serde::Serialize for Formulation {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Formulation {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        Formulation::by_name(&name).map_err(serde::de::Error::custom)
+    }
+}
+
+/// The clap parser of `--formulation`: the names of [`Formulation::ALL`].
+#[must_use]
+pub fn formulation_parser() -> impl clap::builder::TypedValueParser<Value = Formulation> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(Formulation::names())
+        // The possible values are the registry's names: the look-up finds each of them.
+        .map(|name| Formulation::by_name(&name).unwrap_or_default())
 }

@@ -87,7 +87,7 @@ impl Default for DataConfig {
             mass: PAPER_MASSES[0],
             region: Region::default(),
             ricci: Ricci::Evolved,
-            formulation: Formulation::Ccz4,
+            formulation: Formulation::CCZ4,
             params: BTreeMap::new(),
         }
     }

@@ -17,7 +17,7 @@ use gr_core::{Boxes, Gauge, GrError, Interp, Result};
 use ndarray::{s, Array5};
 use serde::{Deserialize, Serialize};
 
-use super::physics::{formulation_name, Physics};
+use super::physics::Physics;
 use super::scalar_cloud::{momentum_for_density, ScalarCloud};
 use super::SrError;
 use crate::formulations::Formulation;
@@ -75,7 +75,7 @@ impl Scenario {
             return Ok(());
         }
         let f = physics.formulation();
-        if f == Formulation::Ccz4 {
+        if f == Formulation::CCZ4 {
             return Err(SrError::Config(
                 "data.scenario = \"scalar-cloud\" carries a scalar field: set data.formulation \
                  to \"scalar-field\", \"horndeski\" or \"gauss-bonnet\""
@@ -89,7 +89,7 @@ impl Scenario {
                     "data.params.{coupling} = {v}: the scalar-cloud data satisfy the {} \
                      constraints only with {coupling} = 0 (the coupling adds a momentum \
                      density along the gradient of Pi)",
-                    formulation_name(f)
+                    f.name()
                 )));
             }
         }
@@ -241,7 +241,7 @@ pub fn generate(
             sampled
         }
     };
-    if physics.formulation() == Formulation::Ccz4 {
+    if physics.formulation() == Formulation::CCZ4 {
         return Ok(Sample {
             mass,
             coarse: c.boxes,

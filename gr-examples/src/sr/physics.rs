@@ -6,27 +6,27 @@
 
 use std::collections::BTreeMap;
 
-use gr_core::ccz4::{Ccz4Evolved, Ccz4Metric, Ricci};
-use gr_core::loss::{self, LossOptions, LossReport, Reduction};
+use gr_core::ccz4::Ricci;
+use gr_core::loss::{Loss, LossReport, Reduction};
 use gr_core::tape::{Tape, Var};
-use gr_core::{Boxes, PointKernel};
+use gr_core::Boxes;
 use ndarray::Array5;
 
 use super::{Result, SrError};
-use crate::formulations::{Formulation, WithKernel};
+use crate::formulations::Formulation;
 
 /// The constraint loss of a run (module docs).
 #[derive(Clone, Debug)]
 pub struct Physics {
     formulation: Formulation,
-    ricci: Ricci,
-    params: Vec<(String, f64)>,
-    opts: LossOptions,
+    loss: Loss,
 }
 
 impl Physics {
     /// The constraints of `formulation` with the parameters `params` (over its defaults),
-    /// the Ricci tensor `ricci` in `H` (the formulations use the metric one).
+    /// the Ricci tensor `ricci` in `H` (the formulations use the metric one). The states a
+    /// run scores (interpolated, corrected by a network) are computed on as they are: the
+    /// kernel's inputs are not validated ([`gr_core::Call::unchecked`]).
     ///
     /// # Errors
     /// [`SrError::Config`] for parameters with `ccz4`, `ricci = "evolved"` with a
@@ -37,29 +37,25 @@ impl Physics {
         ricci: Ricci,
         params: &BTreeMap<String, f64>,
     ) -> Result<Self> {
-        let name = formulation_name(formulation);
-        if formulation == Formulation::Ccz4 && !params.is_empty() {
+        let name = formulation.name();
+        if formulation == Formulation::CCZ4 && !params.is_empty() {
             return Err(SrError::Config(format!(
                 "data.params: the formulation \"ccz4\" has no parameters (got {:?})",
                 params.keys().collect::<Vec<_>>()
             )));
         }
-        if formulation != Formulation::Ccz4 && ricci == Ricci::Evolved {
+        if formulation.kernel(ricci).is_err() {
             return Err(SrError::Config(format!(
                 "data.ricci = \"evolved\" is for formulation = \"ccz4\" only: the {name} \
                  constraints use the metric Ricci tensor; set ricci = \"metric\""
             )));
         }
         let params: Vec<(String, f64)> = params.iter().map(|(k, v)| (k.clone(), *v)).collect();
-        // Validates the names and values.
-        formulation
-            .run(&params, Nothing)
-            .map_err(|e| SrError::Config(format!("data.params: {e}")))?;
+        let config = |e: gr_core::GrError| SrError::Config(format!("data.params: {e}"));
+        let call = formulation.call(ricci, &params).map_err(config)?;
         Ok(Physics {
             formulation,
-            ricci,
-            params,
-            opts: LossOptions::new(ricci),
+            loss: Loss::new(call.unchecked()).map_err(config)?,
         })
     }
 
@@ -77,39 +73,19 @@ impl Physics {
     }
 
     /// The value of parameter `name`: given, else the formulation's default, else 0 (a
-    /// coupling the formulation switches off, e.g. `g2` of the plain scalar field).
+    /// coupling the formulation switches off, e.g. `g2` of the plain scalar field, or a
+    /// name the kernel does not have).
     #[must_use]
     pub fn value(&self, name: &str) -> f64 {
-        let given = self.params.iter().rev().find(|(n, _)| n == name);
-        let default = self.formulation.defaults().iter().find(|(n, _)| *n == name);
-        given.map(|p| p.1).or(default.map(|d| d.1)).unwrap_or(0.0)
-    }
-
-    /// Runs `f` with the kernel and its parameter vector.
-    fn with<F: WithKernel<Output = gr_core::Result<T>>, T>(&self, f: F) -> Result<T> {
-        let out = match self.formulation {
-            Formulation::Ccz4 => {
-                let p = [self.opts.lambda];
-                match self.ricci {
-                    Ricci::Metric => f.run::<Ccz4Metric>(&p),
-                    Ricci::Evolved => f.run::<Ccz4Evolved>(&p),
-                }
-            }
-            other => other.run(&self.params, f)?,
-        };
-        Ok(out?)
+        self.loss.call().parameters().get(name).unwrap_or(0.0)
     }
 
     /// `L_GR` of `boxes` at spacing `dx`, per box and in total.
     ///
     /// # Errors
-    /// The errors of [`loss::kernel_loss_report`] (variables missing, boxes too small).
+    /// The errors of [`Loss::report`] (variables missing, boxes too small).
     pub fn report(&self, boxes: &Boxes, dx: f64) -> Result<LossReport> {
-        self.with(Report {
-            boxes,
-            dx,
-            opts: &self.opts,
-        })
+        Ok(self.loss.report(boxes, dx)?)
     }
 
     /// `L_GR` and its gradient with respect to every value of `boxes`.
@@ -122,12 +98,7 @@ impl Physics {
         dx: f64,
         reduction: Reduction,
     ) -> Result<(LossReport, Array5<f64>)> {
-        self.with(Gradient {
-            boxes,
-            dx,
-            reduction,
-            opts: &self.opts,
-        })
+        Ok(self.loss.with_gradient(boxes, dx, reduction)?)
     }
 
     /// `L_GR` of the boxes `y` on `tape` (a scalar node whose backward is the kernel's
@@ -136,12 +107,7 @@ impl Physics {
     /// # Errors
     /// As [`Physics::report`], and the tape's.
     pub fn on_tape(&self, tape: &mut Tape, y: Var, dx: f64) -> Result<Var> {
-        self.with(OnTape {
-            tape,
-            y,
-            dx,
-            opts: &self.opts,
-        })
+        Ok(self.loss.on_tape(tape, y, dx)?)
     }
 
     /// The constraints `H, M1..M3` on the interior points, axes (box, output, x, y, z).
@@ -149,79 +115,6 @@ impl Physics {
     /// # Errors
     /// As [`Physics::report`].
     pub fn constraints(&self, boxes: &Boxes, dx: f64) -> Result<Array5<f64>> {
-        self.with(Constraints {
-            boxes,
-            dx,
-            opts: &self.opts,
-        })
-    }
-}
-
-/// The formulation's name in a configuration file.
-#[must_use]
-pub fn formulation_name(f: Formulation) -> String {
-    clap::ValueEnum::to_possible_value(&f)
-        .map_or_else(|| format!("{f:?}"), |v| v.get_name().to_string())
-}
-
-/// Checks parameters only.
-struct Nothing;
-
-impl WithKernel for Nothing {
-    type Output = ();
-    fn run<K: PointKernel>(self, _: &[f64]) {}
-}
-
-struct Report<'a> {
-    boxes: &'a Boxes,
-    dx: f64,
-    opts: &'a LossOptions,
-}
-
-impl WithKernel for Report<'_> {
-    type Output = gr_core::Result<LossReport>;
-    fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        loss::kernel_loss_report::<K>(self.boxes, self.dx, p, self.opts)
-    }
-}
-
-struct Gradient<'a> {
-    boxes: &'a Boxes,
-    dx: f64,
-    reduction: Reduction,
-    opts: &'a LossOptions,
-}
-
-impl WithKernel for Gradient<'_> {
-    type Output = gr_core::Result<(LossReport, Array5<f64>)>;
-    fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        loss::kernel_loss_with_gradient::<K>(self.boxes, self.dx, p, self.opts, self.reduction)
-    }
-}
-
-struct OnTape<'a> {
-    tape: &'a mut Tape,
-    y: Var,
-    dx: f64,
-    opts: &'a LossOptions,
-}
-
-impl WithKernel for OnTape<'_> {
-    type Output = gr_core::Result<Var>;
-    fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        loss::kernel_loss_on_tape::<K>(self.tape, self.y, self.dx, p, self.opts)
-    }
-}
-
-struct Constraints<'a> {
-    boxes: &'a Boxes,
-    dx: f64,
-    opts: &'a LossOptions,
-}
-
-impl WithKernel for Constraints<'_> {
-    type Output = gr_core::Result<Array5<f64>>;
-    fn run<K: PointKernel>(self, p: &[f64]) -> Self::Output {
-        self.opts.device.forward::<K>(self.boxes, self.dx, p)
+        Ok(self.loss.call().forward(boxes, dx)?)
     }
 }
