@@ -6,7 +6,7 @@
 //! executor puts into SIMD lanes. Point `(a, b, c)` of a box lies at `origin + dx·(a, b, c)`;
 //! the outer `ghost` layers on each face are ghost points, the rest is the interior.
 
-use ndarray::{Array5, ArrayView3};
+use ndarray::{concatenate, s, Array5, ArrayView3, ArrayView5, Axis};
 
 use crate::error::{GrError, Result};
 
@@ -73,6 +73,54 @@ impl Boxes {
     #[must_use]
     pub fn var_index(&self, name: &str) -> Option<usize> {
         self.vars.iter().position(|v| v == name)
+    }
+
+    /// Sets the named variables `names` to `values` (axes (box, variable, x, y, z), one entry
+    /// of the variable axis per name, the boxes' other axes): a variable the boxes hold is
+    /// overwritten in place, the others are added after the existing variables, in the order
+    /// of `names` (e.g. matter fields next to the CCZ4 variables).
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] naming the expected shape if `values` is not (boxes, `names.len()`,
+    /// N, N, N), or if a name is given twice.
+    pub fn set_vars(&mut self, names: &[&str], values: ArrayView5<f64>) -> Result<()> {
+        let s = self.data.shape();
+        let want = [s[0], names.len(), s[2], s[3], s[4]];
+        let dup = names
+            .iter()
+            .enumerate()
+            .find(|(i, n)| names[..*i].contains(n));
+        if values.shape() != want || dup.is_some() {
+            return Err(GrError::Shape {
+                what: format!("values of the variables {names:?}"),
+                expected: format!("{want:?}, each name once"),
+                got: format!("{:?}", values.shape()),
+            });
+        }
+        let mut append = Vec::new();
+        for (k, name) in names.iter().enumerate() {
+            match self.var_index(name) {
+                Some(v) => self
+                    .data
+                    .slice_mut(s![.., v, .., .., ..])
+                    .assign(&values.slice(s![.., k, .., .., ..])),
+                None => append.push(k),
+            }
+        }
+        if !append.is_empty() {
+            let extra = values.select(Axis(1), &append);
+            // The shapes agree on every axis but the variable axis (checked above).
+            self.data = concatenate(Axis(1), &[self.data.view(), extra.view()]).map_err(|e| {
+                GrError::Shape {
+                    what: "boxes with the added variables".into(),
+                    expected: format!("{want:?}"),
+                    got: e.to_string(),
+                }
+            })?;
+            self.vars
+                .extend(append.iter().map(|&k| names[k].to_string()));
+        }
+        Ok(())
     }
 
     /// The values of variable `var` in box `b`, axes (x, y, z).

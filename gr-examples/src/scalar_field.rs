@@ -32,7 +32,7 @@
 use crate::formulations::scalar_tensor_kernel;
 use gr_core::ccz4::{self, Ricci};
 use gr_core::{cpu, Boxes, GrError, PointKernel, Result};
-use ndarray::{concatenate, s, Array5, Axis};
+use ndarray::{s, Array5};
 
 scalar_tensor_kernel! {
     /// The energy density ρ and momentum density `S_i` of a minimally coupled scalar field
@@ -115,28 +115,9 @@ pub fn matter_sources(boxes: &Boxes, dx: f64, m: f64) -> Result<Boxes> {
         .slice_mut(s![.., .., g..n - g, g..n - g, g..n - g])
         .assign(&interior);
 
-    // Variables already present are overwritten; the others are appended in MATTER_VARS order.
-    let mut data = boxes.data.clone();
-    let mut vars = boxes.vars.clone();
-    let mut append = Vec::new();
-    for (k, name) in MATTER_VARS.iter().enumerate() {
-        match boxes.var_index(name) {
-            Some(v) => data
-                .slice_mut(s![.., v, .., .., ..])
-                .assign(&matter.slice(s![.., k, .., .., ..])),
-            None => append.push(k),
-        }
-    }
-    if !append.is_empty() {
-        let extra = matter.select(Axis(1), &append);
-        data = concatenate(Axis(1), &[data.view(), extra.view()]).map_err(|e| GrError::Shape {
-            what: "boxes with the matter variables".into(),
-            expected: format!("(boxes, variables, {n}, {n}, {n})"),
-            got: e.to_string(),
-        })?;
-        vars.extend(append.iter().map(|&k| MATTER_VARS[k].to_string()));
-    }
-    Boxes::new(data, vars)
+    let mut with_matter = boxes.clone();
+    with_matter.set_vars(&MATTER_VARS, matter.view())?;
+    Ok(with_matter)
 }
 
 /// The CCZ4 Hamiltonian and momentum constraints with the scalar field as matter:

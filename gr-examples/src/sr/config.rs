@@ -1,7 +1,7 @@
 //! The configuration of a super-resolution run, read from a TOML file (`gr sr train --config
 //! FILE.toml`). Every section and key is optional; what is left out takes the value of
 //! [`RunConfig::default`] (a short run that the README's first command performs). See the
-//! README for the file format.
+//! README's `gr sr` section and `configs/sr-paper.toml` for the file format.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
