@@ -1,9 +1,10 @@
 //! Conv3d 64→64 (k = 3, same, bias) forward and forward+backward (gradients of input, weight
 //! and bias of `mean(y²)`) on 4 boxes × 64 channels × 22³, f64, and the 6-layer
 //! super-resolution CNN (25→64→64→64→64→64→25, GELU between; input 4 × 25 × 22³, a
-//! constant) forward+backward to the flat parameter gradient (~135 GFlop). Each runs on the
-//! path the CPU selects (the AVX-512 kernels where it has AVX-512F); the CNN is also timed on
-//! the portable matrixmultiply path (`force_portable`), for a before/after in one run.
+//! constant) forward+backward to the flat parameter gradient (~135 GFlop). Each runs on
+//! [`ConvBackend::Auto`] (the AVX-512 kernels where the CPU has AVX-512F); the CNN is also
+//! timed on [`ConvBackend::Portable`], the matrixmultiply kernels, for a before/after in one
+//! run.
 //! Wall time on all of rayon's threads (`RAYON_NUM_THREADS` to change).
 //! `conv3d_torch.py` beside this file times the same in PyTorch (f64, 2 threads).
 //!
@@ -12,7 +13,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
-use gr_nn::{Conv3d, Gelu, Module, Padding, Sequential};
+use gr_nn::{Conv3d, ConvBackend, Gelu, Module, Padding, Sequential};
 use ndarray::{ArrayD, IxDyn};
 
 fn random(shape: &[usize], seed: u64) -> ArrayD<f64> {
@@ -20,9 +21,13 @@ fn random(shape: &[usize], seed: u64) -> ArrayD<f64> {
     ArrayD::from_shape_simple_fn(IxDyn(shape), || r.uniform(-1.0, 1.0))
 }
 
-/// The super-resolution CNN: six convolutions with GELU between.
-fn cnn() -> Sequential {
-    let conv = |i, o| Conv3d::new(i, o, 3, Padding::Same, true).expect("valid conv");
+/// The super-resolution CNN: six convolutions with GELU between, on `backend`.
+fn cnn(backend: ConvBackend) -> Sequential {
+    let conv = |i, o| {
+        Conv3d::new(i, o, 3, Padding::Same, true)
+            .and_then(|c| c.with_backend(backend))
+            .expect("valid conv")
+    };
     let mut net = Sequential::new().push(conv(25, 64)).push(Gelu);
     for _ in 0..4 {
         net = net.push(conv(64, 64)).push(Gelu);
@@ -60,17 +65,19 @@ fn bench(c: &mut Criterion) {
             tape.backward(loss).expect("backward")
         });
     });
-    let net = cnn();
-    let params = net.init_params(3);
     let x = random(&[4, 25, 22, 22, 22], 4);
-    for (name, portable) in [
-        ("cnn 6 layers gelu 4x22^3 forward+backward", false),
+    for (name, backend) in [
+        (
+            "cnn 6 layers gelu 4x22^3 forward+backward",
+            ConvBackend::Auto,
+        ),
         (
             "cnn 6 layers gelu 4x22^3 forward+backward (portable path)",
-            true,
+            ConvBackend::Portable,
         ),
     ] {
-        gr_nn::conv::force_portable(portable);
+        let net = cnn(backend);
+        let params = net.init_params(3);
         g.bench_function(name, |b| {
             b.iter(|| {
                 let mut tape = Tape::new();
@@ -84,7 +91,6 @@ fn bench(c: &mut Criterion) {
             });
         });
     }
-    gr_nn::conv::force_portable(false);
     g.finish();
 }
 

@@ -29,6 +29,14 @@ pub enum NnError {
         /// Why it is invalid.
         why: String,
     },
+    /// A convolution backend was asked for that this CPU does not support.
+    #[error("the {backend:?} convolution backend cannot run here: {why}")]
+    BackendUnavailable {
+        /// The backend asked for.
+        backend: crate::conv::ConvBackend,
+        /// Why it cannot run.
+        why: &'static str,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

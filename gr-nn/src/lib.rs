@@ -1,7 +1,7 @@
 //! `gr-nn`: neural-network layers on the `gr-core` tape, in `f64`.
 //!
 //! - [`Conv3d`] (PyTorch layouts and initialisation, shift-GEMM forward and backward as one
-//!   tape node), [`Relu`] and [`Gelu`] (one node each);
+//!   tape node, on the kernels of a [`ConvBackend`]), [`Relu`] and [`Gelu`] (one node each);
 //! - [`Module`] and [`Sequential`], with parameters held apart in [`Params`] under PyTorch
 //!   `nn.Sequential` names;
 //! - the optimisers [`Adam`] and [`Lbfgs`] with PyTorch's semantics, on flat vectors;
@@ -31,10 +31,11 @@
 //! # Ok::<(), gr_nn::NnError>(())
 //! ```
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 pub mod activation;
 pub mod adam;
 pub mod conv;
-mod conv_avx512;
 pub mod error;
 pub mod lbfgs;
 pub mod module;
@@ -45,7 +46,7 @@ pub mod sequential;
 
 pub use activation::{activate, Activation, Gelu, Relu};
 pub use adam::{Adam, AdamConfig};
-pub use conv::{Conv3d, Padding};
+pub use conv::{Conv3d, ConvBackend, Padding};
 pub use error::{NnError, Result};
 pub use lbfgs::{Lbfgs, LbfgsConfig, LineSearch};
 pub use module::{Module, ParamSpec};

@@ -5,7 +5,7 @@ mod common;
 
 use common::{fd_check, random, rel_err};
 use gr_core::tape::Tape;
-use gr_nn::{Conv3d, NnError, Padding};
+use gr_nn::{Conv3d, ConvBackend, NnError, Padding};
 use ndarray::{ArrayD, IxDyn};
 
 /// The convolution by its definition: six nested loops with explicit zero padding.
@@ -131,12 +131,12 @@ fn gradients_valid_match_finite_differences() {
     check_gradients(Padding::Valid);
 }
 
-/// The value and the three gradients of the AVX-512 kernels (where the CPU has them) against
-/// the portable matrixmultiply path, on shapes off the tile sizes; and each path gives the
-/// same bits on 1, 2 and 3 threads (a training run is deterministic given its seed). The
-/// only test that switches the path, so that no other sees the switch.
+/// The value and the three gradients of the AVX-512 backend (where the CPU has it; a note
+/// says when it is skipped) against the portable backend, on shapes off the tile sizes; and
+/// each backend gives the same bits on 1, 2 and 3 threads (a training run is deterministic
+/// given its seed).
 #[test]
-fn simd_and_portable_paths_agree_and_do_not_depend_on_the_threads() {
+fn simd_and_portable_backends_agree_and_do_not_depend_on_the_threads() {
     let run =
         |conv: &Conv3d, x: &ArrayD<f64>, w: &ArrayD<f64>, b: &ArrayD<f64>, r: &ArrayD<f64>| {
             let mut tape = Tape::new();
@@ -176,8 +176,7 @@ fn simd_and_portable_paths_agree_and_do_not_depend_on_the_threads() {
                 .map(|v| v.iter().map(|x| x.to_bits()).collect())
                 .collect()
         };
-        let mut on_threads = |portable: bool| {
-            gr_nn::conv::force_portable(portable);
+        let on_threads = |conv: &Conv3d| {
             let runs: Vec<[ArrayD<f64>; 4]> = [1, 2, 3]
                 .into_iter()
                 .map(|t| {
@@ -185,26 +184,79 @@ fn simd_and_portable_paths_agree_and_do_not_depend_on_the_threads() {
                         .num_threads(t)
                         .build()
                         .unwrap()
-                        .install(|| run(&conv, &x, &w, &b, &r))
+                        .install(|| run(conv, &x, &w, &b, &r))
                 })
                 .collect();
             for (t, other) in runs.iter().enumerate().skip(1) {
                 assert!(
                     bits(other) == bits(&runs[0]),
-                    "case {seed}, portable {portable}: {} threads differ from 1",
+                    "case {seed}, {:?}: {} threads differ from 1",
+                    conv.backend(),
                     t + 1
                 );
             }
             runs.into_iter().next().unwrap()
         };
-        let portable = on_threads(true);
-        let fast = on_threads(false);
+        let portable = on_threads(&conv.clone().with_backend(ConvBackend::Portable).unwrap());
+        let fast = match conv.with_backend(ConvBackend::Avx512) {
+            Ok(conv) => on_threads(&conv),
+            Err(e) => {
+                println!(
+                    "case {seed}: AVX-512 backend skipped, only the portable one checked ({e})"
+                );
+                continue;
+            }
+        };
         for (what, (a, b)) in ["value", "x", "weight", "bias"]
             .iter()
             .zip(fast.iter().zip(&portable))
         {
             let e = rel_err(a, b);
             assert!(e < 1e-13, "case {seed}, {what}: error {e:e}");
+        }
+    }
+}
+
+/// `Auto` runs on the fastest backend the CPU has; asking for AVX-512 on a CPU without it is
+/// a typed error, and the layer keeps the backend it was given.
+#[test]
+fn backends_are_chosen_explicitly_and_checked_against_the_cpu() {
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx512 = false;
+    let best = if avx512 {
+        ConvBackend::Avx512
+    } else {
+        ConvBackend::Portable
+    };
+    assert_eq!(ConvBackend::Auto.resolve().unwrap(), best);
+    assert_eq!(
+        ConvBackend::Portable.resolve().unwrap(),
+        ConvBackend::Portable
+    );
+    let conv = Conv3d::new(2, 3, 3, Padding::Same, true).unwrap();
+    assert_eq!(conv.backend(), ConvBackend::Auto);
+    let portable = conv.clone().with_backend(ConvBackend::Portable).unwrap();
+    assert_eq!(portable.backend(), ConvBackend::Portable);
+    match conv.with_backend(ConvBackend::Avx512) {
+        Ok(c) => {
+            assert!(avx512, "AVX-512 accepted on a CPU without it");
+            assert_eq!(c.backend(), ConvBackend::Avx512);
+        }
+        Err(e) => {
+            assert!(!avx512, "AVX-512 refused on a CPU with it: {e}");
+            assert!(
+                matches!(
+                    e,
+                    NnError::BackendUnavailable {
+                        backend: ConvBackend::Avx512,
+                        ..
+                    }
+                ),
+                "{e}"
+            );
+            assert!(e.to_string().contains("AVX-512F"), "{e}");
         }
     }
 }
