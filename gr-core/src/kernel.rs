@@ -9,26 +9,8 @@
 use crate::error::{GrError, Result};
 use crate::real::Real;
 use crate::stencil::check_dx;
-
-/// Order of accuracy of the centred finite-difference stencils a kernel uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum StencilOrder {
-    /// 4th order (GRChombo `FourthOrderDerivatives`), 2 ghost points.
-    Fourth,
-    /// 6th order (GRChombo `SixthOrderDerivatives`), 3 ghost points.
-    Sixth,
-}
-
-impl StencilOrder {
-    /// Number of ghost points each side of the interior that the stencils need.
-    #[must_use]
-    pub const fn ghost(self) -> usize {
-        match self {
-            StencilOrder::Fourth => 2,
-            StencilOrder::Sixth => 3,
-        }
-    }
-}
+// The stencil order of `KernelInfo::order`, defined with the stencils.
+pub use crate::stencil::StencilOrder;
 
 /// A first derivative the kernel reads: `d_axis u[input]`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

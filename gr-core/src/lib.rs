@@ -1,6 +1,8 @@
 //! `gr-core`: grid data, I/O, stencils, executors and the CCZ4 constraints of the `gr`
 //! toolkit.
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 // The `constraint!` macro refers to this crate as `::gr_core`, also from inside it.
 extern crate self as gr_core;
 
@@ -26,6 +28,7 @@ pub mod stencil;
 pub use stencil::Stencil;
 pub mod cpu;
 pub mod device;
+mod precision;
 pub use device::{Device, GpuOptions, Precision};
 #[cfg(feature = "gpu")]
 pub mod gpu;

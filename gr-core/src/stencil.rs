@@ -21,7 +21,26 @@
 use ndarray::{ArrayView3, ArrayViewMut3};
 
 use crate::error::{GrError, Result};
-use crate::kernel::StencilOrder;
+
+/// Order of accuracy of the centred finite-difference stencils a kernel uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StencilOrder {
+    /// 4th order (GRChombo `FourthOrderDerivatives`), 2 ghost points.
+    Fourth,
+    /// 6th order (GRChombo `SixthOrderDerivatives`), 3 ghost points.
+    Sixth,
+}
+
+impl StencilOrder {
+    /// Number of ghost points each side of the interior that the stencils need.
+    #[must_use]
+    pub const fn ghost(self) -> usize {
+        match self {
+            StencilOrder::Fourth => 2,
+            StencilOrder::Sixth => 3,
+        }
+    }
+}
 
 /// One-dimensional first-derivative stencils: integer numerators by offset, and the common
 /// denominator.
