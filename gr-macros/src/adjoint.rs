@@ -1,9 +1,8 @@
 //! Reverse-mode source transformation of the forward DAG: the adjoint is built as more nodes
 //! of the same hash-consed DAG, so it is CSE'd together with the forward values it reuses.
 //!
-//! Subgradients: `abs(x)` has derivative `sign(x)` (0 at 0); `max(a, b)` passes the cotangent
-//! to `a` where `a ≥ b` and to `b` elsewhere. Parameters are constants of the kernel and get
-//! no cotangent.
+//! The built-in functions' derivative rules (and subgradients) are those of their table,
+//! [`crate::functions`]. Parameters are constants of the kernel and get no cotangent.
 
 use crate::dag::{Dag, Op, N};
 
@@ -104,36 +103,18 @@ pub fn adjoint(
                 let v = dag.neg(bar);
                 push(dag, a, v);
             }
-            Op::Sqrt(a) => {
-                // d√a = da / (2√a)
-                let two = dag.add(node, node);
-                let v = dag.div(bar, two);
-                push(dag, a, v);
+            Op::F1(f, a) => {
+                if let Some(v) = dag.derivative(f, node, &[a], 0, bar) {
+                    push(dag, a, v);
+                }
             }
-            Op::Abs(a) => {
-                let s = dag.unary(Op::Sign, a);
-                let v = dag.mul(bar, s);
-                push(dag, a, v);
-            }
-            Op::Max(a, b) => {
-                let ga = dag.ge01(a, b);
-                let va = dag.mul(bar, ga);
-                push(dag, a, va);
-                let one = dag.c(1.0);
-                let gb = dag.sub(one, ga);
-                let vb = dag.mul(bar, gb);
-                push(dag, b, vb);
-            }
-            Op::Exp(a) => {
-                let v = dag.mul(bar, node);
-                push(dag, a, v);
-            }
-            Op::Ln(a) => {
-                let v = dag.div(bar, a);
-                push(dag, a, v);
-            }
-            Op::Sign(_) | Op::Ge01(..) => {
-                // Piecewise constant: zero derivative almost everywhere.
+            Op::F2(f, a, b) => {
+                if let Some(va) = dag.derivative(f, node, &[a, b], 0, bar) {
+                    push(dag, a, va);
+                }
+                if let Some(vb) = dag.derivative(f, node, &[a, b], 1, bar) {
+                    push(dag, b, vb);
+                }
             }
         }
     }

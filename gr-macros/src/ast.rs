@@ -91,6 +91,15 @@ impl Expr {
             }
         }
     }
+
+    /// The token that computes this expression's value: the operator of a quotient or a
+    /// power, else [`Expr::span`].
+    pub fn op_span(&self) -> Span {
+        match self {
+            Expr::Div(_, _, span) | Expr::Pow(_, _, span) => *span,
+            e => e.span(),
+        }
+    }
 }
 
 /// Attributes of a declared field.
@@ -149,8 +158,19 @@ pub enum Stmt {
     Fn(FnDef),
 }
 
+/// A run-time parameter.
+#[derive(Clone, Debug)]
+pub struct Param {
+    /// Its name.
+    pub name: Ident,
+    /// Its default value (`params { G = 1 }`; 0 where none is given).
+    pub default: f64,
+}
+
 /// A whole kernel definition.
 pub struct KernelDef {
+    /// The path of `gr_core` in the generated code (`crate = PATH;`, default `::gr_core`).
+    pub krate: TokenStream,
     /// Attributes (doc comments) and visibility of the generated type.
     pub attrs: Vec<TokenStream>,
     /// Visibility tokens.
@@ -162,7 +182,7 @@ pub struct KernelDef {
     /// Declared fields, in input order.
     pub fields: Vec<FieldDecl>,
     /// Run-time scalar parameters.
-    pub params: Vec<Ident>,
+    pub params: Vec<Param>,
     /// Statements in order.
     pub stmts: Vec<Stmt>,
 }

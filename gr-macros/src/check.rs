@@ -7,6 +7,7 @@ use proc_macro2::Span;
 use syn::{Error, Result};
 
 use crate::ast::{show_indices, Expr, Idx, Pos};
+use crate::functions::F;
 
 /// What a name in an expression refers to, as far as index checking is concerned.
 #[derive(Clone, Debug)]
@@ -19,12 +20,29 @@ pub enum SymKind {
     Arg,
     /// An intermediate or built-in tensor with declared positions.
     Tensor { decl: Vec<Pos> },
+    /// The physical metric γ_ij = h_ij / χ, which is written `gamma_ij` or, for its inverse
+    /// γ^ij = χ h^ij, `gamma^ij`.
+    PhysicalMetric,
+}
+
+/// Checks a reference to the physical metric: two different letters, both down or both up
+/// (raising one index with h, which moves indices, would not give the physical γ^i_j).
+fn check_physical_metric(name: &str, idx: &[Idx], span: Span) -> Result<()> {
+    match idx {
+        [a, b] if a.pos == b.pos && a.letter != b.letter => Ok(()),
+        [_, _] => Err(Error::new(
+            span,
+            format!("the physical metric is written `{name}_ij` or, for its inverse, `{name}^ij`, with two different indices (indices are moved with the conformal metric h_ij, not with `{name}`: for a mixed or traced form, contract `{name}` with another tensor explicitly)"),
+        )),
+        _ => Err(rank_error(name, &[Pos::Lo, Pos::Lo], idx, span)),
+    }
 }
 
 /// Answers which names exist and whether a metric is declared.
 pub trait Scope {
-    /// The kind of a name, or an error explaining why it is not available.
-    fn lookup(&self, name: &str, span: Span) -> Result<SymKind>;
+    /// The kind of a name written with the indices `idx`, or an error explaining why it is
+    /// not available.
+    fn lookup(&self, name: &str, idx: &[Idx], span: Span) -> Result<SymKind>;
     /// Whether a metric to raise and lower indices exists.
     fn has_metric(&self) -> bool;
     /// Declared positions of the result of a call (`ricci(..)_ij`), checking its arguments.
@@ -136,9 +154,13 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
     let f = match e {
         Expr::Num { .. } => Vec::new(),
         Expr::Ref { name, idx } => {
-            let decl = match scope.lookup(&name.to_string(), name.span())? {
+            let decl = match scope.lookup(&name.to_string(), idx, name.span())? {
                 SymKind::Scalar | SymKind::Arg => Vec::new(),
                 SymKind::Field { decl } | SymKind::Tensor { decl } => decl,
+                SymKind::PhysicalMetric => {
+                    check_physical_metric(&name.to_string(), idx, name.span())?;
+                    vec![Pos::Lo, Pos::Lo]
+                }
             };
             if decl.len() != idx.len() {
                 return Err(rank_error(&name.to_string(), &decl, idx, name.span()));
@@ -166,7 +188,7 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
                     "derivative of an expression that is not a field: `d_i` applies only to a field declared in `fields { ... }` (take derivatives of the fields and combine them)",
                 ));
             };
-            let decl = match scope.lookup(&name.to_string(), name.span())? {
+            let decl = match scope.lookup(&name.to_string(), idx, name.span())? {
                 SymKind::Field { decl } => decl,
                 kind => {
                     let what = match kind {
@@ -201,8 +223,14 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
             all.extend(axes.iter().copied());
             combine(&[&all], scope)?
         }
-        Expr::Call { func, args, idx } if func == "abs" && idx.is_empty() && args.len() == 1 => {
-            // `abs` acts on each component: its free indices are those of its argument.
+        Expr::Call { func, args, idx }
+            if idx.is_empty()
+                && args.len() == 1
+                && F::named(&func.to_string())
+                    .is_some_and(|f| f.spec().callable && f.spec().componentwise) =>
+        {
+            // A function that acts on each component (`abs`): its free indices are those of
+            // its argument.
             check(&args[0], scope, free)?
         }
         Expr::Call { func, args, idx } if func == "diff" => {
@@ -314,14 +342,17 @@ fn check_diff(
             "the variable of `diff` must be a name: a scalar field, parameter, intermediate (`let`) or function argument",
         ));
     };
-    let kind = scope.lookup(&name.to_string(), name.span())?;
-    if let SymKind::Field { decl } | SymKind::Tensor { decl } = &kind {
-        if !decl.is_empty() || !vidx.is_empty() {
-            return Err(Error::new(
-                name.span(),
-                format!("`diff` differentiates with respect to a scalar, but `{name}` is a tensor: differentiate with respect to a scalar intermediate (`let x = ...;`) instead"),
-            ));
-        }
+    let kind = scope.lookup(&name.to_string(), vidx, name.span())?;
+    let tensor = match &kind {
+        SymKind::Field { decl } | SymKind::Tensor { decl } => !decl.is_empty() || !vidx.is_empty(),
+        SymKind::PhysicalMetric => true,
+        SymKind::Scalar | SymKind::Arg => false,
+    };
+    if tensor {
+        return Err(Error::new(
+            name.span(),
+            format!("`diff` differentiates with respect to a scalar, but `{name}` is a tensor: differentiate with respect to a scalar intermediate (`let x = ...;`) instead"),
+        ));
     }
     if !vidx.is_empty() {
         return Err(rank_error(&name.to_string(), &[], vidx, name.span()));

@@ -3,6 +3,8 @@
 
 use std::collections::HashMap;
 
+use crate::functions::{Kind, F};
+
 /// Index of a node in the [`Dag`].
 pub type N = u32;
 
@@ -37,20 +39,10 @@ pub enum Op {
     Recip(N),
     /// `−a`.
     Neg(N),
-    /// `√a`.
-    Sqrt(N),
-    /// `|a|`.
-    Abs(N),
-    /// `max(a, b)`.
-    Max(N, N),
-    /// `exp(a)`.
-    Exp(N),
-    /// `ln(a)`.
-    Ln(N),
-    /// Sign of `a` (0 at 0): the subgradient of `|a|`; adjoint DAGs only.
-    Sign(N),
-    /// 1 where `a ≥ b`, else 0: the subgradient of `max`; adjoint DAGs only.
-    Ge01(N, N),
+    /// A built-in function of one argument ([`crate::functions`]).
+    F1(F, N),
+    /// A built-in function of two arguments.
+    F2(F, N, N),
 }
 
 impl Op {
@@ -67,18 +59,8 @@ impl Op {
             | Op::Var(_) => {
                 vec![]
             }
-            Op::Recip(a)
-            | Op::Neg(a)
-            | Op::Sqrt(a)
-            | Op::Abs(a)
-            | Op::Exp(a)
-            | Op::Ln(a)
-            | Op::Sign(a) => {
-                vec![a]
-            }
-            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::Max(a, b) | Op::Ge01(a, b) => {
-                vec![a, b]
-            }
+            Op::Recip(a) | Op::Neg(a) | Op::F1(_, a) => vec![a],
+            Op::Add(a, b) | Op::Sub(a, b) | Op::Mul(a, b) | Op::F2(_, a, b) => vec![a, b],
         }
     }
 }
@@ -258,45 +240,36 @@ impl Dag {
         }
     }
 
-    /// A unary function node (`Sqrt`, `Abs`, `Exp`, `Ln`, `Sign`), folded on constants.
-    pub fn unary(&mut self, f: fn(N) -> Op, a: N) -> N {
-        let op = f(a);
-        if let Some(x) = self.konst(a) {
-            let v = match op {
-                Op::Sqrt(_) => x.sqrt(),
-                Op::Abs(_) => x.abs(),
-                Op::Exp(_) => x.exp(),
-                Op::Ln(_) => x.ln(),
-                Op::Sign(_) => {
-                    if x > 0.0 {
-                        1.0
-                    } else if x < 0.0 {
-                        -1.0
-                    } else {
-                        0.0
-                    }
+    /// A call of the built-in function `f` (folded on constants, lowered where the table
+    /// says so).
+    pub fn call(&mut self, f: F, args: &[N]) -> N {
+        let spec = f.spec();
+        debug_assert_eq!(args.len(), spec.arity, "checked: arity of `{}`", spec.name);
+        match spec.kind {
+            Kind::Lowered(lower) => lower(self, args),
+            Kind::Op { fold, .. } => {
+                let consts: Option<Vec<f64>> = args.iter().map(|&a| self.konst(a)).collect();
+                if let Some(x) = consts {
+                    return self.c(fold(&x));
                 }
-                _ => unreachable!("not a unary function"),
-            };
-            return self.c(v);
+                self.intern(match *args {
+                    [a] => Op::F1(f, a),
+                    [a, b] => Op::F2(f, a, b),
+                    _ => unreachable!("functions take 1 or 2 arguments"),
+                })
+            }
         }
-        self.intern(op)
     }
 
-    /// `max(a, b)`.
-    pub fn max(&mut self, a: N, b: N) -> N {
-        if let (Some(x), Some(y)) = (self.konst(a), self.konst(b)) {
-            return self.c(x.max(y));
+    /// `seed · ∂node/∂args[k]` for a call node (`None`: zero, the function is piecewise
+    /// constant).
+    pub fn derivative(&mut self, f: F, node: N, args: &[N], k: usize, seed: N) -> Option<N> {
+        match f.spec().kind {
+            Kind::Op {
+                chain: Some(rule), ..
+            } => Some(rule(self, node, args, k, seed)),
+            _ => None,
         }
-        self.intern(Op::Max(a, b))
-    }
-
-    /// `1` where `a ≥ b`, else `0`.
-    pub fn ge01(&mut self, a: N, b: N) -> N {
-        if let (Some(x), Some(y)) = (self.konst(a), self.konst(b)) {
-            return self.c(if x >= y { 1.0 } else { 0.0 });
-        }
-        self.intern(Op::Ge01(a, b))
     }
 
     /// Integer power by repeated multiplication (negative: of the reciprocal).
@@ -341,22 +314,16 @@ impl Dag {
             Op::Add(..) => self.add(a[0], a[1]),
             Op::Sub(..) => self.sub(a[0], a[1]),
             Op::Mul(..) => self.mul(a[0], a[1]),
-            Op::Max(..) => self.max(a[0], a[1]),
-            Op::Ge01(..) => self.ge01(a[0], a[1]),
             Op::Recip(_) => self.recip(a[0]),
             Op::Neg(_) => self.neg(a[0]),
-            Op::Sqrt(_) => self.unary(Op::Sqrt, a[0]),
-            Op::Abs(_) => self.unary(Op::Abs, a[0]),
-            Op::Exp(_) => self.unary(Op::Exp, a[0]),
-            Op::Ln(_) => self.unary(Op::Ln, a[0]),
-            Op::Sign(_) => self.unary(Op::Sign, a[0]),
+            Op::F1(f, _) | Op::F2(f, ..) => self.call(f, a),
             leaf => self.leaf(leaf),
         }
     }
 
     /// The derivative of `root` with respect to the leaf `var` (forward mode over the nodes
-    /// `root` depends on; every other leaf is held fixed). Subgradients as in the adjoint:
-    /// `|a|′ = sign(a)`, `max(a, b)` follows `a` where `a ≥ b`.
+    /// `root` depends on; every other leaf is held fixed), with the derivative rules of
+    /// [`crate::functions`].
     pub fn tangent(&mut self, root: N, var: N) -> N {
         let zero = self.c(0.0);
         let mut t: HashMap<N, N> = HashMap::new();
@@ -383,25 +350,17 @@ impl Dag {
                         self.neg(m)
                     }
                     Op::Neg(_) => self.neg(ta[0]),
-                    Op::Sqrt(_) => {
-                        let two = self.add(n, n);
-                        self.div(ta[0], two)
+                    Op::F1(f, x) => self.derivative(f, n, &[x], 0, ta[0]).unwrap_or(zero),
+                    Op::F2(f, x, y) => {
+                        match (
+                            self.derivative(f, n, &[x, y], 0, ta[0]),
+                            self.derivative(f, n, &[x, y], 1, ta[1]),
+                        ) {
+                            (Some(p), Some(q)) => self.add(p, q),
+                            _ => zero,
+                        }
                     }
-                    Op::Abs(a) => {
-                        let s = self.unary(Op::Sign, a);
-                        self.mul(s, ta[0])
-                    }
-                    Op::Max(a, b) => {
-                        let ga = self.ge01(a, b);
-                        let p = self.mul(ga, ta[0]);
-                        let one = self.c(1.0);
-                        let gb = self.sub(one, ga);
-                        let q = self.mul(gb, ta[1]);
-                        self.add(p, q)
-                    }
-                    Op::Exp(_) => self.mul(ta[0], n),
-                    Op::Ln(a) => self.div(ta[0], a),
-                    // Piecewise constant (and leaves other than `var`).
+                    // Leaves other than `var`.
                     _ => zero,
                 }
             };

@@ -8,10 +8,72 @@ use std::rc::Rc;
 use proc_macro2::Span;
 use syn::{Error, Result};
 
-use crate::ast::{Expr, FieldDecl, FnDef, Idx, KernelDef, Pos};
+use crate::ast::{Expr, FieldDecl, FnDef, Idx, KernelDef, Pos, Stmt};
 use crate::check::{self, key, FreeMap, Scope, SymKind};
 use crate::dag::{Dag, Op, N};
-use crate::geometry;
+use crate::functions::{self, F};
+use crate::geometry::{self, Conformal, GammaSource, Table};
+
+/// The digits (1..3) of component `k` (row-major) of a rank-`rank` tensor: `""` for a
+/// scalar, `"2"`, `"13"`, ...
+fn comp_suffix(rank: usize, k: usize) -> String {
+    let mut digits = vec![0; rank];
+    let mut kk = k;
+    for d in digits.iter_mut().rev() {
+        *d = kk % 3 + 1;
+        kk /= 3;
+    }
+    digits.iter().map(|d| d.to_string()).collect()
+}
+
+/// A kernel after the front end (parse, check, expand): the DAG with its fields and
+/// derivative slots, and the output components in order.
+pub struct Expansion {
+    /// The expander's state: the DAG, the fields, the derivative slots, the Γ sources.
+    pub ex: Expander,
+    /// The output components: name (`Ham`, `Mom1`, ...) and node.
+    pub outputs: Vec<(String, N)>,
+}
+
+/// Checks and expands every statement of a kernel, in order.
+pub fn expand(def: &KernelDef) -> Result<Expansion> {
+    let mut ex = Expander::new(def)?;
+    let mut outputs: Vec<(String, N)> = Vec::new();
+    for st in &def.stmts {
+        let st = match st {
+            Stmt::Fn(f) => {
+                ex.function(f)?;
+                continue;
+            }
+            Stmt::Assign(a) => a,
+        };
+        let t = ex.statement(&st.name, &st.idx, &st.rhs, st.is_let)?;
+        if st.is_let {
+            continue;
+        }
+        let rank = st.idx.len();
+        let name = st.name.to_string();
+        let names: Vec<String> = (0..t.comps.len())
+            .map(|k| format!("{name}{}", comp_suffix(rank, k)))
+            .collect();
+        if let Some(dup) = names.iter().find(|n| outputs.iter().any(|(o, _)| o == *n)) {
+            let msg = if *dup == name {
+                format!("output `{name}` is defined twice")
+            } else {
+                format!("output `{name}` is defined twice: its component `{dup}` already exists")
+            };
+            return Err(Error::new(st.name.span(), msg));
+        }
+        outputs.extend(names.into_iter().zip(t.comps));
+    }
+    if outputs.is_empty() {
+        return Err(Error::new(
+            def.name.span(),
+            "the kernel has no outputs: write at least one equation without `let`",
+        ));
+    }
+    Ok(Expansion { ex, outputs })
+}
 
 /// A declared field, with where its components sit in the input vector.
 pub struct Field {
@@ -54,36 +116,10 @@ impl Field {
                 .map(|s| format!("{name}{s}"))
                 .collect(),
             (r, false) => (0..3usize.pow(r as u32))
-                .map(|mut k| {
-                    let mut digits = vec![0; r];
-                    for d in digits.iter_mut().rev() {
-                        *d = k % 3 + 1;
-                        k /= 3;
-                    }
-                    format!(
-                        "{name}{}",
-                        digits.iter().map(|d| d.to_string()).collect::<String>()
-                    )
-                })
+                .map(|k| format!("{name}{}", comp_suffix(r, k)))
                 .collect(),
             _ => unreachable!("symmetric fields are rank 2"),
         }
-    }
-}
-
-/// A tensor whose components are DAG nodes (intermediates and built-ins).
-#[derive(Clone)]
-pub struct Table {
-    /// Declared positions.
-    pub pos: Vec<Pos>,
-    /// Components, row-major over the index values.
-    pub comps: Vec<N>,
-}
-
-impl Table {
-    /// Component at index values `vals`.
-    pub fn at(&self, vals: &[u8]) -> N {
-        self.comps[vals.iter().fold(0usize, |acc, &v| acc * 3 + v as usize)]
     }
 }
 
@@ -95,36 +131,24 @@ enum Sym {
     Fn(Rc<FnDef>),
 }
 
-/// The functions the DSL defines itself (no user function may take their names).
-const BUILTIN_FUNCTIONS: [&str; 9] = [
-    "sqrt",
-    "abs",
-    "exp",
-    "ln",
-    "max",
-    "min",
-    "ricci",
-    "ricci_scalar",
-    "diff",
-];
+/// The forms that look like calls but are not functions of the table
+/// ([`crate::functions`]): no user function may take their names either.
+const SPECIAL_FORMS: [&str; 3] = ["ricci", "ricci_scalar", "diff"];
 
 /// One term of a product over summed indices: (expander, env of the left factor, env of the
 /// right factor, metric weight) → node.
 type ProductTerm<'a> =
     dyn FnMut(&mut Expander, &[u8; 128], &[u8; 128], Option<N>) -> Result<N> + 'a;
 
-/// Built-in names (only with a metric declared).
+/// Built-in tensor names (only with a metric declared; `gamma` also needs the conformal
+/// factor).
 const BUILTIN_CHRIS: &str = "chris";
 const BUILTIN_CHRIS_CONTRACTED: &str = "chris_contracted";
-
-/// Where the Γ^i of a Ricci tensor comes from.
-#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
-pub enum GammaSource {
-    /// An evolved vector field and its finite-difference derivative.
-    Field(usize),
-    /// Computed from the metric and its derivatives.
-    Metric,
-}
+const BUILTIN_GAMMA: &str = "gamma";
+const BUILTIN_TENSORS: [&str; 3] = [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED, BUILTIN_GAMMA];
+/// The cache keys of `gamma_ij` and `gamma^ij`.
+const GAMMA_DOWN: &str = "gamma_ij";
+const GAMMA_UP: &str = "gamma^ij";
 
 /// The state of one kernel's expansion.
 pub struct Expander {
@@ -194,19 +218,31 @@ impl Expander {
                 if !(f.attrs.symmetric && pos == [Pos::Lo, Pos::Lo]) {
                     return Err(Error::new(f.name.span(), "the metric must be a symmetric field with two lower indices, e.g. `h_ij (symmetric, metric)`"));
                 }
-                if e.metric.is_some() {
+                if let Some(m) = e.metric {
                     return Err(Error::new(
                         f.name.span(),
-                        "only one field can be the metric",
+                        format!("only one field can be the metric, and `{}` already is", e.fields[m].decl.name),
                     ));
                 }
                 e.metric = Some(e.fields.len());
+            }
+            if pos.len() == 2 && !f.attrs.symmetric {
+                return Err(Error::new(
+                    f.name.span(),
+                    format!("rank-2 fields are stored as their 6 independent components: declare `{name}` with `({})`", if f.attrs.metric { "symmetric, metric" } else { "symmetric" }),
+                ));
             }
             if f.attrs.conformal_factor {
                 if !pos.is_empty() {
                     return Err(Error::new(
                         f.name.span(),
                         "the conformal factor must be a scalar field",
+                    ));
+                }
+                if let Some(c) = e.chi {
+                    return Err(Error::new(
+                        f.name.span(),
+                        format!("only one field can be the conformal factor, and `{}` already is", e.fields[c].decl.name),
                     ));
                 }
                 e.chi = Some(e.fields.len());
@@ -221,8 +257,8 @@ impl Expander {
             e.fields.push(field);
         }
         for (k, p) in def.params.iter().enumerate() {
-            e.declare(&p.to_string(), p.span())?;
-            e.syms.insert(p.to_string(), Sym::Param(k as u16));
+            e.declare(&p.name.to_string(), p.name.span())?;
+            e.syms.insert(p.name.to_string(), Sym::Param(k as u16));
         }
         e.syms
             .entry("pi".into())
@@ -244,9 +280,7 @@ impl Expander {
                 format!("`{name}` is declared twice: it is already {what}"),
             ));
         }
-        if (self.metric.is_some() || name == BUILTIN_CHRIS)
-            && [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED].contains(&name)
-        {
+        if (self.metric.is_some() || name == BUILTIN_CHRIS) && BUILTIN_TENSORS.contains(&name) {
             return Err(Error::new(span, format!("`{name}` is a built-in name")));
         }
         if name == "d" {
@@ -294,7 +328,7 @@ impl Expander {
     /// after it.
     pub fn function(&mut self, f: &FnDef) -> Result<()> {
         let name = f.name.to_string();
-        if BUILTIN_FUNCTIONS.contains(&name.as_str()) {
+        if F::named(&name).is_some_and(|f| f.spec().callable) || SPECIAL_FORMS.contains(&name.as_str()) {
             return Err(Error::new(
                 f.name.span(),
                 format!("`{name}` is a built-in function and cannot be redefined"),
@@ -483,15 +517,6 @@ impl Expander {
         }
     }
 
-    /// Looks up a field by the role it plays.
-    pub fn role(&self, metric: bool) -> Option<usize> {
-        if metric {
-            self.metric
-        } else {
-            self.chi
-        }
-    }
-
     fn builtin_table(&mut self, name: &str, span: Span) -> Result<Table> {
         if let Some(t) = self.cache.get(name) {
             return Ok(t.clone());
@@ -499,6 +524,8 @@ impl Expander {
         let t = match name {
             BUILTIN_CHRIS => geometry::chris_lll(self),
             BUILTIN_CHRIS_CONTRACTED => geometry::chris_contracted(self),
+            GAMMA_DOWN => geometry::physical_metric(self),
+            GAMMA_UP => geometry::physical_inverse_metric(self),
             _ => return Err(Error::new(span, format!("unknown built-in `{name}`"))),
         };
         self.cache.insert(name.to_string(), t.clone());
@@ -566,8 +593,20 @@ impl Expander {
         self.field_comp(fi, &[])
     }
 
-    /// Evaluates an expression at the index values in `env` (indexed by letter).
+    /// Evaluates an expression at the index values in `env` (indexed by letter). A constant
+    /// that folds to an infinity or a NaN is an error at the expression that makes it.
     fn eval(&mut self, e: &Expr, env: &[u8; 128]) -> Result<N> {
+        let n = self.eval_node(e, env)?;
+        match self.dag.konst(n) {
+            Some(v) if !v.is_finite() => Err(Error::new(
+                e.op_span(),
+                format!("this constant evaluates to {v}: a kernel's constants must be finite"),
+            )),
+            _ => Ok(n),
+        }
+    }
+
+    fn eval_node(&mut self, e: &Expr, env: &[u8; 128]) -> Result<N> {
         Ok(match e {
             Expr::Num { value, .. } => self.dag.c(*value),
             Expr::Neg(a, _) => {
@@ -661,7 +700,13 @@ impl Expander {
                     }
                     Some(Sym::Fn(_)) => unreachable!("checked: a function is only called"),
                     None => {
-                        let t = self.builtin_table(&name_s, name.span())?;
+                        // `gamma^ij` is the inverse physical metric, not γ_ij raised with h.
+                        let table = match name_s.as_str() {
+                            BUILTIN_GAMMA if idx.iter().all(|i| i.pos == Pos::Up) => GAMMA_UP,
+                            BUILTIN_GAMMA => GAMMA_DOWN,
+                            other => other,
+                        };
+                        let t = self.builtin_table(table, name.span())?;
                         self.eval_indexed(&t.pos, idx, env, &mut |_, vals| t.at(vals))?
                     }
                 }
@@ -716,23 +761,14 @@ impl Expander {
                         self.call_fn(&def, xs)?
                     }
                     _ => {
+                        let f = F::named(&f)
+                            .filter(|f| f.spec().callable)
+                            .unwrap_or_else(|| unreachable!("checked by Scope::call"));
                         let mut xs = Vec::new();
                         for a in args {
                             xs.push(self.eval(a, env)?);
                         }
-                        match (f.as_str(), xs.as_slice()) {
-                            ("sqrt", [x]) => self.dag.unary(Op::Sqrt, *x),
-                            ("abs", [x]) => self.dag.unary(Op::Abs, *x),
-                            ("exp", [x]) => self.dag.unary(Op::Exp, *x),
-                            ("ln", [x]) => self.dag.unary(Op::Ln, *x),
-                            ("max", [x, y]) => self.dag.max(*x, *y),
-                            ("min", [x, y]) => {
-                                let (nx, ny) = (self.dag.neg(*x), self.dag.neg(*y));
-                                let m = self.dag.max(nx, ny);
-                                self.dag.neg(m)
-                            }
-                            _ => unreachable!("checked by Scope::call"),
-                        }
+                        self.dag.call(f, &xs)
                     }
                 }
             }
@@ -881,8 +917,42 @@ impl Expander {
     }
 }
 
+impl Conformal for Expander {
+    fn dag(&mut self) -> &mut Dag {
+        &mut self.dag
+    }
+    fn h(&mut self, i: u8, j: u8) -> N {
+        let m = self.metric.expect("checked: metric declared");
+        self.field_comp(m, &[i, j])
+    }
+    fn dh(&mut self, i: u8, j: u8, k: u8) -> N {
+        let m = self.metric.expect("checked: metric declared");
+        self.field_deriv(m, &[i, j], &[k])
+    }
+    fn ddh(&mut self, i: u8, j: u8, k: u8, l: u8) -> N {
+        let m = self.metric.expect("checked: metric declared");
+        self.field_deriv(m, &[i, j], &[k, l])
+    }
+    fn ginv(&mut self, a: u8, b: u8) -> N {
+        Expander::ginv(self, a, b)
+    }
+    fn chi(&mut self) -> N {
+        self.chi_node()
+    }
+    fn d_chi(&mut self, axes: &[u8]) -> N {
+        let c = self.chi.expect("checked: conformal factor declared");
+        self.field_deriv(c, &[], axes)
+    }
+    fn vector(&mut self, field: usize, k: u8) -> N {
+        self.field_comp(field, &[k])
+    }
+    fn d_vector(&mut self, field: usize, k: u8, j: u8) -> N {
+        self.field_deriv(field, &[k], &[j])
+    }
+}
+
 impl Scope for Expander {
-    fn lookup(&self, name: &str, span: Span) -> Result<SymKind> {
+    fn lookup(&self, name: &str, idx: &[Idx], span: Span) -> Result<SymKind> {
         match self.syms.get(name) {
             Some(Sym::Field(fi)) => Ok(SymKind::Field { decl: self.fields[*fi].pos.clone() }),
             Some(Sym::Param(_)) | Some(Sym::Const(_)) => Ok(SymKind::Scalar),
@@ -900,6 +970,12 @@ impl Scope for Expander {
                         decl: if name == BUILTIN_CHRIS { vec![Pos::Lo; 3] } else { vec![Pos::Up] },
                     })
                 }
+                BUILTIN_GAMMA => {
+                    if self.metric.is_none() || self.chi.is_none() {
+                        return Err(Error::new(span, "the built-in physical metric `gamma` (γ_ij = h_ij / χ) needs the conformal metric `(symmetric, metric)` and the `(conformal_factor)` among the fields"));
+                    }
+                    Ok(SymKind::PhysicalMetric)
+                }
                 "d" => Err(Error::new(
                     span,
                     "`d` is the derivative operator: write it with one lower index, `d_i X` (for an upper index, raise it outside: `h^ij d_j X`)",
@@ -911,9 +987,13 @@ impl Scope for Expander {
                         format!("unknown field `{name}`: `{}` after `_` is not a list of indices (index letters are {})", &name[p + 1..], crate::parse::INDEX_LETTERS),
                     ))
                 }
+                _ if idx.is_empty() => Err(Error::new(
+                    span,
+                    format!("unknown name `{name}`: it is not a declared field, parameter, intermediate (`let`) or built-in; if it is a run-time parameter, declare it in `params {{ }}`"),
+                )),
                 _ => Err(Error::new(
                     span,
-                    format!("unknown field `{name}`: it is not a declared field, parameter, intermediate (`let`) or built-in (index letters are {})", crate::parse::INDEX_LETTERS),
+                    format!("unknown field `{name}`: it is not a declared field, intermediate (`let`) or built-in tensor (index letters are {})", crate::parse::INDEX_LETTERS),
                 )),
             },
         }
@@ -940,9 +1020,10 @@ impl Scope for Expander {
             }
             Ok(())
         };
+        if let Some(f) = F::named(func).filter(|f| f.spec().callable) {
+            return want(f.spec().arity).map(|_| vec![]);
+        }
         match func {
-            "sqrt" | "abs" | "exp" | "ln" => want(1).map(|_| vec![]),
-            "max" | "min" => want(2).map(|_| vec![]),
             "ricci" | "ricci_scalar" => {
                 self.require_conformal(func, span)?;
                 self.gamma_source(args, span)?;
@@ -956,7 +1037,7 @@ impl Scope for Expander {
                 )),
                 _ => Err(Error::new(
                     span,
-                    format!("unknown function `{func}`: the DSL knows sqrt, abs, exp, ln, max, min, diff(expr, x), ricci(G)_ij, ricci_scalar(G) and the functions defined with `fn` before this statement"),
+                    format!("unknown function `{func}`: the DSL knows {}, diff(expr, x), ricci(G)_ij, ricci_scalar(G) and the functions defined with `fn` before this statement", functions::callable_names().join(", ")),
                 )),
             },
         }
@@ -972,17 +1053,15 @@ struct FnScope<'a> {
 }
 
 impl Scope for FnScope<'_> {
-    fn lookup(&self, name: &str, span: Span) -> Result<SymKind> {
+    fn lookup(&self, name: &str, idx: &[Idx], span: Span) -> Result<SymKind> {
         if self.args.iter().any(|a| a == name) {
             return Ok(SymKind::Arg);
         }
         let what = match self.ex.syms.get(name) {
             Some(Sym::Field(_)) => "a field",
             Some(Sym::Let(_)) => "an intermediate (`let`)",
-            None if [BUILTIN_CHRIS, BUILTIN_CHRIS_CONTRACTED].contains(&name) => {
-                "a built-in tensor"
-            }
-            _ => return self.ex.lookup(name, span),
+            None if BUILTIN_TENSORS.contains(&name) => "a built-in tensor",
+            _ => return self.ex.lookup(name, idx, span),
         };
         Err(Error::new(
             span,

@@ -5,10 +5,10 @@
 //! product by juxtaposition of the rational `2/3` and the power `K^2`.
 
 use proc_macro2::{Delimiter, Ident, Span, TokenStream, TokenTree};
-use quote::ToTokens;
+use quote::{quote, ToTokens};
 use syn::{Error, Result};
 
-use crate::ast::{Assign, Expr, FieldAttrs, FieldDecl, FnDef, Idx, KernelDef, Pos, Stmt};
+use crate::ast::{Assign, Expr, FieldAttrs, FieldDecl, FnDef, Idx, KernelDef, Param, Pos, Stmt};
 
 /// The letters that can be tensor indices.
 pub const INDEX_LETTERS: &str = "ijklmnpqrs";
@@ -100,6 +100,7 @@ impl Cursor {
 /// Parses a whole kernel definition.
 pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
     let mut c = Cursor::new(ts, Span::call_site());
+    let krate = parse_crate_path(&mut c)?;
     let mut attrs = Vec::new();
     while c.is_punct('#') {
         let hash = c.next().unwrap();
@@ -131,6 +132,7 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
     c.expect_punct(';', "after the kernel name")?;
 
     let mut def = KernelDef {
+        krate,
         attrs,
         vis,
         name,
@@ -169,7 +171,7 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
             let (body, end) = c.group(Delimiter::Brace, "`{ ... }` after `params`")?;
             let mut p = Cursor::new(body, end);
             while !p.at_end() {
-                def.params.push(p.ident("a parameter name")?);
+                def.params.push(parse_param(&mut p)?);
                 if !p.at_end() {
                     p.expect_punct(',', "between parameters")?;
                 }
@@ -185,6 +187,65 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
         ));
     }
     Ok(def)
+}
+
+/// The hidden first item `crate = PATH;` (the path of `gr_core` the generated code names,
+/// given by the `constraint!` wrappers as `$crate`), else `::gr_core`.
+fn parse_crate_path(c: &mut Cursor) -> Result<TokenStream> {
+    if !(c.is_ident("crate") && matches!(c.peek2(), Some(TokenTree::Punct(p)) if p.as_char() == '='))
+    {
+        return Ok(quote!(::gr_core));
+    }
+    c.pos += 2;
+    let mut path = TokenStream::new();
+    while !c.at_end() && !c.is_punct(';') {
+        path.extend(c.next());
+    }
+    if path.is_empty() {
+        return Err(Error::new(c.span(), "expected the path of `gr_core` after `crate =`"));
+    }
+    c.expect_punct(';', "after `crate = PATH`")?;
+    Ok(path)
+}
+
+/// Parses `name` or `name = default` in `params { ... }`; the default is a number, possibly
+/// negative or a quotient, e.g. `-1/3`.
+fn parse_param(c: &mut Cursor) -> Result<Param> {
+    let name = c.ident("a parameter name")?;
+    let s = name.to_string();
+    let (stem, suffix) = split_lower(&s);
+    if !suffix.is_empty() {
+        return Err(Error::new(
+            name.span(),
+            format!("the parameter name `{s}` reads as `{stem}` with the lower indices `{suffix}` (`_` followed by index letters, {INDEX_LETTERS}, writes indices): choose another name, e.g. `{stem}{suffix}`"),
+        ));
+    }
+    if !c.eat_punct('=') {
+        return Ok(Param { name, default: 0.0 });
+    }
+    let span = c.span();
+    let neg = c.eat_punct('-');
+    let number = |c: &mut Cursor| match c.next() {
+        Some(TokenTree::Literal(l)) => parse_number(&l),
+        t => Err(Error::new(
+            t.map_or(c.end_span, |t| t.span()),
+            format!("the default of `{name}` is a number, e.g. `{name} = 1`, `{name} = -2/3`"),
+        )),
+    };
+    let mut v = number(c)?;
+    if c.eat_punct('/') {
+        v /= number(c)?;
+    }
+    if !v.is_finite() {
+        return Err(Error::new(
+            span,
+            format!("the default of `{name}` evaluates to {v}: it must be finite"),
+        ));
+    }
+    Ok(Param {
+        name,
+        default: if neg { -v } else { v },
+    })
 }
 
 fn parse_fields(body: TokenStream, end: Span) -> Result<Vec<FieldDecl>> {
@@ -306,12 +367,44 @@ fn parse_rhs(c: &mut Cursor, name: &Ident) -> Result<Expr> {
         ));
     }
     let semi = c.span();
-    let body: TokenStream = c.toks[start..c.pos].iter().cloned().collect();
+    let toks = &c.toks[start..c.pos];
+    if let Some(e) = missing_semicolon(toks) {
+        return Err(e);
+    }
+    let body: TokenStream = toks.iter().cloned().collect();
     c.next();
     if body.is_empty() {
         return Err(Error::new(semi, "missing right-hand side"));
     }
     parse_expr_stream(body, semi)
+}
+
+/// Two statements run together (`let a = x` then `b = y;`): the tokens up to the next `;`
+/// hold a statement start, `let`, `fn` or the left-hand side before a `=`. Points at the end
+/// of the statement that lacks its `;`.
+fn missing_semicolon(toks: &[TokenTree]) -> Option<Error> {
+    let is_punct = |t: &TokenTree, ch: char| matches!(t, TokenTree::Punct(p) if p.as_char() == ch);
+    let is_ident = |t: &TokenTree| matches!(t, TokenTree::Ident(_));
+    let q = toks.iter().position(|t| {
+        is_punct(t, '=') || matches!(t, TokenTree::Ident(i) if i == "let" || i == "fn")
+    })?;
+    let mut p = q;
+    if is_punct(&toks[q], '=') {
+        // Back over the left-hand side: `name`, then `^ indices` pairs, then `let`.
+        p = q.checked_sub(1).filter(|&p| is_ident(&toks[p]))?;
+        while p >= 2 && is_punct(&toks[p - 1], '^') && is_ident(&toks[p - 2]) {
+            p -= 2;
+        }
+        if p >= 1 && matches!(&toks[p - 1], TokenTree::Ident(i) if i == "let") {
+            p -= 1;
+        }
+    }
+    let last = toks[..p].last()?;
+    let next: String = toks[p..=q].iter().map(|t| t.to_string()).collect::<Vec<_>>().join(" ");
+    Some(Error::new(
+        last.span(),
+        format!("missing `;` at the end of this statement (before `{next}`)"),
+    ))
 }
 
 /// A scalar name: a function or one of its arguments, which cannot carry indices.

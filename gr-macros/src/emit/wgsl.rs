@@ -19,8 +19,9 @@
 
 use std::fmt::Write;
 
+use super::{schedule, Value};
 use crate::dag::{Dag, Op, N};
-use crate::emit::{emit, Dialect, Sink};
+use crate::functions::Kind;
 
 /// Floating-point type of a shader.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -56,10 +57,7 @@ impl Wgsl {
     }
 }
 
-impl Dialect for Wgsl {
-    fn konst(&self, v: f64) -> String {
-        self.lit(v)
-    }
+impl Wgsl {
     fn leaf(&self, op: &Op) -> String {
         match *op {
             Op::Input(k) => format!("u{k}"),
@@ -67,26 +65,46 @@ impl Dialect for Wgsl {
             Op::D2(k) => format!("b{k}"),
             Op::Param(k) => format!("fmeta[{k}u]"),
             Op::OutBar(k) => format!("ob{k}"),
-            _ => unreachable!("not a leaf"),
+            _ => unreachable!("not a leaf of a shader"),
         }
     }
-    fn fma(&self, p: &str, q: &str, c: &str) -> String {
-        format!("fma({p}, {q}, {c})")
-    }
-    fn call(&self, f: &str, a: &[String]) -> String {
-        let (zero, one) = (self.lit(0.0), self.lit(1.0));
-        match f {
-            "sqrt" | "abs" | "exp" => format!("{f}({})", a[0]),
-            "ln" => format!("log({})", a[0]),
-            // The CPU semantics exactly: `a` when a >= b (also for NaN comparisons).
-            "max" => format!("select({}, {}, {} >= {})", a[1], a[0], a[0], a[1]),
-            "signum0" => format!(
-                "select(select({zero}, -{one}, {x} < {zero}), {one}, {x} > {zero})",
-                x = a[0]
-            ),
-            "ge01" => format!("select({zero}, {one}, {} >= {})", a[0], a[1]),
-            _ => unreachable!("unknown function {f}"),
+
+    /// The statements computing every sink, `(target, node)`, one per line.
+    fn code(&self, dag: &Dag, sinks: &[(String, N)]) -> String {
+        let nodes: Vec<N> = sinks.iter().map(|s| s.1).collect();
+        let v = |x: N| format!("v{x}");
+        let neg = |x: N, n: bool| if n { format!("-{}", v(x)) } else { v(x) };
+        let mut code = String::new();
+        for step in schedule(dag, &nodes).steps {
+            let expr = match &step.value {
+                Value::Fma {
+                    p,
+                    neg_p,
+                    q,
+                    c,
+                    neg_c,
+                } => format!("fma({}, {}, {})", neg(*p, *neg_p), v(*q), neg(*c, *neg_c)),
+                Value::Const(c) => self.lit(*c),
+                Value::Leaf(op) => self.leaf(op),
+                Value::Add(a, b) => format!("{} + {}", v(*a), v(*b)),
+                Value::Sub(a, b) => format!("{} - {}", v(*a), v(*b)),
+                Value::Mul(a, b) => format!("{} * {}", v(*a), v(*b)),
+                Value::Recip(a) => format!("{} / {}", self.lit(1.0), v(*a)),
+                Value::Neg(a) => format!("-{}", v(*a)),
+                Value::Call(f, args) => {
+                    let Kind::Op { wgsl, .. } = f.spec().kind else {
+                        unreachable!("a lowered function has no node of its own")
+                    };
+                    let args: Vec<String> = args.iter().map(|&a| v(a)).collect();
+                    wgsl(&args, &self.lit(0.0), &self.lit(1.0))
+                }
+            };
+            let _ = writeln!(code, "let v{} = {expr};", step.node);
+            for &k in &step.stores {
+                let _ = writeln!(code, "{} = v{};", sinks[k].0, step.node);
+            }
         }
+        code
     }
 }
 
@@ -125,20 +143,42 @@ impl Layout<'_> {
     }
 }
 
-/// Whether the DAG part reachable from `roots` uses a function that WGSL lacks in `f64`
-/// (naga 30 emits invalid SPIR-V for f64 transcendentals).
-pub fn f64_obstacle(dag: &Dag, roots: &[N]) -> Option<&'static str> {
+/// Why the DAG part reachable from `roots` has no shader in precision `p`, if it has none:
+/// it uses a function that WGSL lacks in `f64` (naga 30 emits invalid SPIR-V for the `f64`
+/// transcendentals), or a constant out of the precision's range.
+pub fn obstacle(p: Precision, dag: &Dag, roots: &[N]) -> Option<String> {
     let mut seen = vec![false; dag.ops.len()];
     let mut stack: Vec<N> = roots.to_vec();
     while let Some(x) = stack.pop() {
         if std::mem::replace(&mut seen[x as usize], true) {
             continue;
         }
-        match dag.ops[x as usize] {
-            Op::Exp(_) => return Some("exp"),
-            Op::Ln(_) => return Some("ln"),
-            ref o => stack.extend(o.args()),
+        let op = dag.ops[x as usize];
+        match op {
+            Op::F1(f, _) | Op::F2(f, ..) if p == Precision::F64 => {
+                if let Kind::Op {
+                    wgsl_f64: false, ..
+                } = f.spec().kind
+                {
+                    return Some(format!("uses `{}`, which WGSL has no correct f64 version of (naga 30 emits invalid SPIR-V for f64 transcendentals): run it on the CPU, or in f32 on the GPU", f.spec().name));
+                }
+            }
+            Op::Const(b) => {
+                let v = f64::from_bits(b);
+                let finite = match p {
+                    Precision::F64 => v.is_finite(),
+                    Precision::F32 => (v as f32).is_finite(),
+                };
+                if !finite {
+                    return Some(format!(
+                        "has the constant {v:e}, which is out of the range of {}: run it on the CPU",
+                        p.ty()
+                    ));
+                }
+            }
+            _ => {}
         }
+        stack.extend(op.args());
     }
     None
 }
@@ -220,15 +260,12 @@ pub fn forward(p: Precision, l: &Layout, name: &str, dag: &Dag, outputs: &[N]) -
     );
     s.push_str(ENTRY);
     s.push_str(&point_prologue(p, l, true));
-    let sinks: Vec<Sink> = outputs
+    let sinks: Vec<(String, N)> = outputs
         .iter()
         .enumerate()
-        .map(|(k, &o)| Sink {
-            target: format!("out[(b * {}u + {k}u) * ni3 + r]", l.n_out),
-            node: o,
-        })
+        .map(|(k, &o)| (format!("out[(b * {}u + {k}u) * ni3 + r]", l.n_out), o))
         .collect();
-    s.push_str(&indent(&emit(dag, &sinks, &Wgsl(p)).code));
+    s.push_str(&indent(&Wgsl(p).code(dag, &sinks)));
     s.push_str("}\n");
     s
 }
@@ -263,22 +300,19 @@ pub fn adjoint(
     let mut zeros = String::new();
     for (k, r) in u.iter().enumerate() {
         if let Some(n) = r {
-            sinks.push(Sink {
-                target: format!("grad[c{k}]"),
-                node: *n,
-            });
+            sinks.push((format!("grad[c{k}]"), *n));
         }
     }
     for (s_, r) in d1.iter().chain(d2).enumerate() {
         let target = format!("slot_bar[({s_}u * nb + b) * ni3 + r]");
         match r {
-            Some(n) => sinks.push(Sink { target, node: *n }),
+            Some(n) => sinks.push((target, *n)),
             None => {
                 let _ = writeln!(zeros, "    {target} = {};", Wgsl(p).lit(0.0));
             }
         }
     }
-    s.push_str(&indent(&emit(dag, &sinks, &Wgsl(p)).code));
+    s.push_str(&indent(&Wgsl(p).code(dag, &sinks)));
     s.push_str(&zeros);
     s.push_str("}\n");
     s
