@@ -174,7 +174,7 @@ fn inconsistent_gamma_does_not_converge() {
     );
 }
 
-gr::macros::constraint! {
+gr::constraint! {
     /// The CCZ4 constraints with 6th-order stencils (the same equations as `Ccz4Evolved`).
     pub struct Ccz4Sixth;
     order 6;

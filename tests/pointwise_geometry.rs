@@ -4,7 +4,7 @@
 use gr::core::PointKernel;
 use serde_json::Value;
 
-gr::macros::constraint! {
+gr::constraint! {
     /// Every built-in of the conformal decomposition as an output, plus the Z terms of
     /// GRChombo's `compute_ricci_Z` written in the DSL.
     pub struct Geometry;
@@ -154,7 +154,7 @@ fn both_ricci_variants_match_the_40_digit_transcription() {
     }
 }
 
-gr::macros::constraint! {
+gr::constraint! {
     /// Output names that share a prefix are distinct outputs (`Ham`, `H1..3`).
     pub struct PrefixOutputs;
     fields { K }

@@ -34,7 +34,7 @@ pub enum Ricci {
 macro_rules! ccz4_kernel {
     ($(#[$doc:meta])* $name:ident, $gamma:ident,
      fields { $($mf:tt)* }, params { $($mp:tt)* }, ham { $($mh:tt)* }, mom { $($mm:tt)* }) => {
-        gr_macros::constraint! {
+        crate::constraint! {
             $(#[$doc])*
             pub struct $name;
             order 4;
@@ -75,7 +75,7 @@ ccz4_kernel!(
     ham { - 16 pi G_Newton rho }, mom { - 8 pi G_Newton S_i }
 );
 
-gr_macros::constraint! {
+crate::constraint! {
     /// GRChombo's constraint normalisation terms: `Ham_abs_terms` = |R| + |Ã_ij Ã^ij| +
     /// |2/3 K²| + 2|Λ| and `Mom_abs_terms_i` = |γ̃^jk D̃_k Ã_ij| + |3/(2χ) γ̃^jk Ã_ij ∂_k χ| +
     /// |2/3 ∂_i K|, metric Ricci. Parameters: Λ.

@@ -1,8 +1,24 @@
 //! `gr-core`: grid data, I/O, stencils, executors and the CCZ4 constraints of the `gr`
 //! toolkit.
 
-// The `constraint!` macro refers to this crate as `::gr_core`, also from inside it.
-extern crate self as gr_core;
+/// Compiles tensor equations in Einstein notation into a type implementing
+/// [`PointKernel`]: the DSL of `gr-macros` (see its documentation for the grammar).
+///
+/// This wrapper passes the path of this crate to the procedural macro, so that the generated
+/// code compiles wherever the macro is reachable, e.g. as `gr::constraint!` in a crate that
+/// depends on `gr` alone.
+#[macro_export]
+macro_rules! constraint {
+    ($($t:tt)*) => {
+        $crate::__private::constraint! { crate = $crate; $($t)* }
+    };
+}
+
+/// What the expansion of [`constraint!`] refers to; not a public API.
+#[doc(hidden)]
+pub mod __private {
+    pub use gr_macros::constraint;
+}
 
 pub mod kernel;
 pub mod real;

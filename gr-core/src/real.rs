@@ -35,6 +35,8 @@ pub trait Real:
     fn exp(self) -> Self;
     /// The natural logarithm.
     fn ln(self) -> Self;
+    /// The hyperbolic tangent.
+    fn tanh(self) -> Self;
     /// Sign: 1 for positive, −1 for negative, 0 for zero (the subgradient used for `abs`).
     fn signum0(self) -> Self;
     /// 1 where `self >= other`, else 0 (the subgradient used for `max`).
@@ -73,6 +75,10 @@ impl Real for f64 {
     #[inline(always)]
     fn ln(self) -> Self {
         f64::ln(self)
+    }
+    #[inline(always)]
+    fn tanh(self) -> Self {
+        f64::tanh(self)
     }
     #[inline(always)]
     fn signum0(self) -> Self {
@@ -482,6 +488,10 @@ impl Real for Lanes {
         Lanes::from_array(self.to_array().map(f64::ln))
     }
     #[inline(always)]
+    fn tanh(self) -> Self {
+        Lanes::from_array(self.to_array().map(f64::tanh))
+    }
+    #[inline(always)]
     fn signum0(self) -> Self {
         Lanes(simd::signum0(self.0))
     }
@@ -525,6 +535,10 @@ impl Real for num_dual::Dual64 {
     #[inline(always)]
     fn ln(self) -> Self {
         num_dual::DualNum::ln(&self)
+    }
+    #[inline(always)]
+    fn tanh(self) -> Self {
+        num_dual::DualNum::tanh(&self)
     }
     #[inline(always)]
     fn signum0(self) -> Self {

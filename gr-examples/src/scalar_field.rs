@@ -41,21 +41,21 @@ scalar_tensor_kernel! {
     /// χ and `h_ij` are declared (so that the kernel reads a full CCZ4 + scalar-field state)
     /// but do not enter ρ or `S_i`.
     ScalarFieldMatter,
-    params { m },
+    params { m = 0 },
     fn V(phi) = 1/2 m^2 phi^2;
     let V_t = -Pi^2 + chi h^ij d_i phi d_j phi;
     rho = Pi^2 + 1/2 V_t + V(phi);
     S_i = -Pi d_i phi;
 }
 
-gr_macros::constraint! {
+gr_core::constraint! {
     /// The potential of [`ScalarFieldMatter`] and its derivative: outputs `V` = ½ m² φ² and
     /// `dVdphi` = V′(φ), the latter by the DSL's `diff` of the user function `V` (the term
     /// −αV′ of the Klein–Gordon equation ∂_tΠ). Parameter: `m`.
     pub struct ScalarFieldPotential;
     order 4;
     fields { phi }
-    params { m }
+    params { m = 0 }
     fn V(phi) = 1/2 m^2 phi^2;
     V = V(phi);
     dVdphi = diff(V(phi), phi);

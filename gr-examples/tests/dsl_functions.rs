@@ -8,7 +8,7 @@ use gr_core::PointKernel;
 #[path = "common/dot.rs"]
 mod dot;
 
-gr_macros::constraint! {
+gr_core::constraint! {
     /// Functions and derivatives of two positive scalar fields `a`, `b` with a parameter `p`.
     pub struct Functions;
     order 4;

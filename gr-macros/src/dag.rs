@@ -72,6 +72,8 @@ pub struct Dag {
     /// The operations, indexed by node.
     pub ops: Vec<Op>,
     map: HashMap<Op, N>,
+    /// Whether a constant that is not finite (an infinity, a NaN) was made.
+    pub non_finite: bool,
 }
 
 impl Dag {
@@ -97,6 +99,7 @@ impl Dag {
     pub fn c(&mut self, v: f64) -> N {
         // One zero: -0.0 and 0.0 behave the same in every sum and product formed here.
         let v = if v == 0.0 { 0.0 } else { v };
+        self.non_finite |= !v.is_finite();
         self.intern(Op::Const(v.to_bits()))
     }
 

@@ -221,7 +221,10 @@ impl Expander {
                 if let Some(m) = e.metric {
                     return Err(Error::new(
                         f.name.span(),
-                        format!("only one field can be the metric, and `{}` already is", e.fields[m].decl.name),
+                        format!(
+                            "only one field can be the metric, and `{}` already is",
+                            e.fields[m].decl.name
+                        ),
                     ));
                 }
                 e.metric = Some(e.fields.len());
@@ -242,7 +245,10 @@ impl Expander {
                 if let Some(c) = e.chi {
                     return Err(Error::new(
                         f.name.span(),
-                        format!("only one field can be the conformal factor, and `{}` already is", e.fields[c].decl.name),
+                        format!(
+                            "only one field can be the conformal factor, and `{}` already is",
+                            e.fields[c].decl.name
+                        ),
                     ));
                 }
                 e.chi = Some(e.fields.len());
@@ -328,7 +334,9 @@ impl Expander {
     /// after it.
     pub fn function(&mut self, f: &FnDef) -> Result<()> {
         let name = f.name.to_string();
-        if F::named(&name).is_some_and(|f| f.spec().callable) || SPECIAL_FORMS.contains(&name.as_str()) {
+        if F::named(&name).is_some_and(|f| f.spec().callable)
+            || SPECIAL_FORMS.contains(&name.as_str())
+        {
             return Err(Error::new(
                 f.name.span(),
                 format!("`{name}` is a built-in function and cannot be redefined"),
@@ -597,13 +605,20 @@ impl Expander {
     /// that folds to an infinity or a NaN is an error at the expression that makes it.
     fn eval(&mut self, e: &Expr, env: &[u8; 128]) -> Result<N> {
         let n = self.eval_node(e, env)?;
-        match self.dag.konst(n) {
-            Some(v) if !v.is_finite() => Err(Error::new(
+        if self.dag.non_finite {
+            let v = self.dag.ops.iter().rev().find_map(|op| match *op {
+                Op::Const(b) if !f64::from_bits(b).is_finite() => Some(f64::from_bits(b)),
+                _ => None,
+            });
+            return Err(Error::new(
                 e.op_span(),
-                format!("this constant evaluates to {v}: a kernel's constants must be finite"),
-            )),
-            _ => Ok(n),
+                format!(
+                    "this constant evaluates to {}: a kernel's constants must be finite",
+                    v.unwrap_or(f64::NAN)
+                ),
+            ));
         }
+        Ok(n)
     }
 
     fn eval_node(&mut self, e: &Expr, env: &[u8; 128]) -> Result<N> {

@@ -107,6 +107,8 @@ pub(crate) mod functions;
 pub(crate) mod geometry;
 pub(crate) mod parse;
 pub(crate) mod pipeline;
+#[cfg(test)]
+mod tests;
 
 /// Compiles tensor equations in Einstein notation into a `gr_core::PointKernel`: see the
 /// crate documentation for the grammar. Invoke it through `gr_core::constraint!`.

@@ -192,7 +192,8 @@ pub fn parse_kernel(ts: TokenStream) -> Result<KernelDef> {
 /// The hidden first item `crate = PATH;` (the path of `gr_core` the generated code names,
 /// given by the `constraint!` wrappers as `$crate`), else `::gr_core`.
 fn parse_crate_path(c: &mut Cursor) -> Result<TokenStream> {
-    if !(c.is_ident("crate") && matches!(c.peek2(), Some(TokenTree::Punct(p)) if p.as_char() == '='))
+    if !(c.is_ident("crate")
+        && matches!(c.peek2(), Some(TokenTree::Punct(p)) if p.as_char() == '='))
     {
         return Ok(quote!(::gr_core));
     }
@@ -202,7 +203,10 @@ fn parse_crate_path(c: &mut Cursor) -> Result<TokenStream> {
         path.extend(c.next());
     }
     if path.is_empty() {
-        return Err(Error::new(c.span(), "expected the path of `gr_core` after `crate =`"));
+        return Err(Error::new(
+            c.span(),
+            "expected the path of `gr_core` after `crate =`",
+        ));
     }
     c.expect_punct(';', "after `crate = PATH`")?;
     Ok(path)
@@ -290,6 +294,12 @@ fn parse_indexed_name(c: &mut Cursor) -> Result<(Ident, Vec<Idx>)> {
     let id = c.ident("a name")?;
     let s = id.to_string();
     let (stem, lowers) = split_lower(&s);
+    if stem.is_empty() {
+        return Err(Error::new(
+            id.span(),
+            format!("`{s}` is only indices: write the name before them, e.g. `A{s}`"),
+        ));
+    }
     let mut idx: Vec<Idx> = lowers
         .chars()
         .map(|l| Idx {
@@ -400,7 +410,11 @@ fn missing_semicolon(toks: &[TokenTree]) -> Option<Error> {
         }
     }
     let last = toks[..p].last()?;
-    let next: String = toks[p..=q].iter().map(|t| t.to_string()).collect::<Vec<_>>().join(" ");
+    let next: String = toks[p..=q]
+        .iter()
+        .map(|t| t.to_string())
+        .collect::<Vec<_>>()
+        .join(" ");
     Some(Error::new(
         last.span(),
         format!("missing `;` at the end of this statement (before `{next}`)"),

@@ -1,6 +1,6 @@
-gr::macros::constraint! {
+gr::constraint! {
     pub struct Kern;
-    fields { K, A_ij, K }
+    fields { K, A_ij (symmetric), K }
     X = K;
 }
 

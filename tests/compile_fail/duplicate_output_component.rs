@@ -1,4 +1,4 @@
-gr::macros::constraint! {
+gr::constraint! {
     pub struct Kern;
     fields { K }
     Mom1 = K;

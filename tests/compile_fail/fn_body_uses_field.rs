@@ -1,4 +1,4 @@
-gr::macros::constraint! {
+gr::constraint! {
     pub struct Kern;
     fields { chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i }
     params { g }

@@ -1,4 +1,4 @@
-gr::macros::constraint! {
+gr::constraint! {
     pub struct Kern;
     fields { h_ij (metric), K }
     X = K;

@@ -1,4 +1,4 @@
-gr::macros::constraint! {
+gr::constraint! {
     pub struct Kern;
     fields { h_ij (symmetric, metric), K, Gamma^i }
     R = ricci_scalar(metric);

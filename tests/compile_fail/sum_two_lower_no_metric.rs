@@ -1,6 +1,6 @@
-gr::macros::constraint! {
+gr::constraint! {
     pub struct Kern;
-    fields { K, A_ij, S_i, V^i }
+    fields { K, A_ij (symmetric), S_i, V^i }
     X = S_i S_i;
 }
 

@@ -33,7 +33,7 @@
 //! factor_GB, g2, m`. The cutoff's `exp` has no f64 WGSL version (naga 30): the kernels'
 //! `INFO.wgsl_f64` is an error that says so, their f32 shaders exist.
 
-use gr_macros::constraint;
+use gr_core::constraint;
 
 /// A Gauss–Bonnet kernel: `$mac! { head }` (a kernel macro and its header, up to and
 /// including the parameters) followed by the couplings as user functions, then the
@@ -60,7 +60,10 @@ macro_rules! conformal_gauss_bonnet {
             scalar_tensor_kernel! {
                 $(#[$doc])*
                 $name,
-                params { G_Newton, lambda_GB, beta_GB, cutoff_GB, factor_GB, g2, m },
+                params {
+                    G_Newton = 1, lambda_GB = 0.00035, beta_GB = 0, cutoff_GB = 0.1,
+                    factor_GB = 100, g2 = 2.5, m = 0
+                },
             }
             let chir = max(chi, 1e-6);
             let f1 = dfdphi(phi, chi);
@@ -121,7 +124,10 @@ gauss_bonnet_kernel! {
         pub struct GaussBonnetAdm;
         order 4;
         fields { gamma_ij (symmetric, metric), K_ij (symmetric), phi, Pi, chi }
-        params { G_Newton, lambda_GB, beta_GB, cutoff_GB, factor_GB, g2, m }
+        params {
+            G_Newton = 1, lambda_GB = 0.00035, beta_GB = 0, cutoff_GB = 0.1, factor_GB = 100,
+            g2 = 2.5, m = 0
+        }
     }
     let f1 = dfdphi(phi, chi);
     let f2 = d2fdphi2(phi, chi);

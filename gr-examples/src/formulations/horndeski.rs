@@ -22,7 +22,7 @@ scalar_tensor_kernel! {
     /// (H = R + ⅔K² − Ã_ijÃ^ij − 16πG ρ with the metric Ricci tensor, M_i = M_i^GR − 8πG S_i)
     /// with G₂ = g2 X², G₃ = g3 X, V = ½m²φ². Parameters: `G_Newton, g2, g3, m`.
     Horndeski,
-    params { G_Newton, g2, g3, m },
+    params { G_Newton = 1, g2 = 0, g3 = 0, m = 0 },
     fn G2(phi, X) = g2 X^2;
     fn G3(phi, X) = g3 X;
     fn V(phi) = 1/2 m^2 phi^2;

@@ -167,7 +167,11 @@ pub fn kernel(
     };
     let (fcode, fwd_flops) = body(dag, &out_sinks().collect::<Vec<_>>(), krate);
     let mut adj_sinks: Vec<(TokenStream, N)> = out_sinks().collect();
-    for (slice, list) in [("u_bar", &roots.u), ("d1_bar", &roots.d1), ("d2_bar", &roots.d2)] {
+    for (slice, list) in [
+        ("u_bar", &roots.u),
+        ("d1_bar", &roots.d1),
+        ("d2_bar", &roots.d2),
+    ] {
         // Every entry is written (a structurally zero cotangent as 0), so the caller needs
         // no zeroing.
         let slice = format_ident!("{}", slice);
