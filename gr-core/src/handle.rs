@@ -100,7 +100,6 @@ impl Kernel {
     }
 
     /// A call of the kernel: default parameters, on the CPU, inputs validated.
-    #[must_use]
     pub fn call(self) -> Call {
         Call {
             kernel: self,

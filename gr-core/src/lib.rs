@@ -3,23 +3,58 @@
 
 #![deny(unsafe_op_in_unsafe_fn)]
 
-/// Compiles tensor equations in Einstein notation into a type implementing
-/// [`PointKernel`]: the DSL of `gr-macros` (see its documentation for the grammar).
+/// Compiles tensor equations in Einstein notation into a kernel: the DSL of `gr-macros`
+/// (see its documentation for the grammar), in two forms.
 ///
-/// This wrapper passes the path of this crate to the procedural macro, so that the generated
-/// code compiles wherever the macro is reachable, e.g. as `gr::constraint!` in a crate that
+/// **The short form** is one scalar expression of the standard CCZ4 fields, and evaluates to
+/// its [`Kernel`] handle (output `C`):
+///
+/// ```
+/// # fn main() -> gr_core::Result<()> {
+/// let ham = gr_core::constraint!(R + 2/3 K^2 - A_kl A^kl);
+/// # let mut boxes = gr_core::Boxes::zeros_ccz4(1, 8);
+/// # for v in ["chi", "h11", "h22", "h33", "lapse"] {
+/// #     let i = boxes.var_index(v).unwrap();
+/// #     boxes.data.index_axis_mut(ndarray::Axis(1), i).fill(1.0);
+/// # }
+/// let h = ham.forward(&boxes, 0.1)?; // axes (box, [C], x, y, z) over the interior
+/// # assert_eq!(h.shape(), &[1, 1, 4, 4, 4]);
+/// # Ok(()) }
+/// ```
+///
+/// It declares the fields `chi (conformal_factor)`, `h_ij (symmetric, metric)`, `K`,
+/// `A_ij (symmetric)`, `Theta`, `Gamma^i`, `lapse`, `shift^i`, `B^i` (the 25 variables of
+/// [`CCZ4_VARS`]) with 4th-order stencils, and `R` = the Ricci scalar and `R_ij` = the Ricci
+/// tensor of the conformal metric (`ricci_scalar(metric)`, `ricci(metric)_ij`).
+///
+/// **The full form** declares a type implementing [`PointKernel`]: `pub struct Name;`, then
+/// `order`, `fields { }`, `params { }`, `let`s and any number of outputs; its handle is
+/// `Kernel::of::<Name>()`.
+///
+/// Either way the path of this crate is passed to the procedural macro, so the generated code
+/// compiles wherever the macro is reachable, e.g. as `gr::constraint!` in a crate that
 /// depends on `gr` alone.
 #[macro_export]
 macro_rules! constraint {
-    ($($t:tt)*) => {
-        $crate::__private::constraint! { crate = $crate; $($t)* }
+    // Attributes and visibility are passed on as plain tokens (a `meta` or `vis` fragment
+    // would reach the procedural macro as an opaque group).
+    ($(# $attr:tt)* pub $(($($v:tt)*))? struct $($t:tt)*) => {
+        $crate::__private::constraint! {
+            crate = $crate; $(# $attr)* pub $(($($v)*))? struct $($t)*
+        }
+    };
+    ($(# $attr:tt)* struct $($t:tt)*) => {
+        $crate::__private::constraint! { crate = $crate; $(# $attr)* struct $($t)* }
+    };
+    ($($e:tt)+) => {
+        $crate::__private::constraint_expr! { crate = $crate; $($e)+ }
     };
 }
 
 /// What the expansion of [`constraint!`] refers to; not a public API.
 #[doc(hidden)]
 pub mod __private {
-    pub use gr_macros::constraint;
+    pub use gr_macros::{constraint, constraint_expr};
 }
 
 pub mod kernel;

@@ -146,7 +146,6 @@ impl Loss {
     }
 
     /// The kernel call.
-    #[must_use]
     pub fn call(&self) -> &Call {
         &self.call
     }

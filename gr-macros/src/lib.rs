@@ -107,6 +107,7 @@ pub(crate) mod functions;
 pub(crate) mod geometry;
 pub(crate) mod parse;
 pub(crate) mod pipeline;
+pub(crate) mod short_form;
 #[cfg(test)]
 mod tests;
 
@@ -115,6 +116,17 @@ mod tests;
 #[proc_macro]
 pub fn constraint(input: TokenStream) -> TokenStream {
     match pipeline::generate(input.into()) {
+        Ok(ts) => ts.into(),
+        Err(e) => e.to_compile_error().into(),
+    }
+}
+
+/// The short form of `constraint!`: one scalar expression of the standard CCZ4 fields, to a
+/// block that evaluates to its kernel handle. Invoke it through `gr_core::constraint!(expr)`.
+#[doc(hidden)]
+#[proc_macro]
+pub fn constraint_expr(input: TokenStream) -> TokenStream {
+    match short_form::generate(input.into()) {
         Ok(ts) => ts.into(),
         Err(e) => e.to_compile_error().into(),
     }
