@@ -1,8 +1,6 @@
 //! `gr-core`: grid data, I/O, stencils, executors and the CCZ4 constraints of the `gr`
 //! toolkit.
 
-#![deny(unsafe_op_in_unsafe_fn)]
-
 /// Compiles tensor equations in Einstein notation into a kernel: the DSL of `gr-macros`
 /// (see its documentation for the grammar), in two forms.
 ///

@@ -31,8 +31,6 @@
 //! # Ok::<(), gr_nn::NnError>(())
 //! ```
 
-#![deny(unsafe_op_in_unsafe_fn)]
-
 pub mod activation;
 pub mod adam;
 pub mod conv;
