@@ -55,39 +55,36 @@ pub mod __private {
     pub use gr_macros::{constraint, constraint_expr};
 }
 
-pub mod kernel;
-pub mod real;
+// The folders group the modules by role; each module is also reachable from the crate root
+// (`gr_core::cpu`, `gr_core::tape`, ...), the paths the documentation uses.
+pub mod autodiff;
+pub mod exec;
+pub mod grid;
+pub mod io;
+pub mod physics;
 
-pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder, WgslShaders};
-pub mod handle;
+pub mod error;
+pub mod rng;
+
+pub use autodiff::{loss, tape};
+#[cfg(feature = "gpu")]
+pub use exec::gpu;
+pub use exec::{cpu, device, handle, kernel, real};
+pub use grid::{boxes, interp, stencil, validate};
+pub use io::{grtl, npy};
+pub use physics::{ccz4, initial_data};
+
+pub use boxes::{Boxes, CCZ4_VARS};
+pub use device::{Device, GpuOptions, Precision};
+pub use error::{GrError, Result};
 pub use handle::{Call, Kernel, Params};
+pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
+pub use interp::Interp;
+pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder, WgslShaders};
 /// The array crate of the public API ([`Boxes::data`] is an [`ndarray::Array5`]), at the
 /// version `gr-core` uses.
 pub use ndarray;
 pub use real::{Lanes, Real, LANES};
-pub mod error;
-pub use error::{GrError, Result};
-pub mod boxes;
-pub use boxes::{Boxes, CCZ4_VARS};
-pub mod grtl;
-pub mod npy;
-pub mod validate;
-pub use validate::{check_constraint_inputs, check_finite};
-pub mod stencil;
 pub use stencil::Stencil;
-pub mod cpu;
-pub mod device;
-mod precision;
-pub use device::{Device, GpuOptions, Precision};
-#[cfg(feature = "gpu")]
-pub mod gpu;
-pub mod initial_data;
-pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
-
-pub mod ccz4;
-pub mod loss;
-pub mod tape;
 pub use tape::{CustomBackward, Gradients, Tape, Var};
-pub mod interp;
-pub mod rng;
-pub use interp::Interp;
+pub use validate::{check_constraint_inputs, check_finite};

@@ -87,7 +87,7 @@ impl Tape {
     /// ```
     ///
     /// # Errors
-    /// [`GrError::Tape`] for an operand of another tape or a value with more than
+    /// [`GrError::Tape`](crate::GrError::Tape) for an operand of another tape or a value with more than
     /// [`MAX_NDIM`](super::MAX_NDIM) axes.
     pub fn custom<B: CustomBackward + 'static>(
         &mut self,

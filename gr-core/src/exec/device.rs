@@ -30,10 +30,10 @@ use crate::cpu;
 #[cfg(not(feature = "gpu"))]
 use crate::error::GrError;
 use crate::error::Result;
+pub use crate::exec::precision::{GpuOptions, Precision};
 #[cfg(feature = "gpu")]
 use crate::gpu::GpuContext;
 use crate::kernel::PointKernel;
-pub use crate::precision::{GpuOptions, Precision};
 
 /// Where a kernel runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -57,7 +57,7 @@ impl Device {
     /// description (for the GPU: the adapter's name, backend, device type and `f64` support).
     ///
     /// # Errors
-    /// [`GrError::Gpu`](crate::GrError::Gpu): no adapter, no `f64` when `f64` was asked for,
+    /// [`GrError::Gpu`]: no adapter, no `f64` when `f64` was asked for,
     /// or a build without the `gpu` feature.
     pub fn open(self) -> Result<String> {
         match self {
@@ -77,7 +77,7 @@ impl Device {
     /// device, with the same arguments, result and errors.
     ///
     /// # Errors
-    /// As [`cpu::forward`], and for the GPU [`GrError::Gpu`](crate::GrError::Gpu) (see
+    /// As [`cpu::forward`], and for the GPU [`GrError::Gpu`] (see
     /// [`Device::open`]; a kernel without shaders of the precision; a device failure).
     pub fn forward<K: PointKernel>(
         self,

@@ -8,8 +8,8 @@ use std::sync::{mpsc, Arc};
 use wgpu::util::DeviceExt;
 
 use crate::error::Result;
+use crate::exec::precision::Precision;
 use crate::kernel::{KernelInfo, PointKernel, WgslShaders};
-use crate::precision::Precision;
 
 use super::context::GpuContext;
 use super::{gpu_error, REPORT_BUG};

@@ -6,8 +6,8 @@ use std::ops::Range;
 
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
+use crate::exec::precision::Precision;
 use crate::kernel::{check_call, PointKernel};
-use crate::precision::Precision;
 use crate::stencil::Stencil;
 
 use super::context::GpuContext;

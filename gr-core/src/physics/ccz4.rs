@@ -110,7 +110,7 @@ pub const fn matter_kernel(ricci: Ricci) -> Kernel {
 /// H and M_i on the interior of every box: axes (box, [Ham, Mom1, Mom2, Mom3], x, y, z).
 ///
 /// `lambda` is the cosmological constant (0 for the usual vacuum). The inputs are validated
-/// first (finite, χ > 0, `h_ij` positive definite: [`Call::validate`]).
+/// first (finite, χ > 0, `h_ij` positive definite: [`Call::validate`](crate::Call::validate)).
 ///
 /// # Errors
 /// If the inputs are invalid, the boxes lack a CCZ4 variable, are smaller than 5³, or `dx`

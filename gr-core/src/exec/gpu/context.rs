@@ -10,8 +10,8 @@ use ndarray::{Array5, ArrayView5};
 
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
+use crate::exec::precision::Precision;
 use crate::kernel::PointKernel;
-use crate::precision::Precision;
 
 use super::dispatch::{
     bind_group_layout, Pipelines, ADJOINT_BINDINGS, FORWARD_BINDINGS, GATHER_BINDINGS,

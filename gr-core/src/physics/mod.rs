@@ -1,0 +1,4 @@
+//! Physics written with the DSL or for it: the CCZ4 constraints and initial data.
+
+pub mod ccz4;
+pub mod initial_data;
