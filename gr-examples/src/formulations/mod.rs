@@ -1,6 +1,6 @@
 //! Modified-gravity formulations written with the public DSL only, outside `gr-core`: each
 //! is a handful of user functions (the theory's couplings), `let` intermediates and two
-//! outputs, compiled by `gr_macros::constraint!` into a [`gr_core::PointKernel`] with its
+//! outputs, compiled by `gr_core::constraint!` into a [`gr_core::PointKernel`] with its
 //! adjoint and WGSL shaders (`../shared/reference/EQUATIONS.md` §1.3, §1.4).
 //!
 //! * [`gauss_bonnet`]: 4∂ST / Einstein–scalar–Gauss–Bonnet (GRFolres
@@ -22,7 +22,7 @@
 /// first). Used by every formulation of the scalar field here.
 macro_rules! scalar_tensor_kernel {
     ($(#[$doc:meta])* $name:ident, params { $($p:tt)* }, $($body:tt)*) => {
-        gr_macros::constraint! {
+        gr_core::constraint! {
             $(#[$doc])*
             pub struct $name;
             order 4;
