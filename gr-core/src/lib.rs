@@ -70,10 +70,11 @@ pub use autodiff::{loss, tape};
 #[cfg(feature = "gpu")]
 pub use exec::gpu;
 pub use exec::{cpu, device, handle, kernel, real};
-pub use grid::{boxes, interp, stencil, validate};
+pub use grid::{amr, boxes, interp, stencil, validate};
 pub use io::{grtl, npy};
 pub use physics::{ccz4, initial_data};
 
+pub use amr::{Centering, Hierarchy, IndexBox, Level, Patch};
 pub use boxes::{Boxes, CCZ4_VARS};
 pub use device::{Device, GpuOptions, Precision};
 pub use error::{GrError, Result};
