@@ -49,9 +49,9 @@ const CASES: [(&str, usize, usize); 2] = [("12x16^3", 16, 12), ("1x64^3", 64, 1)
 fn loss_and_gradient<K: PointKernel>(boxes: &Boxes, grad: &mut Array5<f64>) -> f64 {
     let ni = boxes.n() - 2 * K::INFO.order.ghost();
     let n = (boxes.n_boxes() * K::INFO.outputs.len() * ni.pow(3)) as f64;
-    let weights = vec![2.0 / n; K::INFO.outputs.len()];
+    let coeffs = vec![1.0 / n; K::INFO.outputs.len()];
     let squares =
-        cpu::squares_and_gradient_into::<K>(boxes, DX, &LAMBDA, &weights, grad.view_mut()).unwrap();
+        cpu::squares_and_gradient_into::<K>(boxes, DX, &LAMBDA, &coeffs, grad.view_mut()).unwrap();
     squares.sum() / n
 }
 

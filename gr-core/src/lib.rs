@@ -70,7 +70,7 @@ pub use autodiff::{loss, tape};
 #[cfg(feature = "gpu")]
 pub use exec::gpu;
 pub use exec::{cpu, device, handle, kernel, real};
-pub use grid::{amr, boxes, interp, stencil, validate};
+pub use grid::{amr, boxes, interp, stencil, tiles, validate};
 pub use io::{grtl, npy};
 pub use physics::{ccz4, initial_data};
 

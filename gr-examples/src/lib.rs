@@ -14,5 +14,6 @@
 
 pub mod cli;
 pub mod formulations;
-pub mod scalar_field;
 pub mod sr;
+
+pub use formulations::scalar_field;

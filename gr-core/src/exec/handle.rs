@@ -357,14 +357,11 @@ impl Call {
     ) -> Result<(Array2<f64>, Array5<f64>)> {
         self.validate(boxes)?;
         let p = self.params.values();
-        // The generated adjoint seeds output k with `weights[k] · out_k`, the derivative of
-        // `½ weights[k] out_k²`: the weights are twice the loss's coefficients.
-        let weights: Vec<f64> = coeffs.iter().map(|c| 2.0 * c).collect();
         if self.device == Device::Cpu {
-            return (self.kernel.table.squares_and_gradient)(boxes, dx, p, &weights);
+            return (self.kernel.table.squares_and_gradient)(boxes, dx, p, coeffs);
         }
         let outputs = self.kernel.info().outputs.len();
-        if weights.len() != outputs || !weights.iter().all(|w| w.is_finite()) {
+        if coeffs.len() != outputs || !coeffs.iter().all(|c| c.is_finite()) {
             return Err(GrError::InvalidParameter {
                 name: format!("loss coefficients of kernel {}", self.kernel.name()),
                 why: format!("need {outputs} finite values, one per output, got {coeffs:?}"),
@@ -379,8 +376,9 @@ impl Call {
                 .map(|v| v * v)
                 .sum()
         });
-        for (mut c, w) in out_bar.axis_iter_mut(ndarray::Axis(1)).zip(&weights) {
-            c.mapv_inplace(|v| w * v);
+        // The cotangent of output k is the derivative of `c_k out_k²`, `2 c_k out_k`.
+        for (mut o, c) in out_bar.axis_iter_mut(ndarray::Axis(1)).zip(coeffs) {
+            o.mapv_inplace(|v| 2.0 * c * v);
         }
         let grad = (self.kernel.table.adjoint)(self.device, boxes, dx, p, out_bar.view())?;
         Ok((squares, grad))

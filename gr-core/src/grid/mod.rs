@@ -5,4 +5,5 @@ pub mod amr;
 pub mod boxes;
 pub mod interp;
 pub mod stencil;
+pub mod tiles;
 pub mod validate;

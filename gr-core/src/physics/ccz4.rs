@@ -28,51 +28,75 @@ pub enum Ricci {
     Evolved,
 }
 
-/// Generates one CCZ4 constraint kernel. The Γ source, extra matter fields and parameters,
-/// and the matter terms are the only things that differ between the variants.
-macro_rules! ccz4_kernel {
-    ($(#[$doc:meta])* $name:ident, $gamma:ident,
-     fields { $($mf:tt)* }, params { $($mp:tt)* }, ham { $($mh:tt)* }, mom { $($mm:tt)* }) => {
-        crate::constraint! {
-            $(#[$doc])*
+/// Declares a CCZ4 constraint kernel: the GR part of `Ham` and `Mom_i`, written once here,
+/// plus the terms a theory adds (GRChombo's `MatterConstraints<matter_t>`, GRFolres'
+/// `ModifiedGravityConstraints`). The kernel reads `chi`, `h_ij`, `K`, `A_ij`, `Gamma^i`
+/// (4th-order stencils), then the extra `fields`; `ricci metric` or `ricci Gamma` picks the
+/// Ricci tensor of H ([`Ricci`]); the statements (user functions, `let`s) define what the
+/// added terms `ham { ... }` and `mom { ... }` use:
+///
+/// ```text
+/// Ham   = R + 2/3 K² − Ã_kl Ã^kl  <ham terms>
+/// Mom_i = γ̃^jk (∂_k Ã_ij − Γ̃^l_ki Ã_lj − Γ̃^l_kj Ã_il) − 3/2 γ̃^jk Ã_ij ∂_k χ / χ − 2/3 ∂_i K  <mom terms>
+/// ```
+///
+/// ```
+/// gr_core::ccz4_constraints! {
+///     /// H and M_i with a dust-like density `rho` and no momentum.
+///     pub struct Dust;
+///     ricci metric;
+///     fields { rho }
+///     params { G_Newton = 1 }
+///     terms { ham { - 16 pi G_Newton rho } mom { } }
+/// }
+/// # use gr_core::PointKernel;
+/// # assert_eq!(Dust::INFO.inputs.len(), 26);
+/// ```
+#[macro_export]
+macro_rules! ccz4_constraints {
+    ($(# $attr:tt)* pub struct $name:ident; ricci $gamma:ident;
+     fields { $($fields:tt)* } params { $($params:tt)* }
+     terms { ham { $($ham:tt)* } mom { $($mom:tt)* } }
+     $($body:tt)*) => {
+        $crate::constraint! {
+            $(# $attr)*
             pub struct $name;
             order 4;
             fields {
-                chi (conformal_factor),
-                h_ij (symmetric, metric),
-                K,
-                A_ij (symmetric),
-                Gamma^i,
-                $($mf)*
+                chi (conformal_factor), h_ij (symmetric, metric), K, A_ij (symmetric), Gamma^i,
+                $($fields)*
             }
-            params { Lambda $($mp)* }
-            Ham = ricci_scalar($gamma) + 2/3 K^2 - A_kl A^kl - 2 Lambda $($mh)*;
+            params { $($params)* }
+            $($body)*
+            Ham = ricci_scalar($gamma) + 2/3 K^2 - A_kl A^kl $($ham)*;
             Mom_i = h^jk (d_k A_ij - chris^l_ki A_lj - chris^l_kj A_il)
-                    - 3/2 h^jk A_ij d_k chi / chi - 2/3 d_i K $($mm)*;
+                    - 3/2 h^jk A_ij d_k chi / chi - 2/3 d_i K $($mom)*;
         }
     };
 }
 
-ccz4_kernel!(
+crate::ccz4_constraints! {
     /// Vacuum H and M_i with the metric Ricci tensor. Parameters: Λ.
-    Ccz4Metric, metric, fields {}, params {}, ham {}, mom {}
-);
-ccz4_kernel!(
+    pub struct Ccz4Metric; ricci metric; fields {} params { Lambda }
+    terms { ham { - 2 Lambda } mom {} }
+}
+crate::ccz4_constraints! {
     /// Vacuum H and M_i with the evolved-Γ̂ Ricci tensor. Parameters: Λ.
-    Ccz4Evolved, Gamma, fields {}, params {}, ham {}, mom {}
-);
-ccz4_kernel!(
+    pub struct Ccz4Evolved; ricci Gamma; fields {} params { Lambda }
+    terms { ham { - 2 Lambda } mom {} }
+}
+crate::ccz4_constraints! {
     /// H and M_i with matter sources ρ and S_i (fields `rho`, `S1..S3`), metric Ricci.
     /// Parameters: Λ, G (Newton's constant).
-    Ccz4MetricMatter, metric, fields { rho, S_i, }, params { , G_Newton },
-    ham { - 16 pi G_Newton rho }, mom { - 8 pi G_Newton S_i }
-);
-ccz4_kernel!(
+    pub struct Ccz4MetricMatter; ricci metric; fields { rho, S_i } params { Lambda, G_Newton }
+    terms { ham { - 2 Lambda - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
+}
+crate::ccz4_constraints! {
     /// H and M_i with matter sources ρ and S_i (fields `rho`, `S1..S3`), evolved-Γ̂ Ricci.
     /// Parameters: Λ, G (Newton's constant).
-    Ccz4EvolvedMatter, Gamma, fields { rho, S_i, }, params { , G_Newton },
-    ham { - 16 pi G_Newton rho }, mom { - 8 pi G_Newton S_i }
-);
+    pub struct Ccz4EvolvedMatter; ricci Gamma; fields { rho, S_i } params { Lambda, G_Newton }
+    terms { ham { - 2 Lambda - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
+}
 
 crate::constraint! {
     /// GRChombo's constraint normalisation terms: `Ham_abs_terms` = |R| + |Ã_ij Ã^ij| +

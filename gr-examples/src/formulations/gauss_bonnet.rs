@@ -8,7 +8,9 @@
 //! ```
 //!
 //! with the intermediates M_ij (evolved-Γ̂ Ricci tensor, as GRFolres), N_i, D_iD_jφ, Ω_ij,
-//! Ω_i and C_jki of the reference, χ in divisions floored at 10⁻⁶.
+//! Ω_i and C_jki of the reference, χ in their divisions floored at 10⁻⁶; H_GR and M_i^GR are
+//! the GR part of [`gr_core::ccz4_constraints!`] (χ not floored), as GRFolres takes them from
+//! GRChombo's `constraint_equations`.
 //!
 //! # Couplings (user functions of the DSL)
 //! ```text
@@ -39,8 +41,8 @@ use gr_core::constraint;
 /// including the parameters) followed by the couplings as user functions, then the
 /// statements.
 macro_rules! gauss_bonnet_kernel {
-    ($mac:ident! { $($head:tt)* } $($body:tt)*) => {
-        $mac! {
+    ($($mac:ident)::+! { $($head:tt)* } $($body:tt)*) => {
+        $($mac)::+! {
             $($head)*
             fn cutoff(chi) = 1 / (1 + exp(-factor_GB * (chi - cutoff_GB)));
             fn f(phi) = lambda_GB phi + 1/2 beta_GB phi^2;
@@ -53,18 +55,12 @@ macro_rules! gauss_bonnet_kernel {
     };
 }
 
-/// A kernel of the conformal (CCZ4) form: ρ (`rho`) and S_i (`S_i`) defined, then `outputs`.
+/// A kernel of the conformal (CCZ4) form: `$mac! { head }` (the kernel macro and its header,
+/// as [`gauss_bonnet_kernel`]), then ρ (`rho`) and S_i (`S_i`) defined, then `outputs`.
 macro_rules! conformal_gauss_bonnet {
-    ($(#[$doc:meta])* $name:ident, $($outputs:tt)*) => {
+    ($($mac:ident)::+! { $($head:tt)* } $($outputs:tt)*) => {
         gauss_bonnet_kernel! {
-            scalar_tensor_kernel! {
-                $(#[$doc])*
-                $name,
-                params {
-                    G_Newton = 1, lambda_GB = 0.00035, beta_GB = 0, cutoff_GB = 0.1,
-                    factor_GB = 100, g2 = 2.5, m = 0
-                },
-            }
+            $($mac)::+! { $($head)* }
             let chir = max(chi, 1e-6);
             let f1 = dfdphi(phi, chi);
             let f2 = d2fdphi2(phi, chi);
@@ -99,18 +95,33 @@ macro_rules! conformal_gauss_bonnet {
 }
 
 conformal_gauss_bonnet! {
-    /// The 4∂ST / EsGB Hamiltonian and momentum constraints `Ham`, `Mom1..3`:
-    /// H = R + ⅔K² − Ã_ijÃ^ij − 16πG ρ (metric Ricci), M_i = N_i − 8πG S_i. Parameters
-    /// `G_Newton, lambda_GB, beta_GB, cutoff_GB, factor_GB, g2, m` (module docs).
-    GaussBonnet,
-    Ham = ricci_scalar(metric) + 2/3 K^2 - A_kl A^kl - 16 pi G_Newton rho;
-    Mom_i = N_i - 8 pi G_Newton S_i;
+    gr_core::ccz4_constraints! {
+        /// The 4∂ST / EsGB Hamiltonian and momentum constraints `Ham`, `Mom1..3`: the GR part
+        /// of [`gr_core::ccz4_constraints!`] (metric Ricci, χ not floored, as GRFolres takes
+        /// it from GRChombo's `constraint_equations`) with H −= 16πG ρ, M_i −= 8πG S_i.
+        /// Parameters `G_Newton, lambda_GB, beta_GB, cutoff_GB, factor_GB, g2, m` (module
+        /// docs).
+        pub struct GaussBonnet;
+        ricci metric;
+        fields { phi, Pi }
+        params {
+            G_Newton = 1, lambda_GB = 0.00035, beta_GB = 0, cutoff_GB = 0.1, factor_GB = 100,
+            g2 = 2.5, m = 0
+        }
+        terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
+    }
 }
 
 conformal_gauss_bonnet! {
-    /// The 4∂ST / EsGB matter terms `rho` = ρ_φ + ρ_GB and `S1..3` = S^φ_i + J_i, conformal
-    /// form. Parameters as [`GaussBonnet`] (`G_Newton` unused).
-    GaussBonnetMatter,
+    scalar_tensor_kernel! {
+        /// The 4∂ST / EsGB matter terms `rho` = ρ_φ + ρ_GB and `S1..3` = S^φ_i + J_i,
+        /// conformal form. Parameters as [`GaussBonnet`] (`G_Newton` unused).
+        GaussBonnetMatter,
+        params {
+            G_Newton = 1, lambda_GB = 0.00035, beta_GB = 0, cutoff_GB = 0.1, factor_GB = 100,
+            g2 = 2.5, m = 0
+        },
+    }
     rho = rho;
     S_i = S_i;
 }

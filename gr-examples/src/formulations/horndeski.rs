@@ -14,15 +14,18 @@
 //! expressions, none is written by hand, so changing a coupling is a one-line edit.
 //!
 //! At `g2 = g3 = 0` the kernel is GR with a minimally coupled scalar field
-//! ([`crate::scalar_field`]). Parameters, in this order: `G_Newton, g2, g3, m`. The kernel
+//! ([`super::scalar_field`]). Parameters, in this order: `G_Newton, g2, g3, m`. The kernel
 //! uses no transcendental function, so its f64 WGSL shaders exist.
 
-scalar_tensor_kernel! {
-    /// The cubic Horndeski Hamiltonian and momentum constraints `Ham`, `Mom1..3`
-    /// (H = R + ⅔K² − Ã_ijÃ^ij − 16πG ρ with the metric Ricci tensor, M_i = M_i^GR − 8πG S_i)
-    /// with G₂ = g2 X², G₃ = g3 X, V = ½m²φ². Parameters: `G_Newton, g2, g3, m`.
-    Horndeski,
-    params { G_Newton = 1, g2 = 0, g3 = 0, m = 0 },
+gr_core::ccz4_constraints! {
+    /// The cubic Horndeski Hamiltonian and momentum constraints `Ham`, `Mom1..3`: the GR part
+    /// of [`gr_core::ccz4_constraints!`] (metric Ricci) with H −= 16πG ρ, M_i −= 8πG S_i, for
+    /// G₂ = g2 X², G₃ = g3 X, V = ½m²φ². Parameters: `G_Newton, g2, g3, m`.
+    pub struct Horndeski;
+    ricci metric;
+    fields { phi, Pi }
+    params { G_Newton = 1, g2 = 0, g3 = 0, m = 0 }
+    terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
     fn G2(phi, X) = g2 X^2;
     fn G3(phi, X) = g3 X;
     fn V(phi) = 1/2 m^2 phi^2;
@@ -44,7 +47,4 @@ scalar_tensor_kernel! {
     let rho = G3_X * (trtau Pi^2 - chi taudd) + 2 Xp G3_phi + G2_X Pi^2 - G2(phi, X) + Xp + V(phi);
     let S_i = G3_X * (-trtau Pi d_i phi - Pi^2 tauv_i + chi d_i phi tauvdphi + Pi taudphi_i)
               - Pi d_i phi * (1 + G2_X + 2 G3_phi);
-    Ham = ricci_scalar(metric) + 2/3 K^2 - A_kl A^kl - 16 pi G_Newton rho;
-    Mom_i = h^jk (d_k A_ij - chris^l_ki A_lj - chris^l_kj A_il)
-            - 3/2 h^jk A_ij d_k chi / chi - 2/3 d_i K - 8 pi G_Newton S_i;
 }

@@ -1,8 +1,11 @@
-//! Modified-gravity formulations written with the public DSL only, outside `gr-core`: each
-//! is a handful of user functions (the theory's couplings), `let` intermediates and two
-//! outputs, compiled by `gr_core::constraint!` into a [`gr_core::PointKernel`] with its
-//! adjoint and WGSL shaders (`../shared/reference/EQUATIONS.md` §1.3, §1.4).
+//! Formulations with matter or modified gravity, written with the public DSL only, outside
+//! `gr-core`: each is a handful of user functions (the theory's couplings) and `let`
+//! intermediates that define ρ and S_i, composed with the GR part of H and M_i written once in
+//! [`gr_core::ccz4_constraints!`] (as GRChombo's `MatterConstraints<matter_t>`), and compiled
+//! into one fused [`gr_core::PointKernel`] with its adjoint and WGSL shaders
+//! (`../shared/reference/EQUATIONS.md` §1.2–§1.4).
 //!
+//! * [`scalar_field`]: GR with a minimally coupled scalar field (GRChombo `ScalarField`);
 //! * [`gauss_bonnet`]: 4∂ST / Einstein–scalar–Gauss–Bonnet (GRFolres
 //!   `FourDerivScalarTensor`), couplings f′(φ, χ), f″(φ, χ) (both by `diff` of one user
 //!   function f(φ), times the horizon cutoff of the binary-black-hole example), g₂(φ), V(φ);
@@ -12,8 +15,8 @@
 //! [`Formulation`] is the registry of the theories the `gr` tool and the configuration files
 //! accept, each a handle of its constraint kernel.
 //!
-//! Both read the 25 CCZ4 variables (of which χ, h_ij, K, A_ij and Γ^i) followed by the scalar
-//! field `phi` and its momentum `Pi` ([`crate::scalar_field::FIELD_VARS`]), and give the modified constraints in
+//! All read the 25 CCZ4 variables (of which χ, h_ij, K, A_ij and Γ^i) followed by the scalar
+//! field `phi` and its momentum `Pi` ([`scalar_field::FIELD_VARS`]), and give the modified constraints in
 //! GRFolres' `ModifiedGravityConstraints` form, `H = H_GR − 16πG ρ`,
 //! `M_i = M_i^GR − 8πG S_i`, with the metric Ricci tensor in `H_GR` (GRChombo's diagnostics).
 
@@ -33,10 +36,10 @@ macro_rules! scalar_tensor_kernel {
         }
     };
 }
-pub(crate) use scalar_tensor_kernel;
 
 pub mod gauss_bonnet;
 pub mod horndeski;
+pub mod scalar_field;
 
 use std::fmt;
 use std::str::FromStr;
@@ -72,14 +75,14 @@ impl Formulation {
         evolved: Some(ccz4::kernel(Ricci::Evolved)),
         fixed: &["Lambda"],
     };
-    /// GR with a minimally coupled scalar field, V = ½m²φ²: the Horndeski kernel with
-    /// G₂ = G₃ = 0. Parameters `G_Newton` (default 1), `m` (0).
+    /// GR with a minimally coupled scalar field, V = ½m²φ² ([`scalar_field::ScalarField`]),
+    /// either Ricci tensor. Parameters `G_Newton` (default 1), `m` (0).
     pub const SCALAR_FIELD: Formulation = Formulation {
         name: "scalar-field",
         summary: "GR with a minimally coupled scalar field",
-        metric: Kernel::of::<Horndeski>(),
-        evolved: None,
-        fixed: &["g2", "g3"],
+        metric: scalar_field::kernel(Ricci::Metric),
+        evolved: Some(scalar_field::kernel(Ricci::Evolved)),
+        fixed: &[],
     };
     /// 4∂ST / Einstein–scalar–Gauss–Bonnet ([`gauss_bonnet::GaussBonnet`]); defaults those
     /// of GRFolres' BinaryBH4dST example.

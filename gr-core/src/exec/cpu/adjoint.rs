@@ -22,14 +22,14 @@ pub(super) fn squares_and_gradient_in_blocks<K: PointKernel>(
     boxes: &Boxes,
     dx: f64,
     params: &[f64],
-    weights: &[f64],
+    coeffs: &[f64],
     split: Split,
 ) -> Result<(Array2<f64>, Array5<f64>)> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
     // SAFETY: `squares_run` writes every value of the gradient (see `run_adjoint`).
     unsafe {
         fresh_gradient(&plan, boxes, |grad| {
-            squares_run::<K>(&plan, boxes, params, weights, split, grad)
+            squares_run::<K>(&plan, boxes, params, coeffs, split, grad)
         })
     }
 }
@@ -40,15 +40,15 @@ pub(super) fn squares_run<K: PointKernel>(
     plan: &Plan,
     boxes: &Boxes,
     params: &[f64],
-    weights: &[f64],
+    coeffs: &[f64],
     split: Split,
     grad: SharedOut,
 ) -> Result<Array2<f64>> {
-    if weights.len() != plan.n_out || weights.iter().any(|w| !w.is_finite()) {
+    if coeffs.len() != plan.n_out || coeffs.iter().any(|c| !c.is_finite()) {
         return Err(GrError::InvalidParameter {
-            name: format!("output weights of kernel {}", K::INFO.name),
+            name: format!("loss coefficients of kernel {}", K::INFO.name),
             why: format!(
-                "expected {} finite weights (outputs {}), got {weights:?}",
+                "expected {} finite coefficients (outputs {}), got {coeffs:?}",
                 plan.n_out,
                 K::INFO.outputs.join(", ")
             ),
@@ -58,8 +58,10 @@ pub(super) fn squares_run<K: PointKernel>(
     // Per (box, interior row y, output): each row's sum is written by the one task that owns
     // it, and the rows are added up in a fixed order below.
     let mut rows = vec![0.0; nb * ni * plan.n_out];
+    // The seed of output k is the derivative of `c_k out_k²`, `2 c_k out_k`.
+    let weights: Vec<f64> = coeffs.iter().map(|c| 2.0 * c).collect();
     let seed = Seed::Quadratic {
-        weights,
+        weights: &weights,
         squares: SharedOut(rows.as_mut_ptr(), rows.len()),
     };
     run_adjoint::<K>(plan, boxes, params, seed, split, grad)?;
@@ -666,7 +668,8 @@ mod tests {
 
         // The one-pass loss gradient: the sums of squares of the forward's outputs, and the
         // adjoint seeded with weight · output; independent of the blocks too.
-        let weight = 0.7;
+        let coeff = 0.35;
+        let weight = 2.0 * coeff;
         let out = forward::<Mix<SIXTH>>(&boxes, 0.3, &[]).unwrap();
         let seeded = out.mapv(|v| weight * v);
         let want_grad =
@@ -677,14 +680,13 @@ mod tests {
             .map(|b| b.iter().map(|v| v * v).sum())
             .collect();
         let fused = |split| {
-            squares_and_gradient_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], &[weight], split)
-                .unwrap()
+            squares_and_gradient_in_blocks::<Mix<SIXTH>>(&boxes, 0.3, &[], &[coeff], split).unwrap()
         };
         let (sq, grad) = fused(split(1, None));
         // Into an array of NaNs: every value is written.
         let mut into = Array5::from_elem(grad.raw_dim(), f64::NAN);
         let sq_into =
-            squares_and_gradient_into::<Mix<SIXTH>>(&boxes, 0.3, &[], &[weight], into.view_mut())
+            squares_and_gradient_into::<Mix<SIXTH>>(&boxes, 0.3, &[], &[coeff], into.view_mut())
                 .unwrap();
         assert_eq!((&sq_into, &into), (&sq, &grad), "N = {n}: into an array");
         let big = want_grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));

@@ -142,22 +142,21 @@ pub fn adjoint<K: PointKernel>(
 /// pass: the pointwise adjoint computes the outputs and seeds their cotangents from them.
 ///
 /// Returns `squares`, axes (box, output), with `squares[[b, k]] = Σ out_k²` over the interior
-/// points of box `b`, and the gradient of `½ Σ_k weights[k] Σ_{b, points} out_k²` with
-/// respect to every value of `boxes` (shape and axes as [`adjoint`]'s result). For a loss
-/// `Σ_k c_k Σ out_k²` pass `weights[k] = 2 c_k`. The time is that of [`adjoint`] alone: no
+/// points of box `b`, and the gradient of the loss `Σ_k coeffs[k] Σ_{b, points} out_k²` with
+/// respect to every value of `boxes` (shape and axes as [`adjoint`]'s result). The time is that of [`adjoint`] alone: no
 /// separate [`forward`] pass and no array of outputs. [`squares_and_gradient_into`] writes the
 /// gradient into an array of the caller's instead (one buffer for many calls).
 ///
 /// # Errors
-/// As [`forward`], and [`GrError::InvalidParameter`] if `weights` does not have one finite
+/// As [`forward`], and [`GrError::InvalidParameter`] if `coeffs` does not have one finite
 /// entry per output of `K`.
 pub fn squares_and_gradient<K: PointKernel>(
     boxes: &Boxes,
     dx: f64,
     params: &[f64],
-    weights: &[f64],
+    coeffs: &[f64],
 ) -> Result<(Array2<f64>, Array5<f64>)> {
-    squares_and_gradient_in_blocks::<K>(boxes, dx, params, weights, Split::default())
+    squares_and_gradient_in_blocks::<K>(boxes, dx, params, coeffs, Split::default())
 }
 
 /// [`squares_and_gradient`] that writes the gradient into `grad` (every value of it, so its
@@ -174,7 +173,7 @@ pub fn squares_and_gradient_into<K: PointKernel>(
     boxes: &Boxes,
     dx: f64,
     params: &[f64],
-    weights: &[f64],
+    coeffs: &[f64],
     mut grad: ArrayViewMut5<f64>,
 ) -> Result<Array2<f64>> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
@@ -196,7 +195,7 @@ pub fn squares_and_gradient_into<K: PointKernel>(
         &plan,
         boxes,
         params,
-        weights,
+        coeffs,
         Split::default(),
         SharedOut(g.as_mut_ptr(), g.len()),
     )

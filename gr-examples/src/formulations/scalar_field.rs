@@ -15,37 +15,74 @@
 //! ```
 //!
 //! with `Π = n^μ ∂_μφ` stored in the grid variable `Pi` and φ in `phi`. The matter enters the
-//! constraints as `H −= 16πG ρ`, `M_i −= 8πG S_i` ([`constraints`], through
-//! [`ccz4::constraints_with_matter`]).
+//! constraints as `H −= 16πG ρ`, `M_i −= 8πG S_i`.
 //!
 //! # How the pieces fit
 //!
-//! [`ScalarFieldMatter`] is an ordinary generated [`gr_core::PointKernel`]: run by
-//! [`cpu::forward`] it gives ρ and `S_i` on the interior of every box (4th-order stencils for
-//! `∂_iφ`, 2 ghost points). [`matter_sources`] stores them as the grid variables `rho`,
-//! `S1..S3` next to the input variables, which is the form in which
-//! [`ccz4::constraints_with_matter`] reads matter: as plain field values (never
-//! differentiated) at the same interior points. The ghost layers of `rho` and `S1..S3` are
-//! set to zero; they are never read, because the constraint kernels have the same ghost width
-//! as [`ScalarFieldMatter`] and only read non-differentiated fields at interior points.
+//! ρ and S_i are written once (`scalar_field_kernel!`) and go into three generated
+//! [`gr_core::PointKernel`]s: [`ScalarField`] and [`ScalarFieldEvolved`] compose them with the
+//! GR part of [`gr_core::ccz4_constraints!`] into one fused constraint kernel per Ricci
+//! variant ([`constraints`], [`kernel`]); [`ScalarFieldMatter`] outputs them, for codes that
+//! keep the matter as grid variables: [`matter_sources`] stores them as `rho`, `S1..S3`
+//! (zero on the ghost layers, which no kernel of the same stencil width reads), the form in
+//! which [`gr_core::ccz4::constraints_with_matter`] reads matter.
 
-use crate::formulations::scalar_tensor_kernel;
-use gr_core::ccz4::{self, Ricci};
-use gr_core::{cpu, Boxes, GrError, PointKernel, Result};
+use gr_core::ccz4::Ricci;
+use gr_core::{cpu, Boxes, GrError, Kernel, PointKernel, Result};
 use ndarray::{s, Array5};
 
-scalar_tensor_kernel! {
-    /// The energy density ρ and momentum density `S_i` of a minimally coupled scalar field
-    /// (φ = `phi`, Π = `Pi`) with the potential `V = ½ m² φ²`: outputs `rho`, `S1..S3`.
-    /// Parameters: `m` (the field's mass; 0 for a massless field). The CCZ4 fields other than
-    /// χ and `h_ij` are declared (so that the kernel reads a full CCZ4 + scalar-field state)
-    /// but do not enter ρ or `S_i`.
-    ScalarFieldMatter,
-    params { m = 0 },
-    fn V(phi) = 1/2 m^2 phi^2;
-    let V_t = -Pi^2 + chi h^ij d_i phi d_j phi;
-    rho = Pi^2 + 1/2 V_t + V(phi);
-    S_i = -Pi d_i phi;
+/// `$mac! { head }` (a kernel macro and its header) followed by the scalar field's potential
+/// `V` and its ρ (`rho`) and S_i (`S_i`) as `let`s, then `outputs`: the one place the
+/// scalar field's matter terms are written.
+macro_rules! scalar_field_kernel {
+    ($($mac:ident)::+! { $($head:tt)* } $($outputs:tt)*) => {
+        $($mac)::+! {
+            $($head)*
+            fn V(phi) = 1/2 m^2 phi^2;
+            let V_t = -Pi^2 + chi h^ij d_i phi d_j phi;
+            let rho = Pi^2 + 1/2 V_t + V(phi);
+            let S_i = -Pi d_i phi;
+            $($outputs)*
+        }
+    };
+}
+
+scalar_field_kernel! {
+    scalar_tensor_kernel! {
+        /// The energy density ρ and momentum density `S_i` of a minimally coupled scalar field
+        /// (φ = `phi`, Π = `Pi`) with the potential `V = ½ m² φ²`: outputs `rho`, `S1..S3`.
+        /// Parameters: `m` (the field's mass; 0 for a massless field). The CCZ4 fields other
+        /// than χ and `h_ij` are declared (so that the kernel reads a full CCZ4 + scalar-field
+        /// state) but do not enter ρ or `S_i`.
+        ScalarFieldMatter,
+        params { m = 0 },
+    }
+    rho = rho;
+    S_i = S_i;
+}
+
+scalar_field_kernel! {
+    gr_core::ccz4_constraints! {
+        /// H and M_i with the scalar field as matter, metric Ricci: the GR part of
+        /// [`gr_core::ccz4_constraints!`] with H −= 16πG ρ, M_i −= 8πG S_i, in one pass.
+        /// Parameters: `G_Newton`, `m`.
+        pub struct ScalarField;
+        ricci metric;
+        fields { phi, Pi }
+        params { G_Newton = 1, m = 0 }
+        terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
+    }
+}
+
+scalar_field_kernel! {
+    gr_core::ccz4_constraints! {
+        /// [`ScalarField`] with the evolved-Γ̂ Ricci tensor in H. Parameters: `G_Newton`, `m`.
+        pub struct ScalarFieldEvolved;
+        ricci Gamma;
+        fields { phi, Pi }
+        params { G_Newton = 1, m = 0 }
+        terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
+    }
 }
 
 gr_core::constraint! {
@@ -101,7 +138,7 @@ pub fn matter_interior(boxes: &Boxes, dx: f64, m: f64) -> Result<Array5<f64>> {
 ///
 /// The new variables have the full box size `N³`: ρ and `S_i` of [`matter_interior`] on the
 /// interior, and **zeros on the ghost layers** (2 points on each face). Only the interior
-/// values are meaningful, and they are the only ones [`ccz4::constraints_with_matter`] reads:
+/// values are meaningful, and they are the only ones [`gr_core::ccz4::constraints_with_matter`] reads:
 /// it uses the matter fields as values at interior points and never differentiates them.
 ///
 /// # Errors
@@ -138,19 +175,20 @@ pub fn constraints(
     g_newton: f64,
 ) -> Result<Array5<f64>> {
     check_finite_param("Newton's constant G", g_newton)?;
-    // The matter is only valid on the interior of ScalarFieldMatter: the constraint kernel
-    // must have the same interior (it does: both use 4th-order stencils).
-    let g = ScalarFieldMatter::INFO.order.ghost();
-    let gc = ccz4::kernel(ricci).info().order.ghost();
-    if g != gc {
-        return Err(GrError::InvalidParameter {
-            name: "stencil orders".into(),
-            why: format!(
-                "the matter kernel has {g} ghost points but the constraint kernel {gc}; the \
-                 matter would be read outside the points where it was computed"
-            ),
-        });
+    check_finite_param("scalar-field mass m", m)?;
+    kernel(ricci)
+        .call()
+        .param("G_Newton", g_newton)?
+        .param("m", m)?
+        .forward(boxes, dx)
+}
+
+/// The handle of the scalar field's constraint kernel of a Ricci variant ([`ScalarField`] or
+/// [`ScalarFieldEvolved`]).
+#[must_use]
+pub const fn kernel(ricci: Ricci) -> Kernel {
+    match ricci {
+        Ricci::Metric => Kernel::of::<ScalarField>(),
+        Ricci::Evolved => Kernel::of::<ScalarFieldEvolved>(),
     }
-    let with_matter = matter_sources(boxes, dx, m)?;
-    ccz4::constraints_with_matter(&with_matter, dx, ricci, 0.0, g_newton)
 }

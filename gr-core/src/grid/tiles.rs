@@ -1,0 +1,558 @@
+//! From a level of mesh refinement to boxes and back.
+//!
+//! The kernels read [`Boxes`] of `N³` points, the interior with `g` ghost points on each
+//! face. [`cut`] covers each patch of a level with cubic tiles of `interior³` points
+//! (the last tile on an axis shifted back to end at the patch's edge, so tiles of one patch
+//! may overlap; a patch narrower than a tile is covered by one tile that reaches beyond it),
+//! grown by the ghost width, and fills each box from the level's patches. A point no patch
+//! holds (outside the level's valid region) is filled, on request, from the next coarser level
+//! by 4th-order Lagrange interpolation ([`Fill::Coarse`]), otherwise with the flat state
+//! ([`Fill::Flat`]: χ = h_ii = α = 1, every other variable 0). Each point's [`Source`] is
+//! recorded, so a result is kept only where a kernel's stencil read no flat-filled point
+//! ([`LevelBoxes::valid_interior`]). [`paste`] puts per-box results on the interior back onto
+//! the level's patches.
+//!
+//! Cell-centred and vertex data differ in where a fine point sits over the coarse level
+//! (see [`crate::amr`]): fine index `i` is at coarse index coordinate `(i + ½)/r − ½` for
+//! cells and `i/r` for vertices; [`Fill::Coarse`] and [`restrict`] follow the hierarchy's
+//! [`Centering`].
+
+use ndarray::{s, Array3, Array4, Array5, ArrayView5, Axis};
+use rayon::prelude::*;
+
+use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
+use crate::boxes::Boxes;
+use crate::error::{GrError, Result};
+
+/// How points outside a level's patches are filled.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Fill {
+    /// With the flat state (χ = h11 = h22 = h33 = lapse = 1, everything else 0); results
+    /// whose stencil reads such a point are dropped.
+    #[default]
+    Flat,
+    /// By 4th-order Lagrange interpolation from the next coarser level where it has the 4³
+    /// points around (as [`Fill::Flat`] where it does not, and on level 0).
+    Coarse,
+}
+
+/// Where the value at a point of a box came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Source {
+    /// A patch of the level.
+    Level,
+    /// Interpolated from the coarser level ([`Fill::Coarse`]).
+    Coarse,
+    /// The flat state ([`Fill::Flat`]): no data.
+    Flat,
+}
+
+/// The tiles of one level: the boxes, and where each came from.
+#[derive(Clone, Debug)]
+pub struct LevelBoxes {
+    /// The boxes, `interior + 2·ghost` points per edge, the hierarchy's variables.
+    pub boxes: Boxes,
+    /// The index box of each box's interior on the level.
+    pub tiles: Vec<IndexBox>,
+    /// The patch each tile covers (its interior lies in this patch where the patch allows).
+    pub patch_of: Vec<usize>,
+    /// Ghost points per face.
+    pub ghost: usize,
+    /// Grid spacing of the level.
+    pub dx: f64,
+    /// The physical position of point (0, 0, 0) (a ghost point) of each box.
+    pub origins: Vec<[f64; 3]>,
+    /// Where each point's values came from, axes (box, x, y, z).
+    pub sources: Array4<u8>,
+}
+
+impl LevelBoxes {
+    /// The [`Source`] of point `(x, y, z)` of box `b`.
+    ///
+    /// # Panics
+    /// If the point is out of range.
+    #[must_use]
+    pub fn source(&self, b: usize, p: [usize; 3]) -> Source {
+        match self.sources[(b, p[0], p[1], p[2])] {
+            0 => Source::Level,
+            1 => Source::Coarse,
+            _ => Source::Flat,
+        }
+    }
+
+    /// Number of points of each [`Source`] (level, coarse, flat) over all boxes.
+    #[must_use]
+    pub fn source_counts(&self) -> [usize; 3] {
+        let mut c = [0; 3];
+        for &s in &self.sources {
+            c[usize::from(s.min(2))] += 1;
+        }
+        c
+    }
+
+    /// For each box, whether a kernel with `ghost` points per face (at most the boxes' own)
+    /// read only level or coarse-filled data at each interior point, axes (box, x, y, z) over
+    /// the interior of the boxes' ghost width: the cube of `2·ghost + 1` points around the
+    /// point has no [`Source::Flat`] point.
+    #[must_use]
+    pub fn valid_interior(&self, ghost: usize) -> Array4<bool> {
+        let n = self.boxes.n();
+        let g = self.ghost;
+        let ni = n - 2 * g;
+        let k = ghost.min(g);
+        let mut out = Array4::from_elem((self.tiles.len(), ni, ni, ni), true);
+        out.axis_iter_mut(Axis(0))
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(b, mut valid)| {
+                let flat = self.sources.index_axis(Axis(0), b).mapv(|s| s == 2);
+                // Separable dilation of the flat points by k along each axis.
+                let dil = dilate(&dilate(&dilate(&flat, 0, k), 1, k), 2, k);
+                valid.assign(&dil.slice(s![g..g + ni, g..g + ni, g..g + ni]).mapv(|d| !d));
+            });
+        out
+    }
+}
+
+/// `a` or'ed with its neighbours within `k` along `axis`.
+fn dilate(a: &Array3<bool>, axis: usize, k: usize) -> Array3<bool> {
+    let n = a.shape()[axis] as i64;
+    Array3::from_shape_fn(a.raw_dim(), |(x, y, z)| {
+        let p = [x, y, z];
+        let c = p[axis] as i64;
+        (c - k as i64..=c + k as i64)
+            .filter(|&i| (0..n).contains(&i))
+            .any(|i| {
+                let mut q = p;
+                q[axis] = i as usize;
+                a[q]
+            })
+    })
+}
+
+/// A lookup of a level's values by index: for each point of the patches' bounding box, the
+/// patch that holds it (the first in file order).
+struct LevelIndex<'a> {
+    level: &'a Level,
+    bound: IndexBox,
+    owner: Array3<u32>,
+}
+
+impl<'a> LevelIndex<'a> {
+    fn new(level: &'a Level) -> Option<Self> {
+        let first = level.patches.first()?.bx;
+        let bound = level.patches.iter().fold(first, |b, p| IndexBox {
+            lo: std::array::from_fn(|d| b.lo[d].min(p.bx.lo[d])),
+            hi: std::array::from_fn(|d| b.hi[d].max(p.bx.hi[d])),
+        });
+        let [a, b, c] = bound.shape();
+        let mut owner = Array3::from_elem((a, b, c), u32::MAX);
+        for (i, p) in level.patches.iter().enumerate().rev() {
+            let o: [usize; 3] = std::array::from_fn(|d| (p.bx.lo[d] - bound.lo[d]) as usize);
+            let [x, y, z] = p.bx.shape();
+            owner
+                .slice_mut(s![o[0]..o[0] + x, o[1]..o[1] + y, o[2]..o[2] + z])
+                .fill(i as u32);
+        }
+        Some(LevelIndex {
+            level,
+            bound,
+            owner,
+        })
+    }
+
+    /// The patch and its local index holding level index `p`.
+    fn find(&self, p: [i64; 3]) -> Option<(&'a Patch, [usize; 3])> {
+        if !self.bound.contains(p) {
+            return None;
+        }
+        let q: [usize; 3] = std::array::from_fn(|d| (p[d] - self.bound.lo[d]) as usize);
+        let i = self.owner[q];
+        let patch = self.level.patches.get(i as usize)?;
+        Some((
+            patch,
+            std::array::from_fn(|d| (p[d] - patch.bx.lo[d]) as usize),
+        ))
+    }
+}
+
+/// The starts of tiles of `n` points covering `lo..=hi`: `lo, lo + n, ...`, the last moved
+/// back to end at `hi` (or `lo` alone if the extent is below `n`).
+fn tile_starts(lo: i64, hi: i64, n: i64) -> Vec<i64> {
+    let mut starts = Vec::new();
+    let mut s = lo;
+    loop {
+        if s + n - 1 >= hi {
+            starts.push((hi - n + 1).max(lo));
+            return starts;
+        }
+        starts.push(s);
+        s += n;
+    }
+}
+
+/// The flat-state value of a variable: 1 for `chi`, `h11`, `h22`, `h33`, `lapse`, else 0.
+fn flat_value(var: &str) -> f64 {
+    match var {
+        "chi" | "h11" | "h22" | "h33" | "lapse" => 1.0,
+        _ => 0.0,
+    }
+}
+
+/// Cuts level `level` of `h` into boxes of `interior³` interior points with `ghost` points
+/// per face (see the [module documentation](self)).
+///
+/// # Errors
+/// [`GrError::InvalidParameter`] if the level does not exist, has no patches, or
+/// `interior` is 0; the errors of [`Hierarchy::check`].
+pub fn cut(
+    h: &Hierarchy,
+    level: usize,
+    interior: usize,
+    ghost: usize,
+    fill: Fill,
+) -> Result<LevelBoxes> {
+    h.check()?;
+    let lev = h
+        .levels
+        .get(level)
+        .ok_or_else(|| GrError::InvalidParameter {
+            name: "level".into(),
+            why: format!(
+                "{level} does not exist (the data has {} levels)",
+                h.levels.len()
+            ),
+        })?;
+    if interior == 0 {
+        return Err(GrError::InvalidParameter {
+            name: "box size".into(),
+            why: "boxes need at least one interior point".into(),
+        });
+    }
+    let index = LevelIndex::new(lev).ok_or_else(|| GrError::InvalidParameter {
+        name: format!("level {level}"),
+        why: "it has no patches".into(),
+    })?;
+    let coarse = match (fill, level) {
+        (Fill::Coarse, l) if l > 0 => {
+            let ratio = h.ref_ratios[l - 1] as i64;
+            LevelIndex::new(&h.levels[l - 1]).map(|c| (c, ratio))
+        }
+        _ => None,
+    };
+    let (ni, g) = (interior as i64, ghost as i64);
+    let mut tiles = Vec::new();
+    let mut patch_of = Vec::new();
+    for (pi, p) in lev.patches.iter().enumerate() {
+        for &x in &tile_starts(p.bx.lo[0], p.bx.hi[0], ni) {
+            for &y in &tile_starts(p.bx.lo[1], p.bx.hi[1], ni) {
+                for &z in &tile_starts(p.bx.lo[2], p.bx.hi[2], ni) {
+                    tiles.push(IndexBox {
+                        lo: [x, y, z],
+                        hi: [x + ni - 1, y + ni - 1, z + ni - 1],
+                    });
+                    patch_of.push(pi);
+                }
+            }
+        }
+    }
+    let n = interior + 2 * ghost;
+    let nv = h.vars.len();
+    let flat: Vec<f64> = h.vars.iter().map(|v| flat_value(v)).collect();
+    let mut data = Array5::<f64>::zeros((tiles.len(), nv, n, n, n));
+    let mut sources = Array4::<u8>::zeros((tiles.len(), n, n, n));
+    data.axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .zip(sources.axis_iter_mut(Axis(0)))
+        .zip(&tiles)
+        .for_each(|((mut bx, mut src), tile)| {
+            for ((a, b, c), s) in src.indexed_iter_mut() {
+                let p = [
+                    tile.lo[0] - g + a as i64,
+                    tile.lo[1] - g + b as i64,
+                    tile.lo[2] - g + c as i64,
+                ];
+                if let Some((patch, q)) = index.find(p) {
+                    for v in 0..nv {
+                        bx[(v, a, b, c)] = patch.data[(v, q[0], q[1], q[2])];
+                    }
+                    *s = 0;
+                } else if let Some(vals) = coarse
+                    .as_ref()
+                    .and_then(|(ci, r)| interpolate_coarse(ci, *r, h.centering, p, nv))
+                {
+                    for (v, val) in vals.into_iter().enumerate() {
+                        bx[(v, a, b, c)] = val;
+                    }
+                    *s = 1;
+                } else {
+                    for (v, val) in flat.iter().enumerate() {
+                        bx[(v, a, b, c)] = *val;
+                    }
+                    *s = 2;
+                }
+            }
+        });
+    let o = h.centering.offset();
+    let origins = tiles
+        .iter()
+        .map(|t| std::array::from_fn(|d| h.prob_lo[d] + ((t.lo[d] - g) as f64 + o) * lev.dx))
+        .collect();
+    Ok(LevelBoxes {
+        boxes: Boxes::new(data, h.vars.clone())?,
+        tiles,
+        patch_of,
+        ghost,
+        dx: lev.dx,
+        origins,
+        sources,
+    })
+}
+
+/// 1-D cubic Lagrange weights on the points −1, 0, 1, 2 at `t ∈ [0, 1)`.
+fn lagrange4(t: f64) -> [f64; 4] {
+    [
+        -t * (t - 1.0) * (t - 2.0) / 6.0,
+        (t + 1.0) * (t - 1.0) * (t - 2.0) / 2.0,
+        -(t + 1.0) * t * (t - 2.0) / 2.0,
+        (t + 1.0) * t * (t - 1.0) / 6.0,
+    ]
+}
+
+/// The fine point `p` (refinement `r` over the coarse level) interpolated from the coarse
+/// level, every variable; `None` unless the coarse level holds all 4³ points around it.
+fn interpolate_coarse(
+    coarse: &LevelIndex<'_>,
+    r: i64,
+    centering: Centering,
+    p: [i64; 3],
+    nv: usize,
+) -> Option<Vec<f64>> {
+    let mut base = [0_i64; 3];
+    let mut w = [[0.0; 4]; 3];
+    for d in 0..3 {
+        // The coarse index coordinate of the fine point.
+        let c = match centering {
+            Centering::Cell => (p[d] as f64 + 0.5) / r as f64 - 0.5,
+            Centering::Vertex => p[d] as f64 / r as f64,
+        };
+        let f = c.floor();
+        base[d] = f as i64;
+        w[d] = lagrange4(c - f);
+    }
+    let mut out = vec![0.0; nv];
+    for a in 0..4 {
+        for b in 0..4 {
+            for c in 0..4 {
+                let q = [base[0] - 1 + a, base[1] - 1 + b, base[2] - 1 + c];
+                let (patch, l) = coarse.find(q)?;
+                let wt = w[0][a as usize] * w[1][b as usize] * w[2][c as usize];
+                for (v, o) in out.iter_mut().enumerate() {
+                    *o += wt * patch.data[(v, l[0], l[1], l[2])];
+                }
+            }
+        }
+    }
+    Some(out)
+}
+
+/// Puts per-box results on the interior (axes (box, variable, x, y, z) with the tiles'
+/// `interior³` points, e.g. a kernel's output) onto patches shaped as the level's, with
+/// the variables `vars`: every point of a patch takes the value of a tile of that patch
+/// that covers it. Points where `valid` (as [`LevelBoxes::valid_interior`]) is false become
+/// NaN.
+///
+/// # Errors
+/// [`GrError::Shape`] if `values` or `valid` do not match the tiles.
+pub fn paste(
+    lb: &LevelBoxes,
+    level: &Level,
+    values: ArrayView5<f64>,
+    valid: &Array4<bool>,
+) -> Result<Vec<Patch>> {
+    let ni = lb.tiles.first().map_or(0, |t| t.shape()[0]);
+    let nv = values.shape()[1];
+    let want = [lb.tiles.len(), nv, ni, ni, ni];
+    if values.shape() != want || valid.shape() != [want[0], ni, ni, ni] {
+        return Err(GrError::Shape {
+            what: "results per tile (box, variable, x, y, z) and their validity".into(),
+            expected: format!("{want:?} and {:?}", [want[0], ni, ni, ni]),
+            got: format!("{:?} and {:?}", values.shape(), valid.shape()),
+        });
+    }
+    let mut patches: Vec<Patch> = level
+        .patches
+        .iter()
+        .map(|p| Patch::zeros(p.bx, nv))
+        .collect();
+    for (t, (tile, &pi)) in lb.tiles.iter().zip(&lb.patch_of).enumerate() {
+        let patch = &mut patches[pi];
+        let Some(common) = tile.intersect(&patch.bx) else {
+            continue;
+        };
+        let [sx, sy, sz] = common.shape();
+        let at = |b: &IndexBox| -> [usize; 3] {
+            std::array::from_fn(|d| (common.lo[d] - b.lo[d]) as usize)
+        };
+        let (pt, pp) = (at(tile), at(&patch.bx));
+        for v in 0..nv {
+            for i in 0..sx {
+                for j in 0..sy {
+                    for k in 0..sz {
+                        let (a, b, c) = (pt[0] + i, pt[1] + j, pt[2] + k);
+                        let val = if valid[(t, a, b, c)] {
+                            values[(t, v, a, b, c)]
+                        } else {
+                            f64::NAN
+                        };
+                        patch.data[(v, pp[0] + i, pp[1] + j, pp[2] + k)] = val;
+                    }
+                }
+            }
+        }
+    }
+    Ok(patches)
+}
+
+/// How [`restrict`] computes a coarse value from the fine ones.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Restriction {
+    /// The mean of the `r³` fine cells of a coarse cell (AMReX's `average_down`): exact for
+    /// cell averages, 2nd-order accurate as point values (the mean of the fine centres is
+    /// u + (r² − 1)·dx_f²/24·∇²u + …). For vertex data: injection.
+    #[default]
+    Average,
+    /// 4th-order point values: the tensor-product cubic Lagrange interpolation of the fine
+    /// values at the coarse point (for cells at factor 2 the weights (−1, 9, 9, −1)/16 per
+    /// axis on the fine cells around it). For vertex data: injection.
+    Lagrange4,
+}
+
+/// Level `fine` of `h` restricted onto its coarser index space by refinement ratio
+/// `ratio`: one patch per fine patch, over the coarse points the patch covers (cells: its box
+/// coarsened, which must be aligned to `ratio`; vertices: the fine points at multiples of
+/// `ratio`). The result's `dx` is `ratio` times the fine one. [`Restriction::Lagrange4`]
+/// reads one fine cell beyond the coarse cell on each side, from any patch of the level; a
+/// coarse value whose fine points no patch holds is NaN.
+///
+/// # Errors
+/// [`GrError::InvalidParameter`] if the level does not exist, `ratio < 2`, a cell patch is
+/// not aligned to `ratio`, or [`Restriction::Lagrange4`] of cells has a ratio other than 2.
+pub fn restrict(h: &Hierarchy, fine: usize, ratio: usize, how: Restriction) -> Result<Level> {
+    let lev = h
+        .levels
+        .get(fine)
+        .ok_or_else(|| GrError::InvalidParameter {
+            name: "level".into(),
+            why: format!(
+                "{fine} does not exist (the data has {} levels)",
+                h.levels.len()
+            ),
+        })?;
+    if ratio < 2 {
+        return Err(GrError::InvalidParameter {
+            name: "restriction ratio".into(),
+            why: format!("{ratio}: must be at least 2"),
+        });
+    }
+    let r = ratio as i64;
+    if h.centering == Centering::Cell && how == Restriction::Lagrange4 && ratio != 2 {
+        return Err(GrError::InvalidParameter {
+            name: format!("restriction of level {fine} by {ratio}"),
+            why: "the 4th-order restriction of cells needs ratio 2".into(),
+        });
+    }
+    let index = LevelIndex::new(lev);
+    let nv = h.vars.len();
+    // The fine value of variable `v` at `q`, from any patch of the level (NaN if none).
+    let fine_value = |v: usize, q: [i64; 3]| -> f64 {
+        index
+            .as_ref()
+            .and_then(|ix| ix.find(q))
+            .map_or(f64::NAN, |(pp, l)| pp.data[(v, l[0], l[1], l[2])])
+    };
+    // The coarse value of variable `v` at coarse index `c`.
+    let coarse_value = |v: usize, c: [i64; 3]| -> f64 {
+        match (h.centering, how) {
+            (Centering::Vertex, _) => fine_value(v, c.map(|x| x * r)),
+            (Centering::Cell, Restriction::Average) => {
+                let f0 = c.map(|x| x * r);
+                let mut sum = 0.0;
+                for a in 0..r {
+                    for b in 0..r {
+                        for cc in 0..r {
+                            sum += fine_value(v, [f0[0] + a, f0[1] + b, f0[2] + cc]);
+                        }
+                    }
+                }
+                sum / (r * r * r) as f64
+            }
+            (Centering::Cell, Restriction::Lagrange4) => {
+                let w = [-1.0 / 16.0, 9.0 / 16.0, 9.0 / 16.0, -1.0 / 16.0];
+                let f0 = c.map(|x| x * 2 - 1);
+                let mut sum = 0.0;
+                for a in 0..4 {
+                    for b in 0..4 {
+                        for cc in 0..4 {
+                            let q = [f0[0] + a, f0[1] + b, f0[2] + cc];
+                            sum +=
+                                w[a as usize] * w[b as usize] * w[cc as usize] * fine_value(v, q);
+                        }
+                    }
+                }
+                sum
+            }
+        }
+    };
+    let mut patches = Vec::with_capacity(lev.patches.len());
+    for (pi, p) in lev.patches.iter().enumerate() {
+        let cbx = match h.centering {
+            Centering::Cell => {
+                let c = p.bx.coarsen(r);
+                if c.refine(r) != p.bx {
+                    return Err(GrError::InvalidParameter {
+                        name: format!("restriction of level {fine} by {ratio}"),
+                        why: format!("patch {pi} {} is not aligned to {ratio}", p.bx),
+                    });
+                }
+                c
+            }
+            // The coarse vertices among the patch's points.
+            Centering::Vertex => IndexBox {
+                lo: p
+                    .bx
+                    .lo
+                    .map(|l| l.div_euclid(r) + i64::from(l.rem_euclid(r) != 0)),
+                hi: p.bx.hi.map(|x| x.div_euclid(r)),
+            },
+        };
+        if (0..3).any(|d| cbx.hi[d] < cbx.lo[d]) {
+            continue;
+        }
+        let [cx, cy, cz] = cbx.shape();
+        let data = Array4::from_shape_fn((nv, cx, cy, cz), |(v, i, j, k)| {
+            coarse_value(
+                v,
+                [
+                    cbx.lo[0] + i as i64,
+                    cbx.lo[1] + j as i64,
+                    cbx.lo[2] + k as i64,
+                ],
+            )
+        });
+        patches.push(Patch { bx: cbx, data });
+    }
+    let domain = match h.centering {
+        Centering::Cell => lev.domain.coarsen(r),
+        Centering::Vertex => IndexBox {
+            lo: lev.domain.lo.map(|l| l.div_euclid(r)),
+            hi: lev.domain.hi.map(|x| x.div_euclid(r)),
+        },
+    };
+    Ok(Level {
+        dx: lev.dx * ratio as f64,
+        domain,
+        step: lev.step,
+        patches,
+    })
+}
