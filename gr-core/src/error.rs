@@ -108,6 +108,17 @@ pub enum GrError {
         /// What went wrong.
         message: String,
     },
+    /// A Chombo HDF5 file (`gr_core::chombo`, feature `hdf5`) could not be read or written:
+    /// the HDF5 library failed, or the file does not follow the Chombo layout.
+    #[error("{path}: {}{what}", .level.map(|l| format!("level {l}: ")).unwrap_or_default())]
+    Hdf5 {
+        /// The file.
+        path: PathBuf,
+        /// The refinement level concerned (`level_N`), if the problem is within one.
+        level: Option<usize>,
+        /// What is wrong, naming the attribute or dataset.
+        what: String,
+    },
     /// The GPU executor cannot run: no adapter, no `f64` on it, a kernel without shaders of
     /// the requested precision, or a failure of the device.
     #[error("GPU executor: {problem}. To fix: {fix}")]

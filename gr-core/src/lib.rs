@@ -71,6 +71,8 @@ pub use autodiff::{loss, tape};
 pub use exec::gpu;
 pub use exec::{cpu, device, handle, kernel, real};
 pub use grid::{amr, boxes, interp, stencil, validate};
+#[cfg(feature = "hdf5")]
+pub use io::chombo;
 pub use io::{grtl, npy};
 pub use physics::{ccz4, initial_data};
 

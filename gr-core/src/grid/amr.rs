@@ -99,6 +99,16 @@ impl IndexBox {
         }
     }
 
+    /// The box grown by `g[d]` points on both faces normal to axis `d` (shrunk where `g[d]` is
+    /// negative): [`IndexBox::grow`] with a different width per axis.
+    #[must_use]
+    pub fn grow_by(&self, g: [i64; 3]) -> IndexBox {
+        IndexBox {
+            lo: std::array::from_fn(|d| self.lo[d] - g[d]),
+            hi: std::array::from_fn(|d| self.hi[d] + g[d]),
+        }
+    }
+
     /// The cells of the box refined by `r` (cell-centred: each cell becomes `r³` cells).
     #[must_use]
     pub fn refine(&self, r: i64) -> IndexBox {
@@ -291,6 +301,9 @@ mod tests {
         let c = a.grow(1).intersect(&b).unwrap();
         assert_eq!((c.lo, c.hi), ([4, 4, 8], [8, 8, 8]));
         assert!(a.grow(2).contains_box(&a));
+        assert_eq!(a.grow_by([2; 3]), a.grow(2));
+        let d = a.grow_by([1, 0, -2]);
+        assert_eq!((d.lo, d.hi), ([-1, 0, 2], [8, 7, 5]));
         assert!(IndexBox::new([1; 3], [0; 3]).is_err());
     }
 }

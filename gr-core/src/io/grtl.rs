@@ -185,6 +185,36 @@ pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
 where
     F: FnOnce(&mut BufWriter<File>) -> Result<()>,
 {
+    write_atomic_path(path, |tmp| {
+        let file = OpenOptions::new()
+            .write(true)
+            .truncate(true)
+            .open(tmp)
+            .map_err(|e| tmp_err(path, tmp, e))?;
+        let mut w = BufWriter::new(file);
+        write(&mut w)?;
+        w.into_inner()
+            .map_err(|e| tmp_err(path, tmp, e.into_error()))?;
+        Ok(())
+    })
+}
+
+/// Writes a file atomically through a library that opens files by name (HDF5): `write` is
+/// given the path of a new, empty temporary file in the folder of `path`, which it overwrites
+/// and closes; the file is then synced to disk and renamed to `path`. On any error the
+/// temporary file is removed and an existing file at `path` is left untouched.
+///
+/// The temporary name (`.NAME.tmp-PID-N`) is reserved by creating the file exclusively before
+/// `write` runs, so two writers never share one. `write` reports its own errors (they should
+/// name `path`).
+///
+/// # Errors
+/// [`GrError::Io`] naming `path` (and the temporary file where it concerns it), or the error
+/// of `write`.
+pub fn write_atomic_path<F>(path: &Path, write: F) -> Result<()>
+where
+    F: FnOnce(&Path) -> Result<()>,
+{
     static COUNTER: AtomicU64 = AtomicU64::new(0);
 
     let Some(file_name) = path.file_name() else {
@@ -203,24 +233,17 @@ where
         std::process::id(),
         COUNTER.fetch_add(1, Ordering::Relaxed)
     ));
-    let tmp_err = |e: io::Error| {
-        io_err(
-            path,
-            io::Error::new(e.kind(), format!("temporary file {}: {e}", tmp.display())),
-        )
-    };
 
-    let file = OpenOptions::new()
+    OpenOptions::new()
         .write(true)
         .create_new(true)
         .open(&tmp)
-        .map_err(tmp_err)?;
+        .map_err(|e| tmp_err(path, &tmp, e))?;
     let guard = RemoveOnDrop(Some(tmp.clone()));
-    let mut w = BufWriter::new(file);
-    write(&mut w)?;
-    let file = w.into_inner().map_err(|e| tmp_err(e.into_error()))?;
-    file.sync_all().map_err(tmp_err)?;
-    drop(file);
+    write(&tmp)?;
+    File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| tmp_err(path, &tmp, e))?;
     fs::rename(&tmp, path).map_err(|e| {
         io_err(
             path,
@@ -237,6 +260,14 @@ where
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// A [`GrError::Io`] for `path` about its temporary file `tmp`.
+fn tmp_err(path: &Path, tmp: &Path, e: io::Error) -> GrError {
+    io_err(
+        path,
+        io::Error::new(e.kind(), format!("temporary file {}: {e}", tmp.display())),
+    )
 }
 
 /// Writes `bytes` to `path` atomically, as [`write_atomic`].
