@@ -34,16 +34,16 @@
 //! cells; [`crate::Level::get`] returns the value of the first patch that holds a point, which
 //! may be a ghost value, so look values up through the valid boxes where that matters.
 //!
-//! [`read`] returns the [`Hierarchy`] together with a [`Meta`]: the facts of the file that
+//! [`read()`] returns the [`Hierarchy`] together with a [`Meta`]: the facts of the file that
 //! the hierarchy has no place for (ghost widths, `dt`, `iteration`, `max_level`, the finest
-//! level's `ref_ratio`). [`write`] takes both, so `write(read(f))` stores the same values,
+//! level's `ref_ratio`). [`write()`] takes both, so `write(read(f))` stores the same values,
 //! boxes and metadata as `f`; for a hierarchy made in memory, [`Meta::new`] gives the plain
 //! choice (no ghosts, no `dt`). This keeps the data model free of Chombo's details and makes
 //! the ghost layout explicit at the one place it matters, instead of a flag on every patch.
 //!
 //! # Writing
 //!
-//! [`write`] writes the GRChombo layout, all attributes scalars (the attribute reader of
+//! [`write()`] writes the GRChombo layout, all attributes scalars (the attribute reader of
 //! Chombo itself reads every attribute into one value), integers as 32-bit, values as
 //! float64, with `data_attributes` on every level. `prob_lo` is written (as a compound `x`,
 //! `y`, `z`, Chombo's real vector) only where it is not 0, `prob_hi` only where it differs
@@ -65,8 +65,8 @@ use crate::grtl::write_atomic_path;
 /// The longest variable name, in bytes, the reader and writer handle.
 pub const MAX_NAME_LEN: usize = 1024;
 
-/// What a Chombo file records beyond the [`Hierarchy`]: enough for [`write`] to reproduce a
-/// file that [`read`] returned.
+/// What a Chombo file records beyond the [`Hierarchy`]: enough for [`write()`] to reproduce a
+/// file that [`read()`] returned.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Meta {
     /// The root attribute `iteration` (the coarse step count), if the file has it.
@@ -155,9 +155,11 @@ pub fn read(path: &Path) -> Result<(Hierarchy, Meta)> {
         )));
     }
 
-    let mut levels = Vec::with_capacity(n_levels);
-    let mut metas = Vec::with_capacity(n_levels);
-    let mut ref_ratios = Vec::with_capacity(n_levels - 1);
+    // No capacity from the file's counts: a corrupt `num_levels` must fail at its first
+    // missing group, not in an allocation.
+    let mut levels = Vec::new();
+    let mut metas = Vec::new();
+    let mut ref_ratios = Vec::new();
     let mut finest_ref_ratio = 1;
     let mut prob_lo = [0.0; 3];
     let mut prob_hi = [0.0; 3];
@@ -167,7 +169,9 @@ pub fn read(path: &Path) -> Result<(Hierarchy, Meta)> {
         if !file.link_exists(&name) {
             return Err(at.err(format!("missing group '{name}' (num_levels is {n_levels})")));
         }
-        let g = group(&file, at, &name)?;
+        let g = file
+            .group(&name)
+            .ctx(at, &format!("opening group '{name}'"))?;
         let a = Attrs::of(&g, at)?;
         let dx = a.get::<f64>("dx")?;
         if !(dx.is_finite() && dx > 0.0) {
@@ -626,7 +630,7 @@ fn read_patches(
     Ok(patches)
 }
 
-/// Checks everything [`write`] needs of `h` and `meta` before a file is created.
+/// Checks everything [`write()`] needs of `h` and `meta` before a file is created.
 fn check_writable(h: &Hierarchy, meta: &Meta, at: At<'_>) -> Result<()> {
     h.check().map_err(|e| at.err(e.to_string()))?;
     if h.centering != Centering::Cell {
