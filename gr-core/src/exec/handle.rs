@@ -34,7 +34,7 @@ use crate::boxes::Boxes;
 use crate::cpu;
 use crate::device::Device;
 use crate::error::{GrError, Result};
-use crate::kernel::{KernelInfo, PointKernel};
+use crate::kernel::{check_boxes, KernelInfo, PointKernel};
 use crate::tape::{Tape, Var};
 use crate::validate;
 
@@ -317,6 +317,8 @@ impl Call {
             return Ok(());
         }
         let info = self.kernel.info();
+        // The shape first: a box too small or a missing field is the error to report.
+        check_boxes(info, boxes)?;
         let origin = format!("input of kernel {}", info.name);
         validate::check_kernel_inputs(boxes, info.inputs, &origin)
     }

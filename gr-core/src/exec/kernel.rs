@@ -6,6 +6,7 @@
 //! metadata ([`KernelInfo`]) that tells an executor which derivatives to compute with which
 //! stencil. The executors own the stencils; the pointwise code never sees the grid.
 
+use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
 use crate::real::Real;
 use crate::stencil::check_dx;
@@ -114,6 +115,46 @@ pub trait PointKernel: Send + Sync + 'static {
         d1_bar: &mut [S],
         d2_bar: &mut [S],
     );
+}
+
+/// Checks that `boxes` can be the input of the kernel `info`: cubic boxes with more than
+/// twice its ghost points per edge, one name per variable, and every input field; returns the
+/// index of each input on the variable axis.
+///
+/// # Errors
+/// [`GrError::Shape`] naming the kernel and the expected shape, or
+/// [`GrError::MissingField`].
+pub(crate) fn check_boxes(info: &KernelInfo, boxes: &Boxes) -> Result<Vec<usize>> {
+    let s = boxes.data.shape();
+    if s[2] != s[3] || s[3] != s[4] || s[1] != boxes.vars.len() {
+        return Err(GrError::Shape {
+            what: "box data (box, variable, x, y, z)".into(),
+            expected: format!("(boxes, {}, N, N, N)", boxes.vars.len()),
+            got: format!("{s:?}"),
+        });
+    }
+    let (n, nv) = (s[2], s[1]);
+    let g = info.order.ghost();
+    if n <= 2 * g {
+        return Err(GrError::Shape {
+            what: format!(
+                "boxes for kernel {} ({:?}-order stencils, {g} ghost points)",
+                info.name, info.order
+            ),
+            expected: format!("(boxes, {nv}, N, N, N) with N > {}", 2 * g),
+            got: format!("{s:?}"),
+        });
+    }
+    info.inputs
+        .iter()
+        .map(|name| {
+            boxes.var_index(name).ok_or_else(|| GrError::MissingField {
+                kernel: info.name.into(),
+                field: (*name).into(),
+                available: boxes.vars.join(", "),
+            })
+        })
+        .collect()
 }
 
 /// Checks the arguments every executor of `K` takes: `dx` finite and > 0, one parameter per

@@ -182,7 +182,7 @@ fn tile_starts(lo: i64, hi: i64, n: i64) -> Vec<i64> {
     let mut starts = Vec::new();
     let mut s = lo;
     loop {
-        if s + n - 1 >= hi {
+        if s + n > hi {
             starts.push((hi - n + 1).max(lo));
             return starts;
         }

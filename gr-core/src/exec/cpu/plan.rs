@@ -4,7 +4,7 @@
 
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
-use crate::kernel::{check_call, PointKernel, StencilOrder};
+use crate::kernel::{check_boxes, check_call, PointKernel, StencilOrder};
 use crate::stencil::{Folded, Stencil};
 
 use super::chunk::{load_unchecked, Chunk};
@@ -105,37 +105,9 @@ impl Plan {
     pub(super) fn new<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Result<Self> {
         let info = &K::INFO;
         check_call::<K>(dx, params)?;
-        let s = boxes.data.shape();
-        if s[2] != s[3] || s[3] != s[4] || s[1] != boxes.vars.len() {
-            return Err(GrError::Shape {
-                what: "box data (box, variable, x, y, z)".into(),
-                expected: format!("(boxes, {}, N, N, N)", boxes.vars.len()),
-                got: format!("{s:?}"),
-            });
-        }
-        let (n, nv) = (s[2], s[1]);
+        let input_var = check_boxes(info, boxes)?;
+        let (n, nv) = (boxes.n(), boxes.vars.len());
         let g = info.order.ghost();
-        if n <= 2 * g {
-            return Err(GrError::Shape {
-                what: format!(
-                    "boxes for kernel {} ({:?}-order stencils, {g} ghost points)",
-                    info.name, info.order
-                ),
-                expected: format!("(boxes, {nv}, N, N, N) with N > {}", 2 * g),
-                got: format!("{s:?}"),
-            });
-        }
-        let input_var = info
-            .inputs
-            .iter()
-            .map(|name| {
-                boxes.var_index(name).ok_or_else(|| GrError::MissingField {
-                    kernel: info.name.into(),
-                    field: (*name).into(),
-                    available: boxes.vars.join(", "),
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
         let n3 = n * n * n;
         let centre = g * (n * n + n + 1);
         let u_var: Vec<usize> = input_var.iter().map(|&v| v * n3).collect();
