@@ -108,6 +108,22 @@ pub enum GrError {
         /// What went wrong.
         message: String,
     },
+    /// A file does not follow its format (an AMReX plotfile's `Header`, `Cell_H` or FAB data,
+    /// ...), or data cannot be written in it: what is wrong, with the level, box and variable
+    /// where they are known.
+    #[error("{}", format_message(.path, *.level, *.patch, .var.as_deref(), .what))]
+    Format {
+        /// The file (for the pure parsers, a placeholder such as `Header`).
+        path: PathBuf,
+        /// The level of refinement, where known.
+        level: Option<usize>,
+        /// The box (FAB, patch) of the level, in file order, where known.
+        patch: Option<usize>,
+        /// The variable, where known.
+        var: Option<String>,
+        /// What is wrong.
+        what: String,
+    },
     /// The GPU executor cannot run: no adapter, no `f64` on it, a kernel without shaders of
     /// the requested precision, or a failure of the device.
     #[error("GPU executor: {problem}. To fix: {fix}")]
@@ -117,6 +133,34 @@ pub enum GrError {
         /// What to install or change.
         fix: String,
     },
+}
+
+/// The message of [`GrError::Format`]: `path: level L, box B, variable 'V': what`, with the
+/// parts that are known.
+fn format_message(
+    path: &std::path::Path,
+    level: Option<usize>,
+    patch: Option<usize>,
+    var: Option<&str>,
+    what: &str,
+) -> String {
+    let mut s = format!("{}: ", path.display());
+    let mut parts = Vec::new();
+    if let Some(l) = level {
+        parts.push(format!("level {l}"));
+    }
+    if let Some(b) = patch {
+        parts.push(format!("box {b}"));
+    }
+    if let Some(v) = var {
+        parts.push(format!("variable '{v}'"));
+    }
+    if !parts.is_empty() {
+        s.push_str(&parts.join(", "));
+        s.push_str(": ");
+    }
+    s.push_str(what);
+    s
 }
 
 /// Result with [`GrError`].

@@ -71,7 +71,7 @@ pub use autodiff::{loss, tape};
 pub use exec::gpu;
 pub use exec::{cpu, device, handle, kernel, real};
 pub use grid::{amr, boxes, interp, stencil, validate};
-pub use io::{grtl, npy};
+pub use io::{grtl, npy, plotfile};
 pub use physics::{ccz4, initial_data};
 
 pub use amr::{Centering, Hierarchy, IndexBox, Level, Patch};

@@ -1,4 +1,5 @@
-//! Files: GRTL box files and NumPy `.npy` arrays.
+//! Files: GRTL box files, AMReX plotfiles and NumPy `.npy` arrays.
 
 pub mod grtl;
 pub mod npy;
+pub mod plotfile;
