@@ -674,6 +674,16 @@ fn broken_plotfiles_give_errors_naming_file_level_and_box() {
     let (m, _) = format_error(&d);
     assert!(m.contains("Header: level 1, box 9: line 90"), "{m}");
 
+    // A domain that does not start at index 0.
+    let d = fresh("domainlo");
+    replace_in(
+        &d.join("Header"),
+        "((0,0,0) (63,63,31) (0,0,0))",
+        "((2,0,0) (63,63,31) (0,0,0))",
+    );
+    let (m, _) = format_error(&d);
+    assert!(m.contains("Header: level 1") && m.contains("not 0"), "{m}");
+
     // Not a plotfile.
     let (m, _) = format_error(&tmp.0.join("nothing-here"));
     assert!(m.contains("nothing-here/Header"), "{m}");
@@ -685,13 +695,10 @@ fn parsers_reject_malformed_text_without_panicking() {
     let h = plotfile::parse_header(&header).unwrap();
     assert_eq!(h.levels.len(), 3);
     assert_eq!(h.levels[2].boxes[0], [[3.0, 4.0], [5.0, 6.5], [0.0, 1.0]]);
-    // Every prefix of the Header is an error, none a panic.
-    for n in (0..header.len()).filter(|&n| header.is_char_boundary(n)) {
-        let cut = &header[..n];
-        // The last line may be cut inside the level path and still parse.
-        if !cut.ends_with("Level_") && !cut.ends_with("Level_2/Cel") {
-            let _ = plotfile::parse_header(cut);
-        }
+    // Every prefix of the Header that ends before its last line is an error, not a panic.
+    let last_line = header.trim_end().rfind('\n').unwrap() + 1;
+    for n in (0..last_line).filter(|&n| header.is_char_boundary(n)) {
+        assert!(plotfile::parse_header(&header[..n]).is_err(), "{n}");
     }
     for (from, to, says) in [
         ("HyperCLaw-V1.1", "HyperCLaw-V1.2", "version"),
@@ -783,6 +790,13 @@ fn writes_replace_plotfiles_only() {
     v.vars[1] = "b c".into();
     let e = plotfile::write(&tmp.0.join("v"), &v).unwrap_err();
     assert!(e.to_string().contains("variable 'b c'"), "{e}");
+    let mut v = small();
+    v.levels[0].domain.lo = [-1, 0, 0];
+    let e = plotfile::write(&tmp.0.join("v"), &v).unwrap_err();
+    assert!(
+        e.to_string().contains("level 0") && e.to_string().contains("not 0"),
+        "{e}"
+    );
     let mut v = small();
     v.levels[0].patches[0].bx.hi[0] = 4;
     assert!(matches!(

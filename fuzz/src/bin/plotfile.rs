@@ -114,7 +114,12 @@ enum Kind {
 /// Byte offsets of the starts of the lines of `b`.
 fn line_starts(b: &[u8]) -> Vec<usize> {
     std::iter::once(0)
-        .chain(b.iter().enumerate().filter(|(_, &c)| c == b'\n').map(|(i, _)| i + 1))
+        .chain(
+            b.iter()
+                .enumerate()
+                .filter(|(_, &c)| c == b'\n')
+                .map(|(i, _)| i + 1),
+        )
         .filter(|&i| i < b.len())
         .collect()
 }
@@ -122,7 +127,11 @@ fn line_starts(b: &[u8]) -> Vec<usize> {
 /// The range of the `k`-th run of ASCII digits (with a leading '-') in `b`, if any.
 fn number_at(b: &[u8], from: usize) -> Option<(usize, usize)> {
     let start = (from..b.len()).find(|&i| b[i].is_ascii_digit())?;
-    let start = if start > 0 && b[start - 1] == b'-' { start - 1 } else { start };
+    let start = if start > 0 && b[start - 1] == b'-' {
+        start - 1
+    } else {
+        start
+    };
     let end = (start + 1..b.len())
         .find(|&i| !b[i].is_ascii_digit() && b[i] != b'.' && b[i] != b'e')
         .unwrap_or(b.len());
@@ -285,11 +294,7 @@ fn main() {
             }
         }
         if (i + 1) % 100_000 == 0 {
-            eprintln!(
-                "{} inputs, {:.1} s",
-                i + 1,
-                start.elapsed().as_secs_f64()
-            );
+            eprintln!("{} inputs, {:.1} s", i + 1, start.elapsed().as_secs_f64());
         }
     }
     let [h, c, f] = counts;

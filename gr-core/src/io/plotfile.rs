@@ -38,8 +38,9 @@
 //! bytes, so that its peak memory is at most about twice the data of one level. Every size
 //! read from a file is checked against the file's real length before anything is allocated,
 //! and every error names the file and, where known, the level, box and variable. Only
-//! cell-centred data in Cartesian coordinates with one grid spacing per level (the data model
-//! of [`Hierarchy`]) is accepted; nodal boxes are rejected. Non-finite values are returned as
+//! cell-centred data in Cartesian coordinates with one grid spacing per level and domains that
+//! start at index 0 (the data model of [`Hierarchy`]; AMReX places index `i` at
+//! `prob_lo + (i − domain_lo + ½)·dx`) is accepted; nodal boxes are rejected. Non-finite values are returned as
 //! they are; the caller validates them (e.g. with [`crate::check_finite`]).
 //!
 //! The writer writes what AMReX writes on x86: `f64` little-endian, `Cell_H` with min and max
@@ -941,7 +942,7 @@ pub fn read(dir: &Path) -> Result<Hierarchy> {
 ///   folder or data file, a box count in `Cell_H` other than the Header's, a component count
 ///   other than the number of variables, a FAB whose box or component count disagrees with
 ///   `Cell_H`, a truncated FAB, a Header box that is not the `Cell_H` box, a grid spacing that
-///   differs between axes.
+///   differs between axes, a domain that does not start at index 0.
 pub fn read_levels(dir: &Path, levels: &[usize]) -> Result<Hierarchy> {
     let h = read_header(dir)?;
     levels_of(dir, h, levels)
@@ -981,6 +982,17 @@ fn levels_of(dir: &Path, h: Header, sel: &[usize]) -> Result<Hierarchy> {
                 format!(
                     "grid spacing {:?} differs between axes; the data model has one dx per level",
                     lh.dx
+                ),
+            ));
+        }
+        if lh.domain.lo != [0; 3] {
+            return Err(format_err(
+                &header_path,
+                Some(l),
+                None,
+                format!(
+                    "the domain starts at index {:?}, not 0: AMReX places index i at prob_lo + (i - domain_lo + 1/2) dx, the data model at prob_lo + (i + 1/2) dx, so such plotfiles are not supported",
+                    lh.domain.lo
                 ),
             ));
         }
@@ -1336,6 +1348,17 @@ fn check_writable(dir: &Path, h: &Hierarchy) -> Result<()> {
                 format!("grid spacing {}", level.dx),
             ));
         }
+        if level.domain.lo != [0; 3] {
+            return Err(bad(
+                Some(l),
+                None,
+                None,
+                format!(
+                    "the domain starts at index {:?}, not 0 (AMReX would place the data elsewhere)",
+                    level.domain.lo
+                ),
+            ));
+        }
         if box_points(&level.domain).is_none() {
             return Err(bad(
                 Some(l),
@@ -1378,7 +1401,8 @@ fn check_writable(dir: &Path, h: &Hierarchy) -> Result<()> {
 /// # Errors
 /// * [`GrError::Format`] naming `dir` if `h` cannot be written as a plotfile: vertex-centred
 ///   data, no levels or variables, a variable name with blanks, non-finite time or geometry,
-///   a grid spacing that is not positive, boxes outside AMReX's `int` range; or if `dir`
+///   a grid spacing that is not positive, a domain that does not start at index 0, boxes
+///   outside AMReX's `int` range; or if `dir`
 ///   exists and is not a plotfile;
 /// * [`GrError::Shape`] or [`GrError::InvalidParameter`] from [`Hierarchy::check`];
 /// * [`GrError::Io`] naming the file that could not be written.
