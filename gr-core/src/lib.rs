@@ -73,7 +73,7 @@ pub use exec::{cpu, device, handle, kernel, real};
 pub use grid::{amr, boxes, interp, stencil, tiles, validate};
 #[cfg(feature = "hdf5")]
 pub use io::chombo;
-pub use io::{grtl, npy};
+pub use io::{grtl, npy, plotfile};
 pub use physics::{ccz4, initial_data};
 
 pub use amr::{Centering, Hierarchy, IndexBox, Level, Patch};
