@@ -1,5 +1,5 @@
 //! Execution of generated kernels: the interface the macro implements ([`kernel`]), the
-//! run-time handle ([`handle`]), SIMD lanes ([`real`]), the CPU and GPU executors and the
+//! run-time handle ([`handle`]) and its runs on levels of mesh refinement ([`levels`]), SIMD lanes ([`real`]), the CPU and GPU executors and the
 //! switch between them ([`device`]).
 
 pub mod cpu;
@@ -8,5 +8,6 @@ pub mod device;
 pub mod gpu;
 pub mod handle;
 pub mod kernel;
+pub mod levels;
 mod precision;
 pub mod real;

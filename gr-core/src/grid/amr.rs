@@ -187,6 +187,17 @@ impl Level {
         self.patches.iter().find_map(|q| q.get(v, p))
     }
 
+    /// The level's spacing, domain and step, with no patches.
+    #[must_use]
+    pub fn clone_geometry(&self) -> Level {
+        Level {
+            dx: self.dx,
+            domain: self.domain,
+            step: self.step,
+            patches: Vec::new(),
+        }
+    }
+
     /// Number of points in all patches.
     #[must_use]
     pub fn n_points(&self) -> usize {
@@ -229,6 +240,88 @@ impl Hierarchy {
         let dx = self.levels[l].dx;
         let o = self.centering.offset();
         std::array::from_fn(|d| self.prob_lo[d] + (p[d] as f64 + o) * dx)
+    }
+
+    /// The hierarchy with only the variables `names`, in that order.
+    ///
+    /// # Errors
+    /// [`GrError::MissingField`] naming the first variable the hierarchy lacks (`what` says
+    /// who needs it) and the variables it has.
+    pub fn select(&self, names: &[&str], what: &str) -> Result<Hierarchy> {
+        let idx = names
+            .iter()
+            .map(|n| {
+                self.var_index(n).ok_or_else(|| GrError::MissingField {
+                    kernel: what.into(),
+                    field: (*n).into(),
+                    available: self.vars.join(", "),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let levels = self
+            .levels
+            .iter()
+            .map(|l| Level {
+                patches: l
+                    .patches
+                    .iter()
+                    .map(|p| Patch {
+                        bx: p.bx,
+                        data: p.data.select(ndarray::Axis(0), &idx),
+                    })
+                    .collect(),
+                ..l.clone_geometry()
+            })
+            .collect();
+        Ok(Hierarchy {
+            vars: names.iter().map(|n| (*n).to_string()).collect(),
+            levels,
+            ..self.clone_geometry()
+        })
+    }
+
+    /// The refinement ratios between consecutive entries of `levels` (increasing level
+    /// numbers of this hierarchy): the products of the ratios in between.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] if `levels` is not increasing or names a level the
+    /// hierarchy does not have.
+    pub fn ratios_between(&self, levels: &[usize]) -> Result<Vec<usize>> {
+        if let Some(&l) = levels.iter().find(|&&l| l >= self.levels.len()) {
+            return Err(GrError::InvalidParameter {
+                name: "level".into(),
+                why: format!(
+                    "{l} does not exist (the data has {} levels)",
+                    self.levels.len()
+                ),
+            });
+        }
+        levels
+            .windows(2)
+            .map(|w| {
+                if w[1] <= w[0] {
+                    return Err(GrError::InvalidParameter {
+                        name: "levels".into(),
+                        why: format!("{levels:?} must be increasing"),
+                    });
+                }
+                Ok(self.ref_ratios[w[0]..w[1]].iter().product())
+            })
+            .collect()
+    }
+
+    /// The hierarchy's geometry and time, with no variables and no levels.
+    #[must_use]
+    pub fn clone_geometry(&self) -> Hierarchy {
+        Hierarchy {
+            vars: Vec::new(),
+            time: self.time,
+            prob_lo: self.prob_lo,
+            prob_hi: self.prob_hi,
+            centering: self.centering,
+            ref_ratios: self.ref_ratios.clone(),
+            levels: Vec::new(),
+        }
     }
 
     /// Checks that the shapes agree: every patch holds one entry per variable over its box,
