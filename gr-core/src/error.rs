@@ -127,9 +127,9 @@ pub enum GrError {
         /// The file (for the pure parsers, a placeholder such as `Header`).
         path: PathBuf,
         /// The level of refinement, where known.
-        level: Option<usize>,
+        level: Option<u32>,
         /// The box (FAB, patch) of the level, in file order, where known.
-        patch: Option<usize>,
+        patch: Option<u32>,
         /// The variable, where known.
         var: Option<String>,
         /// What is wrong.
@@ -150,8 +150,8 @@ pub enum GrError {
 /// parts that are known.
 fn format_message(
     path: &std::path::Path,
-    level: Option<usize>,
-    patch: Option<usize>,
+    level: Option<u32>,
+    patch: Option<u32>,
     var: Option<&str>,
     what: &str,
 ) -> String {
@@ -172,6 +172,13 @@ fn format_message(
     }
     s.push_str(what);
     s
+}
+
+/// A level or box number as stored in [`GrError::Format`] (saturating; no file has 2³² of
+/// either).
+#[must_use]
+pub fn index_u32(i: usize) -> u32 {
+    u32::try_from(i).unwrap_or(u32::MAX)
 }
 
 /// Result with [`GrError`].

@@ -57,7 +57,7 @@ use ndarray::Array4;
 use rayon::prelude::*;
 
 use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
-use crate::error::{GrError, Result};
+use crate::error::{index_u32, GrError, Result};
 use crate::io::grtl::io_err;
 
 /// The plotfile version this module reads and writes.
@@ -202,8 +202,8 @@ impl Fail {
         };
         GrError::Format {
             path: path.to_path_buf(),
-            level: self.level.or(level),
-            patch: self.patch,
+            level: self.level.or(level).map(index_u32),
+            patch: self.patch.map(index_u32),
             var: self.var,
             what,
         }
@@ -888,8 +888,8 @@ fn format_err(
 ) -> GrError {
     GrError::Format {
         path: path.to_path_buf(),
-        level,
-        patch,
+        level: level.map(index_u32),
+        patch: patch.map(index_u32),
         var: None,
         what: what.into(),
     }
@@ -1074,8 +1074,8 @@ fn read_level(dir: &Path, h: &Header, l: usize, dx: f64) -> Result<Level> {
                     ..
                 } => GrError::Format {
                     path,
-                    level: Some(l),
-                    patch: Some(b),
+                    level: Some(index_u32(l)),
+                    patch: Some(index_u32(b)),
                     var,
                     what,
                 },
@@ -1294,8 +1294,8 @@ fn check_writable(dir: &Path, h: &Hierarchy) -> Result<()> {
     let bad = |level: Option<usize>, patch: Option<usize>, var: Option<&str>, what: String| {
         GrError::Format {
             path: dir.to_path_buf(),
-            level,
-            patch,
+            level: level.map(index_u32),
+            patch: patch.map(index_u32),
             var: var.map(str::to_string),
             what: format!("cannot be written as a plotfile: {what}"),
         }

@@ -6,10 +6,15 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
-use gr_core::ccz4::Ricci;
-use gr_core::{grtl, npy, validate, Boxes, Call, Device, GrError, Precision};
+use gr_core::ccz4::{self, Ricci};
+use gr_core::tiles::Fill;
+use gr_core::{
+    grtl, npy, validate, Boxes, Call, Device, GrError, Hierarchy, LevelOptions, LevelOutputs,
+    Precision,
+};
 use ndarray::{Array5, Axis};
 
+use super::files::{parse_rename, read_hierarchy, select_levels, write_hierarchy, Format};
 use super::{CliError, Result};
 use crate::formulations::{formulation_parser, Formulation};
 
@@ -89,19 +94,37 @@ pub enum PrecisionArg {
     F32,
 }
 
-/// The input arguments shared by `gr constraints` and `gr loss`: a GRTL file, its layout,
-/// the Ricci variant and the device.
+/// The input arguments shared by `gr constraints` and `gr loss`: the state file and its
+/// layout, the Ricci variant, the formulation and the device.
 #[derive(Clone, Debug, Args)]
 pub struct StateArgs {
-    /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
-    #[arg(value_name = "INPUT.dat")]
+    /// The state to read: a GRTL box file (.dat: raw float64, 25 CCZ4 variables per point), an
+    /// AMReX plotfile folder (GRTeclyn) or a Chombo HDF5 file (.h5, .hdf5: GRChombo).
+    #[arg(value_name = "INPUT")]
     pub input: PathBuf,
-    /// Grid spacing (the same along x, y and z).
+    /// The input's format [default: from the path: a folder is a plotfile, .h5 or .hdf5 an
+    /// HDF5 file, anything else a GRTL box file].
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// Grid spacing of a GRTL box file (the same along x, y and z); plotfiles and HDF5 files
+    /// give their own per level.
     #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
-    pub dx: f64,
-    /// Points per box edge N, ghost points included (the file stores boxes of N^3 points).
+    pub dx: Option<f64>,
+    /// Points per box edge N, ghost points included: the boxes of a GRTL file (it stores boxes
+    /// of N^3 points), or the boxes the levels of a plotfile or HDF5 file are cut into.
     #[arg(long, value_name = "N", default_value_t = 16, value_parser = super::box_size)]
     pub box_size: usize,
+    /// A level of a plotfile or HDF5 file (repeatable) [default: every level].
+    #[arg(long = "level", value_name = "L")]
+    pub levels: Vec<usize>,
+    /// A variable of the file under another name, NAME=OURNAME (repeatable), for files whose
+    /// names are not GRTeclyn's (chi, h11, ..., lapse, shift1, ...), e.g. `--var alpha=lapse`.
+    #[arg(long = "var", value_name = "NAME=OURNAME", value_parser = parse_rename)]
+    pub renames: Vec<(String, String)>,
+    /// Fill the points a box needs beyond a level's patches from the next coarser level
+    /// (4th-order Lagrange) instead of leaving the cells that read them without a value.
+    #[arg(long)]
+    pub fill_from_coarse: bool,
     /// Which Γ^i the Ricci tensor of H uses.
     #[arg(long, value_enum, default_value_t = RicciArg::Metric)]
     pub ricci: RicciArg,
@@ -178,14 +201,72 @@ impl StateArgs {
         Ok((device, line))
     }
 
-    /// Reads and validates the input with the variables of `--formulation` ([`read_state`]).
+    /// The format of the input (`--format` or from the path).
+    #[must_use]
+    pub fn format(&self) -> Format {
+        Format::resolve(self.format, &self.input)
+    }
+
+    /// The grid spacing of a GRTL box file (`--dx`).
+    ///
+    /// # Errors
+    /// [`CliError::Read`] if `--dx` is missing.
+    pub fn dx(&self) -> Result<f64> {
+        self.dx.ok_or_else(|| CliError::Read {
+            path: self.input.clone(),
+            source: GrError::InvalidParameter {
+                name: "--dx".into(),
+                why: "a GRTL box file stores no grid spacing: give it with --dx".into(),
+            },
+        })
+    }
+
+    /// Reads a plotfile or HDF5 input with `--var`'s names, and the levels `--level` selects.
+    ///
+    /// # Errors
+    /// [`CliError::Read`] naming the file (and level, box, variable where the reader knows
+    /// them); [`CliError::Compute`] for the checks of [`StateArgs::call`]; `--dx` with such a
+    /// file.
+    pub fn read_levels(&self) -> Result<(Hierarchy, Vec<usize>)> {
+        let _ = self.call(Device::Cpu, false)?;
+        if self.dx.is_some() {
+            return Err(CliError::Read {
+                path: self.input.clone(),
+                source: GrError::InvalidParameter {
+                    name: "--dx".into(),
+                    why: "plotfiles and HDF5 files give the grid spacing of each level".into(),
+                },
+            });
+        }
+        let h = read_hierarchy(&self.input, self.format(), &self.renames)?;
+        let levels = select_levels(&self.input, &h, &self.levels)?;
+        Ok((h, levels))
+    }
+
+    /// How the levels are cut into boxes for `call`: `--box-size` points per edge, ghost
+    /// points included, and `--fill-from-coarse`.
+    #[must_use]
+    pub fn level_options(&self, call: &Call) -> LevelOptions {
+        let g = call.kernel().info().order.ghost();
+        LevelOptions {
+            box_interior: self.box_size.saturating_sub(2 * g).max(1),
+            fill: if self.fill_from_coarse {
+                Fill::Coarse
+            } else {
+                Fill::Flat
+            },
+        }
+    }
+
+    /// Reads and validates a GRTL box file with the variables of `--formulation`
+    /// ([`read_state`]).
     ///
     /// # Errors
     /// As [`read_state`], and [`CliError::Compute`] for `--ricci evolved` with a formulation
     /// other than ccz4 (their kernels use the metric Ricci tensor) or `--param` with ccz4.
     pub fn read(&self) -> Result<Boxes> {
         // The call's own checks (--ricci, --param) come before the file is read.
-        let _ = self.call(Device::Cpu)?;
+        let _ = self.call(Device::Cpu, false)?;
         let vars = self.formulation.vars();
         if self.unchecked {
             grtl::read_with_vars(&self.input, self.box_size, &vars).map_err(|source| {
@@ -199,14 +280,14 @@ impl StateArgs {
         }
     }
 
-    /// The kernel call of `--formulation`, `--ricci`, `--param` and `--unchecked` on
-    /// `device`.
+    /// The kernel call of `--formulation`, `--ricci` and `--param` on `device`, validating
+    /// its inputs if `checked` (the boxes of a GRTL file are validated as they are read).
     ///
     /// # Errors
     /// [`CliError::Compute`] for `--ricci evolved` with a formulation other than ccz4 (their
     /// kernels use the metric Ricci tensor), `--param` with ccz4, or a parameter the
     /// formulation does not have.
-    pub fn call(&self, device: Device) -> Result<Call> {
+    pub fn call(&self, device: Device, checked: bool) -> Result<Call> {
         let f = self.formulation;
         let bad = |name: &str, why: String| CliError::Compute {
             path: self.input.clone(),
@@ -230,8 +311,11 @@ impl StateArgs {
                 source,
             })?
             .device(device);
-        // `read` has validated the state already (with the file's name in the errors).
-        Ok(call.unchecked())
+        Ok(if checked && !self.unchecked {
+            call
+        } else {
+            call.unchecked()
+        })
     }
 }
 
@@ -241,8 +325,11 @@ pub struct ConstraintsArgs {
     /// The state to read.
     #[command(flatten)]
     pub state: StateArgs,
-    /// Write H, M1, M2, M3 at every interior point to this .npy file.
-    #[arg(short, long, value_name = "OUT.npy")]
+    /// Write H, M1, M2, M3: for a GRTL box file, at every interior point to this .npy file;
+    /// for a plotfile or HDF5 input, on the levels' patches (components Ham, Mom1, Mom2,
+    /// Mom3, NaN where the stencil has no data) as a plotfile folder, or an HDF5 file when
+    /// OUT ends in .h5 or .hdf5.
+    #[arg(short, long, value_name = "OUT")]
     pub output: Option<PathBuf>,
 }
 
@@ -430,25 +517,47 @@ pub fn read_state_vars(path: &Path, n: usize, vars: &[&str]) -> Result<Boxes> {
     Ok(boxes)
 }
 
-/// Runs `gr constraints`: opens the device, reads and validates the input, computes H and
-/// M_i with [`ccz4::constraints_on`] (timed alone), writes the `.npy` file if asked, and
-/// writes the summary to `out`.
+/// Runs `gr constraints` on a GRTL box file ([`run_boxes`]) or on the levels of a plotfile
+/// or HDF5 file ([`run_levels`]), writing the summary to `out`.
+///
+/// # Errors
+/// Those of [`run_boxes`] and [`run_levels`].
+pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<()> {
+    match args.state.format() {
+        Format::Dat => run_boxes(args, out).map(drop),
+        Format::Plotfile | Format::Hdf5 => run_levels(args, out).map(drop),
+    }
+}
+
+/// `gr constraints` on a GRTL box file: opens the device, reads and validates the input,
+/// computes H and M_i (timed alone), writes the `.npy` file if asked, and writes the summary
+/// to `out`.
 ///
 /// # Errors
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
-pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
+pub fn run_boxes(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsReport> {
     let (device, device_line) = args.state.open_device()?;
+    let dx = args.state.dx()?;
     let boxes = args.state.read()?;
-    let call = args.state.call(device)?;
+    let call = args.state.call(device, false)?;
     let start = Instant::now();
-    let c = call.forward(&boxes, args.state.dx);
+    let c = call.forward(&boxes, dx);
     let kernel_time = start.elapsed();
     let c = c.map_err(|source| CliError::Compute {
         path: args.state.input.clone(),
         source,
     })?;
     if let Some(path) = &args.output {
+        if Format::of_path(path) != Format::Dat || path.extension().is_none_or(|e| e != "npy") {
+            return Err(CliError::Write {
+                path: path.clone(),
+                source: GrError::InvalidParameter {
+                    name: "-o".into(),
+                    why: "the constraints of a GRTL box file are written as a .npy file".into(),
+                },
+            });
+        }
         npy::write_interior_outputs(path, &c).map_err(|source| CliError::Write {
             path: path.clone(),
             source,
@@ -459,7 +568,7 @@ pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsRep
     let report = ConstraintsReport {
         input: args.state.input.clone(),
         n: args.state.box_size,
-        dx: args.state.dx,
+        dx,
         ricci: args.state.ricci,
         formulation: args.state.formulation,
         per_box,
@@ -467,6 +576,209 @@ pub fn run(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<ConstraintsRep
         points: s[0] * s[2] * s[3] * s[4],
         kernel_time,
         threads: rayon::current_num_threads(),
+        device: device_line,
+        output: args.output.clone(),
+    };
+    write!(out, "{report}").map_err(CliError::Report)?;
+    Ok(report)
+}
+
+/// What `gr constraints` computed on levels, with [`fmt::Display`] as the summary.
+#[derive(Clone, Debug)]
+pub struct LevelsReport {
+    /// The input file.
+    pub input: PathBuf,
+    /// Its format.
+    pub format: Format,
+    /// The Ricci variant.
+    pub ricci: RicciArg,
+    /// The formulation.
+    pub formulation: Formulation,
+    /// The constraints and what was done per level.
+    pub result: LevelOutputs,
+    /// Norms per level over the cells with a value.
+    pub norms: Vec<Norms>,
+    /// Per level and component (H, M1, M2, M3), the largest |ours − the file's own| over the
+    /// cells with a value, divided by the file's max |.| of the component on the level, when
+    /// the file has `Ham` and `Mom1..3`.
+    pub agreement: Vec<Option<[f64; 4]>>,
+    /// Time to read the file.
+    pub read_time: Duration,
+    /// Where the kernel ran.
+    pub device: String,
+    /// The file written, if any.
+    pub output: Option<PathBuf>,
+}
+
+impl fmt::Display for LevelsReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let h = &self.result.outputs;
+        writeln!(
+            f,
+            "{} ({:?}): {} level(s), t = {}, Ricci: {}",
+            self.input.display(),
+            self.format,
+            h.levels.len(),
+            h.time,
+            self.ricci.describe()
+        )?;
+        if self.formulation != Formulation::CCZ4 {
+            writeln!(f, "formulation: {}", self.formulation)?;
+        }
+        writeln!(
+            f,
+            "rms and max |.| over the cells with a value; a cell has none (NaN) where its stencil reaches beyond the level's data"
+        )?;
+        write!(
+            f,
+            "{:>5} {:>9} {:>9} {:>8}",
+            "level", "dx", "cells", "no value"
+        )?;
+        for c in ["H", "M1", "M2", "M3"] {
+            write!(
+                f,
+                " {:>11} {:>11}",
+                format!("rms({c})"),
+                format!("max|{c}|")
+            )?;
+        }
+        writeln!(f)?;
+        for ((run, nm), lev) in self.result.runs.iter().zip(&self.norms).zip(&h.levels) {
+            write!(
+                f,
+                "{:>5} {:>9} {:>9} {:>8}",
+                run.level, lev.dx, run.cells, run.nan_cells
+            )?;
+            for c in 0..4 {
+                write!(f, " {:>11.4e} {:>11.4e}", nm.rms[c], nm.max[c])?;
+            }
+            writeln!(f)?;
+        }
+        for (run, agree) in self.result.runs.iter().zip(&self.agreement) {
+            if let Some(a) = agree {
+                writeln!(
+                    f,
+                    "level {}: max |ours - the file's own| / the file's max |.| on the level: Ham {:.2e}, Mom1 {:.2e}, Mom2 {:.2e}, Mom3 {:.2e}",
+                    run.level, a[0], a[1], a[2], a[3]
+                )?;
+            }
+            if run.coarse_points > 0 {
+                writeln!(
+                    f,
+                    "level {}: {} box points filled from level {} (--fill-from-coarse)",
+                    run.level,
+                    run.coarse_points,
+                    run.level.saturating_sub(1)
+                )?;
+            }
+        }
+        if let Some(p) = &self.output {
+            writeln!(
+                f,
+                "wrote {}: Ham, Mom1, Mom2, Mom3 on the levels above",
+                p.display()
+            )?;
+        }
+        writeln!(f, "device: {}", self.device)?;
+        let boxes: usize = self.result.runs.iter().map(|r| r.boxes).sum();
+        let cut: Duration = self.result.runs.iter().map(|r| r.cut_time).sum();
+        let kernel: Duration = self.result.runs.iter().map(|r| r.kernel_time).sum();
+        writeln!(
+            f,
+            "read: {:.3} s; cut into {boxes} boxes and checked: {:.3} s; kernel: {:.3} s",
+            self.read_time.as_secs_f64(),
+            cut.as_secs_f64(),
+            kernel.as_secs_f64()
+        )
+    }
+}
+
+/// The norms over the non-NaN values of each level's four components.
+fn level_norms(h: &Hierarchy) -> Vec<Norms> {
+    h.levels
+        .iter()
+        .map(|l| {
+            let (mut sq, mut max, mut n) = ([0.0_f64; 4], [0.0_f64; 4], 0_usize);
+            for p in &l.patches {
+                for (c, comp) in p.data.axis_iter(Axis(0)).enumerate().take(4) {
+                    for &v in comp.iter().filter(|v| !v.is_nan()) {
+                        sq[c] += v * v;
+                        max[c] = max[c].max(v.abs());
+                        n += usize::from(c == 0);
+                    }
+                }
+            }
+            Norms {
+                rms: sq.map(|s| (s / n.max(1) as f64).sqrt()),
+                max,
+            }
+        })
+        .collect()
+}
+
+/// Per level and component (H, M1, M2, M3), the largest |ours − the file's| over the cells
+/// with a value, relative to the file's max |.| of that component on the level, where the
+/// input has `Ham` and `Mom1..3`.
+fn agreement(input: &Hierarchy, levels: &[usize], ours: &Hierarchy) -> Vec<Option<[f64; 4]>> {
+    let Ok(theirs) = input.select(&ccz4::CONSTRAINT_NAMES, "the comparison") else {
+        return vec![None; levels.len()];
+    };
+    levels
+        .iter()
+        .zip(&ours.levels)
+        .map(|(&l, mine)| {
+            let (mut worst, mut max) = ([0.0_f64; 4], [0.0_f64; 4]);
+            for (pm, pf) in mine.patches.iter().zip(&theirs.levels[l].patches) {
+                for ((c, i, j, k), &b) in pf.data.indexed_iter() {
+                    max[c] = max[c].max(b.abs());
+                    let a = pm.data[(c, i, j, k)];
+                    if !a.is_nan() {
+                        worst[c] = worst[c].max((a - b).abs());
+                    }
+                }
+            }
+            Some(std::array::from_fn(|c| worst[c] / max[c]))
+        })
+        .collect()
+}
+
+/// `gr constraints` on the levels of a plotfile or HDF5 file: reads the file, computes H and
+/// M_i on every selected level ([`Call::forward_levels`]), compares them with the file's own
+/// where it has them, writes them as a plotfile or HDF5 file if asked, and writes the summary
+/// to `out`.
+///
+/// # Errors
+/// [`CliError::Read`], [`CliError::Compute`] (including a state that fails validation, named
+/// by level, patch and cell), [`CliError::Write`] or [`CliError::Report`].
+pub fn run_levels(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<LevelsReport> {
+    let (device, device_line) = args.state.open_device()?;
+    let start = Instant::now();
+    let (h, levels) = args.state.read_levels()?;
+    let read_time = start.elapsed();
+    let call = args.state.call(device, true)?;
+    let origin = args.state.input.display().to_string();
+    let result = call
+        .forward_levels(&h, &levels, args.state.level_options(&call), &origin)
+        .map_err(|source| CliError::Compute {
+            path: args.state.input.clone(),
+            source,
+        })?;
+    if let Some(path) = &args.output {
+        let format = match Format::of_path(path) {
+            Format::Hdf5 => Format::Hdf5,
+            _ => Format::Plotfile,
+        };
+        write_hierarchy(path, format, &result.outputs)?;
+    }
+    let report = LevelsReport {
+        input: args.state.input.clone(),
+        format: args.state.format(),
+        ricci: args.state.ricci,
+        formulation: args.state.formulation,
+        norms: level_norms(&result.outputs),
+        agreement: agreement(&h, &levels, &result.outputs),
+        result,
+        read_time,
         device: device_line,
         output: args.output.clone(),
     };

@@ -54,8 +54,12 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> Result<()> {
     let cons = ConstraintsArgs {
         state: StateArgs {
             input: state,
-            dx: gen.dx,
+            format: None,
+            dx: Some(gen.dx),
             box_size: gen.box_size,
+            levels: Vec::new(),
+            renames: Vec::new(),
+            fill_from_coarse: false,
             ricci: RicciArg::Metric,
             device: DeviceArg::Cpu,
             precision: None,
@@ -65,6 +69,6 @@ pub fn run(args: &DemoArgs, out: &mut dyn Write) -> Result<()> {
         },
         output: Some(npy),
     };
-    let _report: ConstraintsReport = super::constraints::run(&cons, out)?;
+    let _report: ConstraintsReport = super::constraints::run_boxes(&cons, out)?;
     Ok(())
 }

@@ -7,9 +7,11 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use gr_core::loss::{Loss, LossReport, Reduction};
-use gr_core::npy;
+use gr_core::{npy, tiles, Boxes, GrError};
+use ndarray::Axis;
 
 use super::constraints::{RicciArg, StateArgs};
+use super::files::Format;
 use super::{CliError, Result};
 use crate::formulations::Formulation;
 
@@ -142,20 +144,32 @@ impl fmt::Display for LossCliReport {
 /// # Errors
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
-pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
+pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
+    match args.state.format() {
+        Format::Dat => run_boxes(args, out).map(drop),
+        Format::Plotfile | Format::Hdf5 => run_levels(args, out),
+    }
+}
+
+/// `gr loss` on a GRTL box file (see [`run`]).
+///
+/// # Errors
+/// As [`run`].
+pub fn run_boxes(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     let (device, device_line) = args.state.open_device()?;
+    let dx = args.state.dx()?;
     let boxes = args.state.read()?;
     let compute_err = |source| CliError::Compute {
         path: args.state.input.clone(),
         source,
     };
-    let loss = Loss::new(args.state.call(device)?).map_err(compute_err)?;
+    let loss = Loss::new(args.state.call(device, false)?).map_err(compute_err)?;
     let start = Instant::now();
     let (report, grad) = if args.grad_out.is_some() {
-        loss.with_gradient(&boxes, args.state.dx, Reduction::Total)
+        loss.with_gradient(&boxes, dx, Reduction::Total)
             .map(|(r, g)| (r, Some(g)))
     } else {
-        loss.report(&boxes, args.state.dx).map(|r| (r, None))
+        loss.report(&boxes, dx).map(|r| (r, None))
     }
     .map_err(compute_err)?;
     let time = start.elapsed();
@@ -168,7 +182,7 @@ pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     let report = LossCliReport {
         input: args.state.input.clone(),
         n: args.state.box_size,
-        dx: args.state.dx,
+        dx,
         ricci: args.state.ricci,
         formulation: args.state.formulation,
         loss: report,
@@ -179,4 +193,80 @@ pub fn run(args: &LossArgs, out: &mut dyn Write) -> Result<LossCliReport> {
     };
     write!(out, "{report}").map_err(CliError::Report)?;
     Ok(report)
+}
+
+/// `gr loss` on the levels of a plotfile or HDF5 file: per level, the loss of the boxes the
+/// level is cut into whose every interior point has its stencil inside the level's data
+/// (with `--fill-from-coarse`, also the data filled from the coarser level); the other boxes
+/// are left out, and the summary says how many.
+///
+/// # Errors
+/// As [`run`], and [`CliError::Compute`] for `--grad-out` (the gradient is written for GRTL
+/// box files only) or a level with no such box.
+pub fn run_levels(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
+    let (device, device_line) = args.state.open_device()?;
+    let compute_err = |source| CliError::Compute {
+        path: args.state.input.clone(),
+        source,
+    };
+    if args.grad_out.is_some() {
+        return Err(compute_err(GrError::InvalidParameter {
+            name: "--grad-out".into(),
+            why: "the gradient is written for GRTL box files (.dat) only".into(),
+        }));
+    }
+    let (h, levels) = args.state.read_levels()?;
+    let call = args.state.call(device, true)?;
+    let opts = args.state.level_options(&call);
+    let g = call.kernel().info().order.ghost();
+    let inputs = h
+        .select(call.kernel().info().inputs, "the loss")
+        .map_err(compute_err)?;
+    let loss = Loss::new(call).map_err(compute_err)?;
+    writeln!(
+        out,
+        "{}: L = mean(H^2) + mean(M_i^2) per level, over the boxes of {}^3 points whose stencils stay inside the level's data",
+        args.state.input.display(),
+        args.state.box_size
+    )
+    .map_err(CliError::Report)?;
+    writeln!(
+        out,
+        "{:>5} {:>9} {:>12} {:>24} {:>24} {:>24}",
+        "level", "dx", "boxes used", "L", "mean(H^2)", "mean(M^2)"
+    )
+    .map_err(CliError::Report)?;
+    for l in levels {
+        let lb = tiles::cut(&inputs, l, opts.box_interior, g, opts.fill).map_err(compute_err)?;
+        let valid = lb.valid_interior(g);
+        let keep: Vec<usize> = (0..lb.tiles.len())
+            .filter(|&b| valid.index_axis(Axis(0), b).iter().all(|&v| v))
+            .collect();
+        if keep.is_empty() {
+            return Err(compute_err(GrError::InvalidParameter {
+                name: format!("level {l}"),
+                why: format!(
+                    "none of its {} boxes of {}^3 points has its stencils inside the level's data (try a smaller --box-size or --fill-from-coarse)",
+                    lb.tiles.len(),
+                    args.state.box_size
+                ),
+            }));
+        }
+        let boxes = Boxes::new(lb.boxes.data.select(Axis(0), &keep), lb.boxes.vars.clone())
+            .map_err(compute_err)?;
+        let r = loss.report(&boxes, lb.dx).map_err(compute_err)?;
+        let t = r.total;
+        writeln!(
+            out,
+            "{l:>5} {:>9} {:>12} {:>24e} {:>24e} {:>24e}",
+            lb.dx,
+            format!("{} of {}", keep.len(), lb.tiles.len()),
+            t.loss,
+            t.mean_h2,
+            t.mean_m2
+        )
+        .map_err(CliError::Report)?;
+    }
+    writeln!(out, "device: {device_line}").map_err(CliError::Report)?;
+    Ok(())
 }

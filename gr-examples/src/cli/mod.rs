@@ -1,15 +1,18 @@
 //! The `gr` command-line tool: argument parsing (clap) and the subcommands as library
 //! functions, so that they can be tested without a process.
 //!
-//! * `gr constraints INPUT.dat --dx DX ...` ([`constraints`]): the CCZ4 Hamiltonian and
-//!   momentum constraints of a GRTL box file, with a summary table and optionally a `.npy`
-//!   file of every interior value;
+//! * `gr constraints INPUT ...` ([`constraints`]): the CCZ4 Hamiltonian and momentum
+//!   constraints of a GRTL box file (with `--dx`), an AMReX plotfile or a Chombo HDF5 file
+//!   (every level, or `--level L`), with a summary table and optionally the values as a
+//!   `.npy` file (box files) or a plotfile or HDF5 file (levels);
 //! * `gr loss INPUT.dat --dx DX ...` ([`loss`]): the constraint loss mean(H²) + mean(M_i²) per
 //!   box and of all boxes together, and optionally its gradient with respect to the input as a
 //!   `.npy` file;
 //! * `gr generate schwarzschild -o OUT.dat ...` ([`generate`]): a GRTL file of a Schwarzschild
 //!   black hole in Kerr–Schild coordinates;
 //! * `gr demo` ([`demo`]): both of the above in one go;
+//! * `gr convert IN OUT` ([`convert`]): between GRTL box files, AMReX plotfiles and Chombo
+//!   HDF5 files;
 //! * `gr interpolate INPUT.dat --factor F -o OUT.npy ...` ([`interpolate`]): the boxes of a
 //!   GRTL file on a grid 2 or 4 times finer (PyInterpX's least-squares stencils or 4-point
 //!   Lagrange), as a `.npy` file.
@@ -19,7 +22,9 @@
 //! error with its chain of causes to stderr as `error: ...`, exiting with code 1.
 
 pub mod constraints;
+pub mod convert;
 pub mod demo;
+pub mod files;
 pub mod generate;
 pub mod interpolate;
 pub mod loss;
@@ -91,6 +96,8 @@ pub enum Command {
     /// (boxes, n, n, n, 25), n = F*(N-5), axes (box, x, y, z, variable).
     #[command(after_long_help = interpolate::OUTPUT_HELP)]
     Interpolate(interpolate::InterpolateArgs),
+    /// Convert between GRTL box files (.dat), AMReX plotfiles and Chombo HDF5 files.
+    Convert(convert::ConvertArgs),
     /// Super-resolution: train a CNN to correct interpolated data with the constraint loss
     /// (no high-resolution labels), evaluate it, apply it.
     #[command(subcommand)]
@@ -180,11 +187,12 @@ pub type Result<T, E = CliError> = std::result::Result<T, E>;
 /// The [`CliError`] of the subcommand.
 pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
     match &cli.command {
-        Command::Constraints(args) => constraints::run(args, out).map(drop),
-        Command::Loss(args) => loss::run(args, out).map(drop),
+        Command::Constraints(args) => constraints::run(args, out),
+        Command::Loss(args) => loss::run(args, out),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
         Command::Interpolate(args) => interpolate::run(args, out).map(drop),
+        Command::Convert(args) => convert::run(args, out),
         Command::Sr(cmd) => sr::run(cmd, out),
     }
 }
