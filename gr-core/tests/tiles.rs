@@ -5,7 +5,7 @@
 
 use gr_core::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
 use gr_core::interp::{Interp, Method};
-use gr_core::tiles::{cut, paste, restrict, Fill, Restriction, Source};
+use gr_core::tiles::{cut, extract, paste, restrict, Fill, Restriction, Source};
 use gr_core::Boxes;
 use ndarray::{s, Array4, Array5};
 
@@ -266,6 +266,12 @@ fn bad_requests_are_errors() {
     assert!(cut(&h, 2, 8, 3, Fill::Flat).is_err());
     assert!(cut(&h, 0, 0, 3, Fill::Flat).is_err());
     assert!(restrict(&h, 1, 1, Restriction::Average).is_err());
+    let boxes = [ibox([4; 3], [7; 3]), ibox([4; 3], [8; 3])];
+    assert!(extract(&h, 1, &boxes, Fill::Flat).is_err());
+    let inside = extract(&h, 1, &boxes[..1], Fill::Flat).unwrap();
+    assert!(inside.all_from_level(0));
+    let outside = extract(&h, 1, &[ibox([2; 3], [5; 3])], Fill::Flat).unwrap();
+    assert!(!outside.all_from_level(0));
     assert!(restrict(&h, 1, 4, Restriction::Lagrange4).is_err());
     let odd = hierarchy(
         Centering::Cell,

@@ -212,34 +212,13 @@ pub fn cut(
     ghost: usize,
     fill: Fill,
 ) -> Result<LevelBoxes> {
-    h.check()?;
-    let lev = h
-        .levels
-        .get(level)
-        .ok_or_else(|| GrError::InvalidParameter {
-            name: "level".into(),
-            why: format!(
-                "{level} does not exist (the data has {} levels)",
-                h.levels.len()
-            ),
-        })?;
+    let lev = level_of(h, level)?;
     if interior == 0 {
         return Err(GrError::InvalidParameter {
             name: "box size".into(),
             why: "boxes need at least one interior point".into(),
         });
     }
-    let index = LevelIndex::new(lev).ok_or_else(|| GrError::InvalidParameter {
-        name: format!("level {level}"),
-        why: "it has no patches".into(),
-    })?;
-    let coarse = match (fill, level) {
-        (Fill::Coarse, l) if l > 0 => {
-            let ratio = h.ref_ratios[l - 1] as i64;
-            LevelIndex::new(&h.levels[l - 1]).map(|c| (c, ratio))
-        }
-        _ => None,
-    };
     let (ni, g) = (interior as i64, ghost as i64);
     let mut tiles = Vec::new();
     let mut patch_of = Vec::new();
@@ -256,21 +235,82 @@ pub fn cut(
             }
         }
     }
-    let n = interior + 2 * ghost;
+    let full: Vec<IndexBox> = tiles.iter().map(|t| t.grow(g)).collect();
+    let Extracted {
+        boxes,
+        origins,
+        sources,
+    } = extract(h, level, &full, fill)?;
+    Ok(LevelBoxes {
+        boxes,
+        tiles,
+        patch_of,
+        ghost,
+        dx: lev.dx,
+        origins,
+        sources,
+    })
+}
+
+/// Cubic boxes of a level's data at given index boxes ([`extract`]).
+#[derive(Clone, Debug)]
+pub struct Extracted {
+    /// The values, the hierarchy's variables, one box per index box.
+    pub boxes: Boxes,
+    /// The physical position of point (0, 0, 0) of each box.
+    pub origins: Vec<[f64; 3]>,
+    /// Where each point's values came from ([`Source`] as 0, 1, 2), axes (box, x, y, z).
+    pub sources: Array4<u8>,
+}
+
+impl Extracted {
+    /// Whether every point of box `b` came from the level itself ([`Source::Level`]).
+    #[must_use]
+    pub fn all_from_level(&self, b: usize) -> bool {
+        self.sources.index_axis(Axis(0), b).iter().all(|&s| s == 0)
+    }
+}
+
+/// The level `level` of `h` at each of `boxes` (cubes of one size, any position on the
+/// level's index space), points outside the level's patches filled as `fill` says.
+///
+/// # Errors
+/// [`GrError::InvalidParameter`] if the level does not exist or has no patches, or the boxes
+/// are not cubes of one size; the errors of [`Hierarchy::check`].
+pub fn extract(h: &Hierarchy, level: usize, boxes: &[IndexBox], fill: Fill) -> Result<Extracted> {
+    let lev = level_of(h, level)?;
+    let index = LevelIndex::new(lev).ok_or_else(|| GrError::InvalidParameter {
+        name: format!("level {level}"),
+        why: "it has no patches".into(),
+    })?;
+    let n = boxes.first().map_or(0, |b| b.shape()[0]);
+    if let Some(b) = boxes.iter().find(|b| b.shape() != [n; 3]) {
+        return Err(GrError::InvalidParameter {
+            name: "boxes to extract".into(),
+            why: format!("{b} is not a cube of {n}^3 points like the first"),
+        });
+    }
+    let coarse = match (fill, level) {
+        (Fill::Coarse, l) if l > 0 => {
+            let ratio = h.ref_ratios[l - 1] as i64;
+            LevelIndex::new(&h.levels[l - 1]).map(|c| (c, ratio))
+        }
+        _ => None,
+    };
     let nv = h.vars.len();
     let flat: Vec<f64> = h.vars.iter().map(|v| flat_value(v)).collect();
-    let mut data = Array5::<f64>::zeros((tiles.len(), nv, n, n, n));
-    let mut sources = Array4::<u8>::zeros((tiles.len(), n, n, n));
+    let mut data = Array5::<f64>::zeros((boxes.len(), nv, n, n, n));
+    let mut sources = Array4::<u8>::zeros((boxes.len(), n, n, n));
     data.axis_iter_mut(Axis(0))
         .into_par_iter()
         .zip(sources.axis_iter_mut(Axis(0)))
-        .zip(&tiles)
-        .for_each(|((mut bx, mut src), tile)| {
+        .zip(boxes)
+        .for_each(|((mut bx, mut src), full)| {
             for ((a, b, c), s) in src.indexed_iter_mut() {
                 let p = [
-                    tile.lo[0] - g + a as i64,
-                    tile.lo[1] - g + b as i64,
-                    tile.lo[2] - g + c as i64,
+                    full.lo[0] + a as i64,
+                    full.lo[1] + b as i64,
+                    full.lo[2] + c as i64,
                 ];
                 if let Some((patch, q)) = index.find(p) {
                     for v in 0..nv {
@@ -294,19 +334,29 @@ pub fn cut(
             }
         });
     let o = h.centering.offset();
-    let origins = tiles
+    let origins = boxes
         .iter()
-        .map(|t| std::array::from_fn(|d| h.prob_lo[d] + ((t.lo[d] - g) as f64 + o) * lev.dx))
+        .map(|b| std::array::from_fn(|d| h.prob_lo[d] + (b.lo[d] as f64 + o) * lev.dx))
         .collect();
-    Ok(LevelBoxes {
+    Ok(Extracted {
         boxes: Boxes::new(data, h.vars.clone())?,
-        tiles,
-        patch_of,
-        ghost,
-        dx: lev.dx,
         origins,
         sources,
     })
+}
+
+/// Level `level` of `h`, after checking the hierarchy.
+fn level_of(h: &Hierarchy, level: usize) -> Result<&Level> {
+    h.check()?;
+    h.levels
+        .get(level)
+        .ok_or_else(|| GrError::InvalidParameter {
+            name: "level".into(),
+            why: format!(
+                "{level} does not exist (the data has {} levels)",
+                h.levels.len()
+            ),
+        })
 }
 
 /// 1-D cubic Lagrange weights on the points −1, 0, 1, 2 at `t ∈ [0, 1)`.
