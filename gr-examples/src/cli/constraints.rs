@@ -393,17 +393,13 @@ impl ConstraintsReport {
 impl fmt::Display for ConstraintsReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let (n, ni) = (self.n, self.n.saturating_sub(4));
-        writeln!(
-            f,
-            "{}: {} box(es) of {n}^3 points, dx = {}, Ricci: {}",
+        let what = format!(
+            "{}: {} box(es) of {n}^3 points, dx = {}",
             self.input.display(),
             self.per_box.len(),
-            self.dx,
-            self.ricci.describe()
-        )?;
-        if self.formulation != Formulation::CCZ4 {
-            writeln!(f, "formulation: {}", self.formulation)?;
-        }
+            self.dx
+        );
+        write_heading(f, &what, self.ricci, self.formulation)?;
         writeln!(
             f,
             "rms = sqrt(mean of squares over the {ni}^3 interior points of a box), max = max |.| over the same points"
@@ -443,6 +439,21 @@ impl fmt::Display for ConstraintsReport {
         writeln!(f, "threads: {}", self.threads)?;
         writeln!(f, "{}", self.kernel_line())
     }
+}
+
+/// The first lines of a summary: `<what>, Ricci: <variant>`, then the formulation unless it
+/// is ccz4.
+pub(crate) fn write_heading(
+    f: &mut fmt::Formatter<'_>,
+    what: &str,
+    ricci: RicciArg,
+    formulation: Formulation,
+) -> fmt::Result {
+    writeln!(f, "{what}, Ricci: {}", ricci.describe())?;
+    if formulation != Formulation::CCZ4 {
+        writeln!(f, "formulation: {formulation}")?;
+    }
+    Ok(())
 }
 
 /// The norms of each box of constraints with axes (box, [H, M1, M2, M3], x, y, z), and over
@@ -613,18 +624,14 @@ pub struct LevelsReport {
 impl fmt::Display for LevelsReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let h = &self.result.outputs;
-        writeln!(
-            f,
-            "{} ({:?}): {} level(s), t = {}, Ricci: {}",
+        let what = format!(
+            "{} ({:?}): {} level(s), t = {}",
             self.input.display(),
             self.format,
             h.levels.len(),
-            h.time,
-            self.ricci.describe()
-        )?;
-        if self.formulation != Formulation::CCZ4 {
-            writeln!(f, "formulation: {}", self.formulation)?;
-        }
+            h.time
+        );
+        write_heading(f, &what, self.ricci, self.formulation)?;
         writeln!(
             f,
             "rms and max |.| over the cells with a value; a cell has none (NaN) where its stencil reaches beyond the level's data"

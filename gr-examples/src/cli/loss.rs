@@ -10,7 +10,7 @@ use gr_core::loss::{Loss, LossReport, Reduction};
 use gr_core::{npy, tiles, Boxes, GrError};
 use ndarray::Axis;
 
-use super::constraints::{RicciArg, StateArgs};
+use super::constraints::{write_heading, RicciArg, StateArgs};
 use super::files::Format;
 use super::{CliError, Result};
 use crate::formulations::Formulation;
@@ -79,17 +79,13 @@ impl fmt::Display for LossCliReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let nb = self.loss.per_box.len();
         let ni = self.n.saturating_sub(4);
-        writeln!(
-            f,
-            "{}: {nb} box(es) of {}^3 points, dx = {}, Ricci: {}",
+        let what = format!(
+            "{}: {nb} box(es) of {}^3 points, dx = {}",
             self.input.display(),
             self.n,
-            self.dx,
-            self.ricci.describe()
-        )?;
-        if self.formulation != Formulation::CCZ4 {
-            writeln!(f, "formulation: {}", self.formulation)?;
-        }
+            self.dx
+        );
+        write_heading(f, &what, self.ricci, self.formulation)?;
         writeln!(
             f,
             "L = mean(H^2) + mean(M_i^2), per box over its {ni}^3 interior points (M: and its 3 components)"

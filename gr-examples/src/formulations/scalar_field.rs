@@ -61,29 +61,34 @@ scalar_field_kernel! {
     S_i = S_i;
 }
 
-scalar_field_kernel! {
-    gr_core::ccz4_constraints! {
-        /// H and M_i with the scalar field as matter, metric Ricci: the GR part of
-        /// [`gr_core::ccz4_constraints!`] with H −= 16πG ρ, M_i −= 8πG S_i, in one pass.
-        /// Parameters: `G_Newton`, `m`.
-        pub struct ScalarField;
-        ricci metric;
-        fields { phi, Pi }
-        params { G_Newton = 1, m = 0 }
-        terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
-    }
+/// The scalar field's fused constraint kernel `$name` with the Ricci tensor `$gamma`.
+macro_rules! scalar_field_constraints {
+    ($(#[$doc:meta])* $name:ident, $gamma:ident) => {
+        scalar_field_kernel! {
+            gr_core::ccz4_constraints! {
+                $(#[$doc])*
+                pub struct $name;
+                ricci $gamma;
+                fields { phi, Pi }
+                params { G_Newton = 1, m = 0 }
+                terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
+            }
+        }
+    };
 }
 
-scalar_field_kernel! {
-    gr_core::ccz4_constraints! {
-        /// [`ScalarField`] with the evolved-Γ̂ Ricci tensor in H. Parameters: `G_Newton`, `m`.
-        pub struct ScalarFieldEvolved;
-        ricci Gamma;
-        fields { phi, Pi }
-        params { G_Newton = 1, m = 0 }
-        terms { ham { - 16 pi G_Newton rho } mom { - 8 pi G_Newton S_i } }
-    }
-}
+scalar_field_constraints!(
+    /// H and M_i with the scalar field as matter, metric Ricci: the GR part of
+    /// [`gr_core::ccz4_constraints!`] with H −= 16πG ρ, M_i −= 8πG S_i, in one pass.
+    /// Parameters: `G_Newton`, `m`.
+    ScalarField,
+    metric
+);
+scalar_field_constraints!(
+    /// [`ScalarField`] with the evolved-Γ̂ Ricci tensor in H. Parameters: `G_Newton`, `m`.
+    ScalarFieldEvolved,
+    Gamma
+);
 
 gr_core::constraint! {
     /// The potential of [`ScalarFieldMatter`] and its derivative: outputs `V` = ½ m² φ² and
