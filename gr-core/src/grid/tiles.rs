@@ -161,6 +161,19 @@ impl<'a> LevelIndex<'a> {
         })
     }
 
+    /// How many points from `p` along +z (at most `max`, at least 1) the patch holding `p`
+    /// holds in a row (`p` must be held).
+    fn run_z(&self, p: [i64; 3], max: usize) -> usize {
+        let q: [usize; 3] = std::array::from_fn(|d| (p[d] - self.bound.lo[d]) as usize);
+        let owner = self.owner[q];
+        let row = self.owner.slice(s![q[0], q[1], q[2]..]);
+        row.iter()
+            .take(max)
+            .take_while(|&&o| o == owner)
+            .count()
+            .max(1)
+    }
+
     /// The patch and its local index holding level index `p`.
     fn find(&self, p: [i64; 3]) -> Option<(&'a Patch, [usize; 3])> {
         if !self.bound.contains(p) {
@@ -306,30 +319,39 @@ pub fn extract(h: &Hierarchy, level: usize, boxes: &[IndexBox], fill: Fill) -> R
         .zip(sources.axis_iter_mut(Axis(0)))
         .zip(boxes)
         .for_each(|((mut bx, mut src), full)| {
-            for ((a, b, c), s) in src.indexed_iter_mut() {
-                let p = [
-                    full.lo[0] + a as i64,
-                    full.lo[1] + b as i64,
-                    full.lo[2] + c as i64,
-                ];
-                if let Some((patch, q)) = index.find(p) {
-                    for v in 0..nv {
-                        bx[(v, a, b, c)] = patch.data[(v, q[0], q[1], q[2])];
+            for a in 0..n {
+                for b in 0..n {
+                    let mut c = 0;
+                    while c < n {
+                        let p = [
+                            full.lo[0] + a as i64,
+                            full.lo[1] + b as i64,
+                            full.lo[2] + c as i64,
+                        ];
+                        if let Some((patch, q)) = index.find(p) {
+                            // The run along z that this patch holds: one slice per variable.
+                            let len = index.run_z(p, n - c);
+                            for v in 0..nv {
+                                bx.slice_mut(s![v, a, b, c..c + len])
+                                    .assign(&patch.data.slice(s![v, q[0], q[1], q[2]..q[2] + len]));
+                            }
+                            src.slice_mut(s![a, b, c..c + len]).fill(0);
+                            c += len;
+                            continue;
+                        }
+                        let (vals, source) = match coarse
+                            .as_ref()
+                            .and_then(|(ci, r)| interpolate_coarse(ci, *r, h.centering, p, nv))
+                        {
+                            Some(vals) => (vals, 1),
+                            None => (flat.clone(), 2),
+                        };
+                        for (v, val) in vals.into_iter().enumerate() {
+                            bx[(v, a, b, c)] = val;
+                        }
+                        src[(a, b, c)] = source;
+                        c += 1;
                     }
-                    *s = 0;
-                } else if let Some(vals) = coarse
-                    .as_ref()
-                    .and_then(|(ci, r)| interpolate_coarse(ci, *r, h.centering, p, nv))
-                {
-                    for (v, val) in vals.into_iter().enumerate() {
-                        bx[(v, a, b, c)] = val;
-                    }
-                    *s = 1;
-                } else {
-                    for (v, val) in flat.iter().enumerate() {
-                        bx[(v, a, b, c)] = *val;
-                    }
-                    *s = 2;
                 }
             }
         });

@@ -210,14 +210,13 @@ impl StateArgs {
     /// The grid spacing of a GRTL box file (`--dx`).
     ///
     /// # Errors
-    /// [`CliError::Read`] if `--dx` is missing.
+    /// [`CliError::Usage`] if `--dx` is missing.
     pub fn dx(&self) -> Result<f64> {
-        self.dx.ok_or_else(|| CliError::Read {
-            path: self.input.clone(),
-            source: GrError::InvalidParameter {
-                name: "--dx".into(),
-                why: "a GRTL box file stores no grid spacing: give it with --dx".into(),
-            },
+        self.dx.ok_or_else(|| {
+            CliError::Usage(format!(
+                "{} is a GRTL box file, which stores no grid spacing: give it with --dx DX",
+                self.input.display()
+            ))
         })
     }
 

@@ -136,10 +136,10 @@ pub fn run(args: &ConvertArgs, out: &mut dyn Write) -> Result<()> {
     };
     let (h, levels) = if from == Format::Dat {
         let dx = args.dx.ok_or_else(|| {
-            read_err(GrError::InvalidParameter {
-                name: "--dx".into(),
-                why: "a GRTL box file stores no grid spacing: give it with --dx".into(),
-            })
+            CliError::Usage(format!(
+                "{} is a GRTL box file, which stores no grid spacing: give it with --dx DX",
+                args.input.display()
+            ))
         })?;
         let vars: Vec<&str> = if args.vars.is_empty() {
             gr_core::CCZ4_VARS.to_vec()

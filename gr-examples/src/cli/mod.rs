@@ -41,6 +41,9 @@ use gr_core::GrError;
 /// The exit code of a failed command (usage errors exit with clap's code 2).
 pub const EXIT_FAILURE: u8 = 1;
 
+/// Exit code of a usage error (clap's).
+pub const EXIT_USAGE: u8 = 2;
+
 /// `gr`: numerical-relativity constraint diagnostics of the gr toolkit.
 ///
 /// Computes the CCZ4 Hamiltonian constraint H and momentum constraints M_i (GRChombo's
@@ -173,6 +176,10 @@ pub enum CliError {
     /// The report could not be written to standard output.
     #[error("cannot write the report to standard output")]
     Report(#[source] io::Error),
+    /// A missing or inconsistent argument that clap cannot check by itself (exit code 2, as
+    /// clap's own usage errors).
+    #[error("{0}")]
+    Usage(String),
     /// The super-resolution example failed.
     #[error("super-resolution: {0}")]
     Sr(#[from] crate::sr::SrError),
@@ -226,6 +233,13 @@ pub fn main() -> ExitCode {
     let result = run(&cli, &mut io::stdout().lock());
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(CliError::Usage(msg)) => {
+            let _ = writeln!(
+                io::stderr().lock(),
+                "error: {msg}\n\nFor more information, try '--help'."
+            );
+            ExitCode::from(EXIT_USAGE)
+        }
         Err(e) => {
             // Nothing sensible is left to do if stderr itself cannot be written.
             let _ = writeln!(io::stderr().lock(), "{}", error_report(&e));
