@@ -588,7 +588,7 @@ fn gr_constraints_and_loss_take_a_formulation_and_its_parameters() {
     args.extend(["--formulation", "gauss-bonnet", "--param", "lambda_GB=0.3"]);
     args.extend(["--param", "beta_GB=0.2", "-o", c_npy.to_str().unwrap()]);
     let summary = gr(&args).unwrap();
-    assert!(summary.contains("formulation: GaussBonnet"), "{summary}");
+    assert!(summary.contains("formulation: gauss-bonnet"), "{summary}");
     let got: ndarray::Array5<f64> = ndarray_npy::read_npy(&c_npy).unwrap();
     let want = cpu::forward::<GaussBonnet>(&boxes, dx, &[1.0, 0.3, 0.2, 0.1, 100.0, 2.5, 0.0])
         .unwrap()

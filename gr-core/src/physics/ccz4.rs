@@ -50,7 +50,7 @@ pub enum Ricci {
 ///     terms { ham { - 16 pi G_Newton rho } mom { } }
 /// }
 /// # use gr_core::PointKernel;
-/// # assert_eq!(Dust::INFO.inputs.len(), 26);
+/// # assert_eq!(Dust::INFO.inputs.len(), 18); // chi, 6 h, K, 6 A, 3 Gamma, rho
 /// ```
 #[macro_export]
 macro_rules! ccz4_constraints {
