@@ -93,6 +93,8 @@ fn library_function_and_other_methods() {
     let out = dir.join("lagrange4_f4.npy");
     let args = InterpolateArgs {
         input: random_state(),
+        format: None,
+        levels: Vec::new(),
         factor: 4,
         align_corners: true,
         weights: None,
@@ -101,7 +103,7 @@ fn library_function_and_other_methods() {
         output: out.clone(),
     };
     let mut text = Vec::new();
-    let report = interpolate::run(&args, &mut text).unwrap();
+    let report = interpolate::run_boxes(&args, &mut text).unwrap();
     assert_eq!(report.method, Method::Lagrange4);
     assert_eq!((report.boxes, report.n, report.n_out), (2, 16, 44));
     let a = npy::read_f64(&out).unwrap();
@@ -182,6 +184,8 @@ fn errors() {
     // `--weights pyinterpx` is the spelling.
     let args = InterpolateArgs {
         input: input.clone(),
+        format: None,
+        levels: Vec::new(),
         factor: 2,
         align_corners: false,
         weights: Some(WeightsArg::PyInterpX),
@@ -190,4 +194,64 @@ fn errors() {
         output: out.clone(),
     };
     assert!(args.method().is_ok());
+}
+
+#[test]
+fn levels_of_a_plotfile_interpolated_onto_a_finer_grid() {
+    let dir = scratch("levels");
+    let input = data_dir().join("grteclyn/regression_amr/plt00008");
+    let out = dir.join("fine");
+    let o = gr(&[
+        "interpolate",
+        s(&input),
+        "--factor",
+        "2",
+        "--method",
+        "lagrange4",
+        "--level",
+        "0",
+        "-o",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("level 0: dx 0.25 -> 0.125"),
+        "{}",
+        stdout(&o)
+    );
+    let fine = gr_core::plotfile::read(&out).unwrap();
+    let coarse = gr_core::plotfile::read(&input).unwrap();
+    assert_eq!(fine.levels.len(), 1);
+    assert_eq!(fine.levels[0].dx, 0.125);
+    assert_eq!(fine.levels[0].domain, coarse.levels[0].domain.refine(2));
+    // Where level 1 of the file holds the simulation's own fine data, the interpolated level 0
+    // is close to it for the smooth lapse (4th-order interpolation of a smooth field; the
+    // punctures sit in level 1, the lapse is smooth there at this resolution).
+    let lapse = coarse.var_index("lapse").unwrap();
+    let (mut compared, mut worst) = (0, 0.0_f64);
+    for p in &coarse.levels[1].patches {
+        for ((v, i, j, k), &truth) in p.data.indexed_iter() {
+            if v != lapse {
+                continue;
+            }
+            let cell = [
+                p.bx.lo[0] + i as i64,
+                p.bx.lo[1] + j as i64,
+                p.bx.lo[2] + k as i64,
+            ];
+            let Some(mine) = fine.levels[0].get(lapse, cell) else {
+                continue;
+            };
+            if mine.is_nan() {
+                continue;
+            }
+            compared += 1;
+            worst = worst.max((mine - truth).abs());
+        }
+    }
+    assert!(compared > 1000, "{compared}");
+    assert!(
+        worst < 0.05,
+        "max |interpolated - simulated lapse| = {worst}"
+    );
 }

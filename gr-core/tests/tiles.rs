@@ -5,7 +5,7 @@
 
 use gr_core::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
 use gr_core::interp::{Interp, Method};
-use gr_core::tiles::{cut, extract, paste, restrict, Fill, Restriction, Source};
+use gr_core::tiles::{cut, extract, paste, refine_level, restrict, Fill, Restriction, Source};
 use gr_core::Boxes;
 use ndarray::{s, Array4, Array5};
 
@@ -285,4 +285,47 @@ fn bad_requests_are_errors() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("patch 0") && err.contains("aligned"), "{err}");
+}
+
+#[test]
+fn a_refined_level_is_exact_on_cubics_inside_and_nan_near_its_edges() {
+    for (centering, align) in [(Centering::Cell, false), (Centering::Vertex, true)] {
+        // Level 0 of two patches side by side (one narrower than a box), refined by 2.
+        let mut h = hierarchy(centering, 24, 0.1, [-0.4, 0.3, 0.2], &[], cubic);
+        let dom = h.levels[0].domain;
+        h.levels.truncate(1);
+        h.ref_ratios.clear();
+        let (a, b) = (ibox([0; 3], [15, 23, 23]), ibox([16, 0, 0], [23, 23, 23]));
+        h.levels[0].patches = [a, b]
+            .iter()
+            .map(|bx| patch(*bx, 0.1, h.prob_lo, centering, cubic))
+            .collect();
+        assert_eq!(dom, ibox([0; 3], [23; 3]));
+        let interp = Interp::new(Method::Lagrange4, 2, align).unwrap();
+        let r = refine_level(&h, 0, &interp, 12).unwrap();
+        assert_eq!(r.level.dx, 0.05);
+        let o = centering.offset();
+        let (mut valued, mut worst) = (0, 0.0_f64);
+        for p in &r.level.patches {
+            for ((v, i, j, k), &val) in p.data.indexed_iter() {
+                let idx = [i, j, k];
+                let cell: [i64; 3] = std::array::from_fn(|d| p.bx.lo[d] + idx[d] as i64);
+                // Fine points more than 3 coarse points inside the level's union have a value.
+                let inner = cell.iter().all(|&c| (8..=38).contains(&c));
+                if val.is_nan() {
+                    assert!(!inner, "{centering:?}: {cell:?} has no value");
+                    continue;
+                }
+                valued += 1;
+                let pos = std::array::from_fn(|d| h.prob_lo[d] + (cell[d] as f64 + o) * 0.05);
+                worst = worst.max((val - cubic(pos) * (v + 1) as f64).abs());
+            }
+        }
+        assert!(valued > 0 && r.nan_points > 0, "{centering:?}");
+        assert!(worst < 1e-12, "{centering:?}: {worst:e}");
+    }
+    // The alignment must match the centring.
+    let h = hierarchy(Centering::Cell, 8, 0.1, [0.0; 3], &[], cubic);
+    let wrong = Interp::new(Method::Lagrange4, 2, true).unwrap();
+    assert!(refine_level(&h, 0, &wrong, 12).is_err());
 }

@@ -23,6 +23,7 @@ use rayon::prelude::*;
 use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
+use crate::interp::Interp;
 
 /// How points outside a level's patches are filled.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -626,5 +627,153 @@ pub fn restrict(h: &Hierarchy, fine: usize, ratio: usize, how: Restriction) -> R
         domain,
         step: lev.step,
         patches,
+    })
+}
+
+/// A level interpolated onto a grid `F` times finer ([`refine_level`]).
+#[derive(Clone, Debug)]
+pub struct Refined {
+    /// The fine level: spacing dx/F, the domain and every patch refined by F, the values at
+    /// the fine points; NaN where the interpolation's stencil left the level's data.
+    pub level: Level,
+    /// Fine points without a value.
+    pub nan_points: usize,
+    /// Boxes of `box_size³` coarse points the level was cut into.
+    pub boxes: usize,
+}
+
+/// Level `level` of `h` interpolated with `interp` onto a grid `interp.factor()` times finer:
+/// each patch is covered by boxes of `box_size` coarse points whose interpolated outputs
+/// ([`Interp::output_len`] points per axis) tile the refined patch. Cell-centred data need
+/// `align_corners = false` (fine cell `i` at coarse index coordinate `(i + ½)/F − ½`: a box
+/// whose first point is coarse index `c0` gives the fine cells from `F·c0 + 5F/2`), vertex
+/// data `align_corners = true` (fine point `i` at `i/F`: from `F·c0 + 2F`). A fine point
+/// whose interpolation reads a coarse point no patch holds is NaN.
+///
+/// # Errors
+/// [`GrError::InvalidParameter`] for a level that does not exist, an alignment that does not
+/// match the centring, or an odd factor for cells; the errors of [`Interp::output_len`].
+pub fn refine_level(
+    h: &Hierarchy,
+    level: usize,
+    interp: &Interp,
+    box_size: usize,
+) -> Result<Refined> {
+    let lev = level_of(h, level)?;
+    let f = interp.factor() as i64;
+    interp.output_len(box_size)?;
+    let (back, offset) = match (h.centering, interp.align_corners()) {
+        (Centering::Cell, false) if f % 2 == 0 => (3, 5 * f / 2),
+        (Centering::Vertex, true) => (2, 2 * f),
+        _ => {
+            return Err(GrError::InvalidParameter {
+                name: "interpolation".into(),
+                why: format!(
+                    "{:?}-centred data need align_corners = {} (and an even factor for cells)",
+                    h.centering,
+                    h.centering == Centering::Vertex
+                ),
+            })
+        }
+    };
+    let n = box_size as i64;
+    let step = n - SPAN_OF_INTERP;
+    // Per patch: the boxes' first coarse points, the fine patch box.
+    let fine_box = |b: &IndexBox| match h.centering {
+        Centering::Cell => b.refine(f),
+        Centering::Vertex => IndexBox {
+            lo: b.lo.map(|l| l * f),
+            hi: b.hi.map(|x| x * f),
+        },
+    };
+    let mut boxes = Vec::new();
+    let mut owner = Vec::new();
+    for (pi, p) in lev.patches.iter().enumerate() {
+        let fb = fine_box(&p.bx);
+        let starts = |d: usize| -> Vec<i64> {
+            let mut v = Vec::new();
+            let mut c0 = p.bx.lo[d] - back;
+            while f * c0 + offset <= fb.hi[d] {
+                v.push(c0);
+                c0 += step;
+            }
+            v
+        };
+        for &x in &starts(0) {
+            for &y in &starts(1) {
+                for &z in &starts(2) {
+                    boxes.push(IndexBox {
+                        lo: [x, y, z],
+                        hi: [x + n - 1, y + n - 1, z + n - 1],
+                    });
+                    owner.push(pi);
+                }
+            }
+        }
+    }
+    let ex = extract(h, level, &boxes, Fill::Flat)?;
+    let fine = interp.apply(&ex.boxes)?;
+    let nv = h.vars.len();
+    let mut patches: Vec<Patch> = lev
+        .patches
+        .iter()
+        .map(|p| Patch::zeros(fine_box(&p.bx), nv))
+        .collect();
+    for p in &mut patches {
+        p.data.fill(f64::NAN);
+    }
+    let k = SPAN_OF_INTERP as usize + 1;
+    let nb = box_size - k + 1;
+    for (b, (cb, &pi)) in boxes.iter().zip(&owner).enumerate() {
+        // Base positions o whose k³ input points all came from the level.
+        let level_pts = ex.sources.index_axis(Axis(0), b).mapv(|s| s == 0);
+        let ok = window_all(&window_all(&window_all(&level_pts, 0, k), 1, k), 2, k);
+        let patch = &mut patches[pi];
+        let i0: [i64; 3] = std::array::from_fn(|d| f * cb.lo[d] + offset);
+        for ((v, mx, my, mz), &val) in fine.data.slice(s![b, .., .., .., ..]).indexed_iter() {
+            let m = [mx, my, mz];
+            let cell: [i64; 3] = std::array::from_fn(|d| i0[d] + m[d] as i64);
+            if !patch.bx.contains(cell) {
+                continue;
+            }
+            let o = m.map(|x| (x / f as usize).min(nb - 1));
+            if ok[o] {
+                let q: [usize; 3] = std::array::from_fn(|d| (cell[d] - patch.bx.lo[d]) as usize);
+                patch.data[(v, q[0], q[1], q[2])] = val;
+            }
+        }
+    }
+    let nan_points = patches
+        .iter()
+        .map(|p| p.data.iter().filter(|x| x.is_nan()).count())
+        .sum::<usize>()
+        / nv.max(1);
+    Ok(Refined {
+        level: Level {
+            dx: lev.dx / f as f64,
+            domain: fine_box(&lev.domain),
+            step: lev.step,
+            patches,
+        },
+        nan_points,
+        boxes: boxes.len(),
+    })
+}
+
+/// Input points per axis beyond a base position that an interpolation stencil reads (the
+/// 6-point least-squares stencil `o..=o+5`; 4-point Lagrange reads a subset).
+const SPAN_OF_INTERP: i64 = 5;
+
+/// For each start `o` along `axis` with `o + k ≤ len`, whether `a` is true at all of
+/// `o..o+k` (the other axes unchanged); the result is `len − k + 1` long on `axis`.
+fn window_all(a: &Array3<bool>, axis: usize, k: usize) -> Array3<bool> {
+    let mut shape = [a.shape()[0], a.shape()[1], a.shape()[2]];
+    shape[axis] = shape[axis] + 1 - k;
+    Array3::from_shape_fn(shape, |(x, y, z)| {
+        (0..k).all(|t| {
+            let mut q = [x, y, z];
+            q[axis] += t;
+            a[q]
+        })
     })
 }

@@ -8,8 +8,9 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use gr_core::interp::{Interp, Method, Weights};
-use gr_core::{grtl, npy, validate, GrError};
+use gr_core::{grtl, npy, tiles, validate, Centering, GrError, Hierarchy};
 
+use super::files::{read_hierarchy, select_levels, write_hierarchy, Format};
 use super::{CliError, Result};
 
 /// The description of the output, shown by `--help`.
@@ -65,13 +66,21 @@ impl From<WeightsArg> for Weights {
 /// The arguments of `gr interpolate`.
 #[derive(Clone, Debug, Args)]
 pub struct InterpolateArgs {
-    /// The GRTL box file to read (.dat: raw float64, 25 CCZ4 variables per point).
-    #[arg(value_name = "INPUT.dat")]
+    /// The state to read: a GRTL box file (.dat: raw float64, 25 CCZ4 variables per point), an
+    /// AMReX plotfile folder or a Chombo HDF5 file (.h5, .hdf5).
+    #[arg(value_name = "INPUT")]
     pub input: PathBuf,
+    /// The input's format [default: from the path].
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// A level of a plotfile or HDF5 file to interpolate (repeatable) [default: every level].
+    #[arg(long = "level", value_name = "L")]
+    pub levels: Vec<usize>,
     /// Refinement factor F: 2 or 4.
     #[arg(long, value_name = "F")]
     pub factor: usize,
-    /// Put output points on the input points (PyInterpX's align_corners=True).
+    /// Put output points on the input points (PyInterpX's align_corners=True). For levels it
+    /// follows from the data: cell-centred data (plotfiles, HDF5) are interpolated without.
     #[arg(long)]
     pub align_corners: bool,
     /// Weights of the least-squares method [default: exact].
@@ -80,11 +89,14 @@ pub struct InterpolateArgs {
     /// Interpolation method.
     #[arg(long, value_enum, default_value_t = MethodArg::LeastSquares)]
     pub method: MethodArg,
-    /// Points per box edge N of the input (at least 6).
+    /// Points per box edge N of the input (at least 6): of a GRTL file, or of the boxes the
+    /// levels are cut into.
     #[arg(long, value_name = "N", default_value_t = 16)]
     pub box_size: usize,
-    /// The .npy file to write, shape (boxes, n, n, n, 25).
-    #[arg(short, long, value_name = "OUT.npy")]
+    /// The file to write: for a GRTL file a .npy file of shape (boxes, n, n, n, 25); for levels
+    /// the interpolated levels (spacing dx/F, NaN where the stencil left the level's data) as a
+    /// plotfile folder, or an HDF5 file when OUT ends in .h5 or .hdf5.
+    #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
 }
 
@@ -161,7 +173,67 @@ impl fmt::Display for InterpolateReport {
 /// [`CliError::Read`] if the file cannot be read; [`CliError::Interpolate`] (naming the
 /// file) for a factor other than 2 or 4, boxes smaller than 6³, `--weights` with
 /// `lagrange4`, or a non-finite value; [`CliError::Write`] or [`CliError::Report`].
-pub fn run(args: &InterpolateArgs, out: &mut dyn Write) -> Result<InterpolateReport> {
+pub fn run(args: &InterpolateArgs, out: &mut dyn Write) -> Result<()> {
+    match Format::resolve(args.format, &args.input) {
+        Format::Dat => run_boxes(args, out).map(drop),
+        format => run_levels(args, format, out),
+    }
+}
+
+/// `gr interpolate` on the levels of a plotfile or HDF5 file: each selected level onto a grid
+/// F times finer ([`tiles::refine_level`]), written as a plotfile or HDF5 file with one line
+/// per level to `out`.
+///
+/// # Errors
+/// As [`run`].
+pub fn run_levels(args: &InterpolateArgs, format: Format, out: &mut dyn Write) -> Result<()> {
+    let interp_err = |source| CliError::Interpolate {
+        path: args.input.clone(),
+        source,
+    };
+    let h = read_hierarchy(&args.input, format, &[])?;
+    let levels = select_levels(&args.input, &h, &args.levels)?;
+    let method = args.method().map_err(interp_err)?;
+    let align = h.centering == Centering::Vertex;
+    let interp = Interp::new(method, args.factor, align).map_err(interp_err)?;
+    let mut fine = Vec::with_capacity(levels.len());
+    for &l in &levels {
+        let start = Instant::now();
+        let r = tiles::refine_level(&h, l, &interp, args.box_size).map_err(interp_err)?;
+        writeln!(
+            out,
+            "level {l}: dx {} -> {} ({} boxes of {}^3 points): {} of {} fine points without a value, {:.3} s",
+            h.levels[l].dx,
+            r.level.dx,
+            r.boxes,
+            args.box_size,
+            r.nan_points,
+            r.level.n_points(),
+            start.elapsed().as_secs_f64()
+        )
+        .map_err(CliError::Report)?;
+        fine.push(r.level);
+    }
+    let result = Hierarchy {
+        vars: h.vars.clone(),
+        ref_ratios: h.ratios_between(&levels).map_err(interp_err)?,
+        levels: fine,
+        ..h.clone_geometry()
+    };
+    let to = match Format::of_path(&args.output) {
+        Format::Hdf5 => Format::Hdf5,
+        _ => Format::Plotfile,
+    };
+    write_hierarchy(&args.output, to, &result)?;
+    writeln!(out, "wrote {}", args.output.display()).map_err(CliError::Report)?;
+    Ok(())
+}
+
+/// `gr interpolate` on a GRTL box file (see [`run`]).
+///
+/// # Errors
+/// As [`run`].
+pub fn run_boxes(args: &InterpolateArgs, out: &mut dyn Write) -> Result<InterpolateReport> {
     let interp_err = |source| CliError::Interpolate {
         path: args.input.clone(),
         source,

@@ -198,7 +198,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
         Command::Loss(args) => loss::run(args, out),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
-        Command::Interpolate(args) => interpolate::run(args, out).map(drop),
+        Command::Interpolate(args) => interpolate::run(args, out),
         Command::Convert(args) => convert::run(args, out),
         Command::Sr(cmd) => sr::run(cmd, out),
     }
