@@ -202,7 +202,6 @@ fn levels_of_a_plotfile_interpolated_onto_a_finer_grid() {
     let input = data_dir().join("grteclyn/regression_amr/plt00008");
     let out = dir.join("fine");
     let o = gr(&[
-        "interpolate",
         s(&input),
         "--factor",
         "2",
