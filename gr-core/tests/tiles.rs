@@ -88,7 +88,7 @@ fn cut_boxes_hold_the_level_values_and_paste_puts_them_back() {
         ibox([20, 8, 8], [25, 17, 17]),
     ];
     let h = hierarchy(Centering::Cell, 16, 0.1, [0.0; 3], &fine, smooth);
-    let lb = cut(&h, 1, 8, 3, Fill::Flat).unwrap();
+    let lb = cut(&h, 1, 8, 3, Fill::Flat, None).unwrap();
     assert_eq!(lb.boxes.n(), 14);
     let n = lb.boxes.n();
     let mut counts = [0; 3];
@@ -162,7 +162,7 @@ fn the_coarse_fill_is_exact_on_cubics_for_cells_and_vertices() {
     for centering in [Centering::Cell, Centering::Vertex] {
         let fine = [ibox([10, 10, 10], [21, 21, 21])];
         let h = hierarchy(centering, 16, 0.1, [-0.3, 0.2, 0.1], &fine, cubic);
-        let lb = cut(&h, 1, 6, 3, Fill::Coarse).unwrap();
+        let lb = cut(&h, 1, 6, 3, Fill::Coarse, None).unwrap();
         let [level, coarse, flat] = lb.source_counts();
         assert!(level > 0 && coarse > 0, "{centering:?}: {level} {coarse}");
         assert_eq!(
@@ -263,14 +263,14 @@ fn bad_requests_are_errors() {
         &[ibox([4; 3], [11; 3])],
         smooth,
     );
-    assert!(cut(&h, 2, 8, 3, Fill::Flat).is_err());
-    assert!(cut(&h, 0, 0, 3, Fill::Flat).is_err());
+    assert!(cut(&h, 2, 8, 3, Fill::Flat, None).is_err());
+    assert!(cut(&h, 0, 0, 3, Fill::Flat, None).is_err());
     assert!(restrict(&h, 1, 1, Restriction::Average).is_err());
     let boxes = [ibox([4; 3], [7; 3]), ibox([4; 3], [8; 3])];
-    assert!(extract(&h, 1, &boxes, Fill::Flat).is_err());
-    let inside = extract(&h, 1, &boxes[..1], Fill::Flat).unwrap();
+    assert!(extract(&h, 1, &boxes, Fill::Flat, None).is_err());
+    let inside = extract(&h, 1, &boxes[..1], Fill::Flat, None).unwrap();
     assert!(inside.all_from_level(0));
-    let outside = extract(&h, 1, &[ibox([2; 3], [5; 3])], Fill::Flat).unwrap();
+    let outside = extract(&h, 1, &[ibox([2; 3], [5; 3])], Fill::Flat, Some(&["b"])).unwrap();
     assert!(!outside.all_from_level(0));
     assert!(restrict(&h, 1, 4, Restriction::Lagrange4).is_err());
     let odd = hierarchy(

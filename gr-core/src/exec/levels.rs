@@ -77,13 +77,19 @@ impl Call {
     ) -> Result<LevelOutputs> {
         let info = self.kernel().info();
         let ratios = h.ratios_between(levels)?;
-        let inputs = h.select(info.inputs, &format!("kernel {}", info.name))?;
+        if let Some(field) = info.inputs.iter().find(|n| h.var_index(n).is_none()) {
+            return Err(GrError::MissingField {
+                kernel: info.name.into(),
+                field: (*field).into(),
+                available: h.vars.join(", "),
+            });
+        }
         let g = info.order.ghost();
         let mut out_levels = Vec::with_capacity(levels.len());
         let mut runs = Vec::with_capacity(levels.len());
         for &l in levels {
             let start = Instant::now();
-            let lb = tiles::cut(&inputs, l, opts.box_interior, g, opts.fill)?;
+            let lb = tiles::cut(h, l, opts.box_interior, g, opts.fill, Some(info.inputs))?;
             self.validate(&lb.boxes)
                 .map_err(|e| locate(e, &lb, &h.levels[l], l, origin))?;
             let cut_time = start.elapsed();

@@ -225,6 +225,7 @@ pub fn cut(
     interior: usize,
     ghost: usize,
     fill: Fill,
+    vars: Option<&[&str]>,
 ) -> Result<LevelBoxes> {
     let lev = level_of(h, level)?;
     if interior == 0 {
@@ -254,7 +255,7 @@ pub fn cut(
         boxes,
         origins,
         sources,
-    } = extract(h, level, &full, fill)?;
+    } = extract(h, level, &full, fill, vars)?;
     Ok(LevelBoxes {
         boxes,
         tiles,
@@ -286,13 +287,35 @@ impl Extracted {
 }
 
 /// The level `level` of `h` at each of `boxes` (cubes of one size, any position on the
-/// level's index space), points outside the level's patches filled as `fill` says.
+/// level's index space), points outside the level's patches filled as `fill` says; the
+/// variables `vars` in that order, or all of them.
 ///
 /// # Errors
 /// [`GrError::InvalidParameter`] if the level does not exist or has no patches, or the boxes
-/// are not cubes of one size; the errors of [`Hierarchy::check`].
-pub fn extract(h: &Hierarchy, level: usize, boxes: &[IndexBox], fill: Fill) -> Result<Extracted> {
+/// are not cubes of one size; [`GrError::MissingField`] for a variable the hierarchy lacks;
+/// the errors of [`Hierarchy::check`].
+pub fn extract(
+    h: &Hierarchy,
+    level: usize,
+    boxes: &[IndexBox],
+    fill: Fill,
+    vars: Option<&[&str]>,
+) -> Result<Extracted> {
     let lev = level_of(h, level)?;
+    // The variables copied, as indices of the hierarchy's.
+    let picked: Vec<usize> = match vars {
+        None => (0..h.vars.len()).collect(),
+        Some(names) => names
+            .iter()
+            .map(|n| {
+                h.var_index(n).ok_or_else(|| GrError::MissingField {
+                    kernel: format!("boxes of level {level}"),
+                    field: (*n).into(),
+                    available: h.vars.join(", "),
+                })
+            })
+            .collect::<Result<_>>()?,
+    };
     let index = LevelIndex::new(lev).ok_or_else(|| GrError::InvalidParameter {
         name: format!("level {level}"),
         why: "it has no patches".into(),
@@ -311,8 +334,8 @@ pub fn extract(h: &Hierarchy, level: usize, boxes: &[IndexBox], fill: Fill) -> R
         }
         _ => None,
     };
-    let nv = h.vars.len();
-    let flat: Vec<f64> = h.vars.iter().map(|v| flat_value(v)).collect();
+    let nv = picked.len();
+    let flat: Vec<f64> = picked.iter().map(|&v| flat_value(&h.vars[v])).collect();
     let mut data = Array5::<f64>::zeros((boxes.len(), nv, n, n, n));
     let mut sources = Array4::<u8>::zeros((boxes.len(), n, n, n));
     data.axis_iter_mut(Axis(0))
@@ -330,28 +353,54 @@ pub fn extract(h: &Hierarchy, level: usize, boxes: &[IndexBox], fill: Fill) -> R
                             full.lo[2] + c as i64,
                         ];
                         if let Some((patch, q)) = index.find(p) {
-                            // The run along z that this patch holds: one slice per variable.
+                            // The run along z that this patch holds: one contiguous copy per
+                            // variable (both arrays in standard layout, z fastest).
                             let len = index.run_z(p, n - c);
-                            for v in 0..nv {
-                                bx.slice_mut(s![v, a, b, c..c + len])
-                                    .assign(&patch.data.slice(s![v, q[0], q[1], q[2]..q[2] + len]));
+                            let [_, px, py, pz] = [0, 1, 2, 3].map(|d| patch.data.shape()[d]);
+                            match (bx.as_slice_mut(), patch.data.as_slice()) {
+                                (Some(dst), Some(from)) => {
+                                    for (v, &w) in picked.iter().enumerate() {
+                                        let o = ((v * n + a) * n + b) * n + c;
+                                        let i = ((w * px + q[0]) * py + q[1]) * pz + q[2];
+                                        dst[o..o + len].copy_from_slice(&from[i..i + len]);
+                                    }
+                                }
+                                _ => {
+                                    for (v, &w) in picked.iter().enumerate() {
+                                        bx.slice_mut(s![v, a, b, c..c + len]).assign(
+                                            &patch.data.slice(s![w, q[0], q[1], q[2]..q[2] + len]),
+                                        );
+                                    }
+                                }
                             }
                             src.slice_mut(s![a, b, c..c + len]).fill(0);
                             c += len;
                             continue;
                         }
-                        let (vals, source) = match coarse
+                        if let Some(vals) = coarse
                             .as_ref()
-                            .and_then(|(ci, r)| interpolate_coarse(ci, *r, h.centering, p, nv))
+                            .and_then(|(ci, r)| interpolate_coarse(ci, *r, h.centering, p, &picked))
                         {
-                            Some(vals) => (vals, 1),
-                            None => (flat.clone(), 2),
-                        };
-                        for (v, val) in vals.into_iter().enumerate() {
-                            bx[(v, a, b, c)] = val;
+                            for (v, val) in vals.into_iter().enumerate() {
+                                bx[(v, a, b, c)] = val;
+                            }
+                            src[(a, b, c)] = 1;
+                            c += 1;
+                            continue;
                         }
-                        src[(a, b, c)] = source;
-                        c += 1;
+                        // No data: the flat state, for the run of points no patch holds.
+                        let mut len = 1;
+                        while c + len < n && coarse.is_none() && {
+                            let q = [p[0], p[1], p[2] + len as i64];
+                            index.find(q).is_none()
+                        } {
+                            len += 1;
+                        }
+                        for (v, val) in flat.iter().enumerate() {
+                            bx.slice_mut(s![v, a, b, c..c + len]).fill(*val);
+                        }
+                        src.slice_mut(s![a, b, c..c + len]).fill(2);
+                        c += len;
                     }
                 }
             }
@@ -362,7 +411,7 @@ pub fn extract(h: &Hierarchy, level: usize, boxes: &[IndexBox], fill: Fill) -> R
         .map(|b| std::array::from_fn(|d| h.prob_lo[d] + (b.lo[d] as f64 + o) * lev.dx))
         .collect();
     Ok(Extracted {
-        boxes: Boxes::new(data, h.vars.clone())?,
+        boxes: Boxes::new(data, picked.iter().map(|&v| h.vars[v].clone()).collect())?,
         origins,
         sources,
     })
@@ -399,7 +448,7 @@ fn interpolate_coarse(
     r: i64,
     centering: Centering,
     p: [i64; 3],
-    nv: usize,
+    vars: &[usize],
 ) -> Option<Vec<f64>> {
     let mut base = [0_i64; 3];
     let mut w = [[0.0; 4]; 3];
@@ -413,14 +462,14 @@ fn interpolate_coarse(
         base[d] = f as i64;
         w[d] = lagrange4(c - f);
     }
-    let mut out = vec![0.0; nv];
+    let mut out = vec![0.0; vars.len()];
     for a in 0..4 {
         for b in 0..4 {
             for c in 0..4 {
                 let q = [base[0] - 1 + a, base[1] - 1 + b, base[2] - 1 + c];
                 let (patch, l) = coarse.find(q)?;
                 let wt = w[0][a as usize] * w[1][b as usize] * w[2][c as usize];
-                for (v, o) in out.iter_mut().enumerate() {
+                for (o, &v) in out.iter_mut().zip(vars) {
                     *o += wt * patch.data[(v, l[0], l[1], l[2])];
                 }
             }
@@ -711,7 +760,7 @@ pub fn refine_level(
             }
         }
     }
-    let ex = extract(h, level, &boxes, Fill::Flat)?;
+    let ex = extract(h, level, &boxes, Fill::Flat, None)?;
     let fine = interp.apply(&ex.boxes)?;
     let nv = h.vars.len();
     let mut patches: Vec<Patch> = lev

@@ -215,9 +215,7 @@ pub fn run_levels(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
     let call = args.state.call(device, true)?;
     let opts = args.state.level_options(&call);
     let g = call.kernel().info().order.ghost();
-    let inputs = h
-        .select(call.kernel().info().inputs, "the loss")
-        .map_err(compute_err)?;
+    let inputs = call.kernel().info().inputs;
     let loss = Loss::new(call).map_err(compute_err)?;
     writeln!(
         out,
@@ -233,7 +231,8 @@ pub fn run_levels(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
     )
     .map_err(CliError::Report)?;
     for l in levels {
-        let lb = tiles::cut(&inputs, l, opts.box_interior, g, opts.fill).map_err(compute_err)?;
+        let lb = tiles::cut(&h, l, opts.box_interior, g, opts.fill, Some(inputs))
+            .map_err(compute_err)?;
         let valid = lb.valid_interior(g);
         let keep: Vec<usize> = (0..lb.tiles.len())
             .filter(|&b| valid.index_axis(Axis(0), b).iter().all(|&v| v))
