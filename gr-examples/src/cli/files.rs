@@ -70,16 +70,7 @@ pub fn read_hierarchy(
         path: path.into(),
         source,
     };
-    let mut h = match format {
-        Format::Plotfile => plotfile::read(path).map_err(err)?,
-        Format::Hdf5 => read_hdf5(path).map_err(err)?,
-        Format::Dat => {
-            return Err(err(GrError::InvalidParameter {
-                name: "format".into(),
-                why: "a GRTL box file has no levels".into(),
-            }))
-        }
-    };
+    let mut h = read_levels_file(path, format).map_err(err)?;
     for (from, to) in renames {
         let i = h.var_index(from).ok_or_else(|| {
             err(GrError::InvalidParameter {
@@ -94,6 +85,23 @@ pub fn read_hierarchy(
     }
     h.check().map_err(err)?;
     Ok(h)
+}
+
+/// Reads a plotfile or an HDF5 file as it is (every level, the file's variable names).
+///
+/// # Errors
+/// The reader's error (it names the file, level, box and variable), or
+/// [`GrError::InvalidParameter`] for [`Format::Dat`] (a box file has no levels) and for HDF5
+/// without the `hdf5` feature.
+pub fn read_levels_file(path: &Path, format: Format) -> gr_core::Result<Hierarchy> {
+    match format {
+        Format::Plotfile => plotfile::read(path),
+        Format::Hdf5 => read_hdf5(path),
+        Format::Dat => Err(GrError::InvalidParameter {
+            name: "format".into(),
+            why: "a GRTL box file has no levels".into(),
+        }),
+    }
 }
 
 #[cfg(feature = "hdf5")]

@@ -4,13 +4,16 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, Subcommand};
-use gr_core::{grtl, GrError};
+use gr_core::{grtl, Boxes, GrError};
 use gr_nn::Params;
 
+use super::files::{write_hierarchy, Format};
 use super::{CliError, Result};
-use crate::sr::config::RunConfig;
-use crate::sr::eval::{self, EvalSetup};
+use crate::sr::config::{EvalFile, RunConfig};
+use crate::sr::eval::{self, EvalSetup, FileEvalSetup};
+use crate::sr::levels::{self, Source};
 use crate::sr::model::SrModel;
+use crate::sr::physics::Physics;
 use crate::sr::train::Trainer;
 use crate::sr::SrError;
 
@@ -19,15 +22,26 @@ use crate::sr::SrError;
 pub enum SrCommand {
     /// Train a model, then print the table of normalised L_GR per mass change.
     ///
-    /// Generates the training data (no download), trains with the schedule of the config
-    /// file (L1 warm start, Adam and L-BFGS on L_GR), writing checkpoint.safetensors,
+    /// Generates the training data (no download) or cuts them from the level of the
+    /// config's plotfiles or HDF5 files (data.source, data.files, data.level; it prints how
+    /// many boxes each file gave and how many were excised), trains with the schedule of the
+    /// config file (L1 warm start, Adam and L-BFGS on L_GR), writing checkpoint.safetensors,
     /// metrics.csv, model.safetensors, config.toml and training.png to the run directory,
-    /// then evaluates at the config's masses (eval.csv, h_slice_*.png). Without --config
-    /// the built-in default run is used: a short but real training.
+    /// then evaluates at the config's masses or files (eval.csv, h_slice_*.png). Without
+    /// --config the built-in default run is used: a short but real training.
     Train(TrainArgs),
-    /// Evaluate a trained model: normalised L_GR per mass change, with test-time projection.
+    /// Evaluate a trained model: normalised L_GR per mass change (analytic data) or per file
+    /// (simulation output), with test-time projection.
     Eval(EvalArgs),
-    /// Correct a GRTL box file with a trained model and write the result.
+    /// Correct a GRTL box file, or a level of a plotfile or HDF5 file, with a trained model and
+    /// write the result.
+    ///
+    /// A GRTL box file (.dat, needs --dx) is read as the model's coarse boxes and written as
+    /// the corrected boxes. A plotfile or HDF5 file is cut as the model's training data were
+    /// (data.level, data.coarse, data.reflect, data.region.box_size, data.stride,
+    /// data.excise_chi of its config.toml), and OUT is the file's coarser levels followed by
+    /// the corrected level on the file's own patches: the model's values where one of its
+    /// boxes covers a cell, NaN at the cells no box covers (excised boxes included).
     Apply(ApplyArgs),
 }
 
@@ -62,18 +76,24 @@ pub struct ApplyArgs {
     /// The run directory of a trained model (config.toml and model.safetensors).
     #[arg(long, value_name = "DIR")]
     pub model: PathBuf,
-    /// The GRTL box file to correct: the model's variables per point (the 25 CCZ4 variables,
-    /// then `phi` and `Pi` for a model trained on a scalar-field formulation).
-    #[arg(value_name = "INPUT.dat")]
+    /// The GRTL box file to correct (the model's variables per point: the 25 CCZ4 variables,
+    /// then `phi` and `Pi` for a model trained on a scalar-field formulation), or a plotfile
+    /// folder or HDF5 file whose level data.level to correct.
+    #[arg(value_name = "INPUT")]
     pub input: PathBuf,
-    /// Grid spacing of the input.
+    /// The input's format [default: from the path: a folder is a plotfile, .h5 or .hdf5 an
+    /// HDF5 file, anything else a GRTL box file].
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// Grid spacing of a GRTL box file (levels carry their own).
     #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
-    pub dx: f64,
+    pub dx: Option<f64>,
     /// Points per box edge of the input, ghosts included.
     #[arg(long, value_name = "N", default_value_t = 16, value_parser = super::box_size)]
     pub box_size: usize,
-    /// The corrected GRTL box file to write (boxes of the interpolated size).
-    #[arg(short, long, value_name = "OUT.dat")]
+    /// What to write: the corrected GRTL box file (boxes of the interpolated size) or, for a
+    /// level, a plotfile folder (or an HDF5 file: .h5, .hdf5).
+    #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
     /// L-BFGS iterations of test-time constraint projection after the model (0: none).
     #[arg(long, value_name = "K", default_value_t = 0)]
@@ -105,19 +125,25 @@ fn train(a: &TrainArgs, out: &mut dyn Write) -> Result<()> {
         config.out_dir.clone_from(dir);
     }
     let mut t = Trainer::new(config.clone(), a.resume)?;
-    report(
-        out,
-        &format!(
-            "training: {} boxes of {}^3 at dx = {}, factor {}, {} parameters, {} steps -> {}\n",
-            t.sample().coarse.n_boxes(),
-            t.sample().coarse.n(),
-            config.data.region.dx,
-            config.model.factor,
-            t.params().num_elements(),
-            t.total_steps(),
-            config.out_dir.display()
-        ),
-    )?;
+    let mut text = String::new();
+    for (path, counts) in t.file_counts() {
+        text.push_str(&format!(
+            "{} level {}: {counts}\n",
+            path.display(),
+            config.data.level
+        ));
+    }
+    text.push_str(&format!(
+        "training: {} boxes of {}^3 at dx = {}, factor {}, {} parameters, {} steps -> {}\n",
+        t.sample().coarse.n_boxes(),
+        t.sample().coarse.n(),
+        t.sample().fine_dx * config.model.factor as f64,
+        config.model.factor,
+        t.params().num_elements(),
+        t.total_steps(),
+        config.out_dir.display()
+    ));
+    report(out, &text)?;
     t.run()?;
     if let Some(m) = t.metrics().last() {
         report(
@@ -144,6 +170,32 @@ fn run_eval(
     projection_iterations: usize,
 ) -> Result<Vec<eval::EvalRow>> {
     let physics = config.data.physics()?;
+    if config.data.source.is_file() {
+        let training: Vec<EvalFile>;
+        let files = if config.eval.files.is_empty() {
+            training = config
+                .data
+                .files
+                .iter()
+                .map(|p| EvalFile::of_path(p))
+                .collect();
+            &training
+        } else {
+            &config.eval.files
+        };
+        let setup = FileEvalSetup {
+            data: &config.data,
+            files,
+            physics: &physics,
+            projection_iterations,
+        };
+        return Ok(eval::evaluate_files(
+            model,
+            params,
+            &setup,
+            &config.out_dir,
+        )?);
+    }
     let setup = EvalSetup {
         scenario: &config.data.scenario,
         region: &config.data.region,
@@ -181,15 +233,115 @@ fn evaluate(a: &EvalArgs, out: &mut dyn Write) -> Result<()> {
 
 fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
     let (config, model, params) = load_model(&a.model)?;
+    let physics = config.data.physics()?;
+    match Format::resolve(a.format, &a.input) {
+        Format::Dat => apply_boxes(a, &model, &params, &physics, out),
+        format => apply_level(a, format, &config, &model, &params, &physics, out),
+    }
+}
+
+/// `gr sr apply` on a GRTL box file.
+fn apply_boxes(
+    a: &ApplyArgs,
+    model: &SrModel,
+    params: &Params,
+    physics: &Physics,
+    out: &mut dyn Write,
+) -> Result<()> {
     let read_err = |source: GrError| CliError::Read {
         path: a.input.clone(),
         source,
     };
-    let physics = config.data.physics()?;
+    let Some(dx) = a.dx else {
+        return Err(read_err(GrError::InvalidParameter {
+            name: "--dx".into(),
+            why: "a GRTL box file needs its grid spacing (--dx DX)".into(),
+        }));
+    };
     let coarse = grtl::read_with_vars(&a.input, a.box_size, &physics.vars()).map_err(read_err)?;
-    let (mut y, x) = model.apply(&params, &coarse)?;
-    let dx = model.output_dx(a.dx);
-    let loss = |b: &gr_core::Boxes| match physics.report(b, dx) {
+    let dx = model.output_dx(dx);
+    let (y, mut text) = correct(a, model, params, physics, &coarse, dx)?;
+    grtl::write(&a.output, &y).map_err(|source| CliError::Write {
+        path: a.output.clone(),
+        source,
+    })?;
+    text.push_str(&format!(
+        "wrote {} boxes of {}^3 at dx = {dx} to {}\n",
+        y.n_boxes(),
+        y.n(),
+        a.output.display()
+    ));
+    report(out, &text)
+}
+
+/// `gr sr apply` on a level of a plotfile or an HDF5 file.
+fn apply_level(
+    a: &ApplyArgs,
+    format: Format,
+    config: &RunConfig,
+    model: &SrModel,
+    params: &Params,
+    physics: &Physics,
+    out: &mut dyn Write,
+) -> Result<()> {
+    let mut data = config.data.clone();
+    data.source = if format == Format::Hdf5 {
+        Source::Hdf5
+    } else {
+        Source::Plotfile
+    };
+    let interp = model.interp().ok_or_else(|| {
+        SrError::Config("data from files need a model.factor of 2 or more".into())
+    })?;
+    let prepared = levels::prepare(&a.input, &data, physics)?;
+    let cut = levels::cut(&prepared, &data, interp, data.excise_chi, data.mass)?;
+    let (y, mut text) = correct(
+        a,
+        model,
+        params,
+        physics,
+        &cut.sample.coarse,
+        cut.sample.fine_dx,
+    )?;
+    let h = levels::corrected(&prepared, data.level, &cut.fine_boxes, &y)?;
+    let fine = &h.levels[data.level];
+    let total = fine.n_points();
+    let set = fine
+        .patches
+        .iter()
+        .map(|p| {
+            p.data
+                .index_axis(ndarray::Axis(0), 0)
+                .iter()
+                .filter(|v| !v.is_nan())
+                .count()
+        })
+        .sum::<usize>();
+    write_hierarchy(&a.output, Format::of_path(&a.output), &h)?;
+    text.push_str(&format!(
+        "{} level {}: {}\nwrote levels 0 to {} to {}: level {} corrected at {set} of its {total} cells (NaN at the others)\n",
+        a.input.display(),
+        data.level,
+        cut.counts,
+        data.level,
+        a.output.display(),
+        data.level
+    ));
+    report(out, &text)
+}
+
+/// The model's correction of `coarse` (output spacing `dx`), with the projection of
+/// `--project`, and the report of its constraint losses.
+fn correct(
+    a: &ApplyArgs,
+    model: &SrModel,
+    params: &Params,
+    physics: &Physics,
+    coarse: &Boxes,
+    dx: f64,
+) -> Result<(Boxes, String)> {
+    let (mut y, x) = model.apply(params, coarse)?;
+    let loss = |b: &Boxes| match physics.report(b, dx) {
         Ok(r) => Ok(r.total.loss),
         Err(SrError::Core(source)) => Err(CliError::Compute {
             path: a.input.clone(),
@@ -208,7 +360,7 @@ fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
         if !from_model {
             text.push_str("the projection starts from the interpolation (lower L_GR)\n");
         }
-        y = eval::project(start, dx, &physics, base, a.project)?;
+        y = eval::project(start, dx, physics, base, a.project)?;
         let l = loss(&y)?;
         text.push_str(&format!(
             "after {} projection iterations: {l:.4e} (x {:.3e})\n",
@@ -216,15 +368,5 @@ fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
             l / base
         ));
     }
-    grtl::write(&a.output, &y).map_err(|source| CliError::Write {
-        path: a.output.clone(),
-        source,
-    })?;
-    text.push_str(&format!(
-        "wrote {} boxes of {}^3 at dx = {dx} to {}\n",
-        y.n_boxes(),
-        y.n(),
-        a.output.display()
-    ));
-    report(out, &text)
+    Ok((y, text))
 }

@@ -8,12 +8,14 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::data::{Region, Scenario};
+use super::data::{generate, Region, Sample, Scenario};
+use super::levels::{self, Axis3, BoxCounts, CoarseFrom, Source};
 use super::model::{Mask, ModelConfig};
 use super::physics::Physics;
 use super::{Result, SrError};
 use crate::formulations::Formulation;
 use gr_core::ccz4::Ricci;
+use gr_core::Interp;
 
 /// The masses of the paper: training `M = 0.4884`, and the out-of-distribution tests
 /// `ΔM = 4, 10, 20, 41, 61 %`.
@@ -54,12 +56,30 @@ impl Default for RunConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
-    /// The spacetime family.
+    /// Where the data come from: the analytic `scenario` (the default) or simulation output
+    /// (`plotfile`, `hdf5`: the level `level` of `files`, [`super::levels`]).
+    pub source: Source,
+    /// The spacetime family (`source = "analytic"`).
     pub scenario: Scenario,
-    /// Total mass of the training data.
+    /// Total mass of the training data (with files: the mass the table's ΔM is taken from).
     pub mass: f64,
-    /// The boxes.
+    /// The boxes: with files only `box_size` is used (the coarse boxes' cells per edge).
     pub region: Region,
+    /// The simulation output to train on (`source = "plotfile"` or `"hdf5"`).
+    pub files: Vec<PathBuf>,
+    /// The level to super-resolve: its data are the truth.
+    pub level: usize,
+    /// Where the coarse boxes come from: the level restricted by averaging (`restrict`) or
+    /// the file's next coarser level (`level`).
+    pub coarse: CoarseFrom,
+    /// Leave out the boxes where `χ` is below this anywhere (the punctures).
+    pub excise_chi: Option<f64>,
+    /// Axes whose low domain face is a reflective boundary of the simulation: the data are
+    /// mirrored across it (GRTeclyn's z-symmetric runs: `["z"]`).
+    pub reflect: Vec<Axis3>,
+    /// Coarse cells between the first points of neighbouring boxes (default
+    /// `box_size − 5`: neighbouring truth boxes abut).
+    pub stride: Option<usize>,
     /// The Ricci tensor of the constraint loss (`metric` for every formulation but `ccz4`).
     #[serde(with = "ricci_name")]
     pub ricci: Ricci,
@@ -78,14 +98,43 @@ impl DataConfig {
     pub fn physics(&self) -> Result<Physics> {
         Physics::new(self.formulation, self.ricci, &self.params)
     }
+
+    /// The training data: the scenario sampled at `mass` on `region` ([`generate`]), or the
+    /// boxes cut from `files` ([`levels::training_sample`]) with how many each file gave
+    /// (none for analytic data). `interp` is the model's.
+    ///
+    /// # Errors
+    /// As [`generate`] and [`levels::training_sample`]; [`SrError::Config`] for files and no
+    /// interpolation (factor 1).
+    pub fn training_sample(
+        &self,
+        interp: Option<&Interp>,
+        physics: &Physics,
+    ) -> Result<(Sample, Vec<(PathBuf, BoxCounts)>)> {
+        if !self.source.is_file() {
+            let s = generate(&self.scenario, self.mass, &self.region, interp, physics)?;
+            return Ok((s, Vec::new()));
+        }
+        let interp = interp.ok_or_else(|| {
+            SrError::Config("data from files need a model.factor of 2 or more".into())
+        })?;
+        levels::training_sample(self, interp, physics)
+    }
 }
 
 impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {
+            source: Source::Analytic,
             scenario: Scenario::default(),
             mass: PAPER_MASSES[0],
             region: Region::default(),
+            files: Vec::new(),
+            level: 0,
+            coarse: CoarseFrom::Restrict,
+            excise_chi: None,
+            reflect: Vec::new(),
+            stride: None,
             ricci: Ricci::Evolved,
             formulation: Formulation::CCZ4,
             params: BTreeMap::new(),
@@ -133,14 +182,17 @@ impl Default for TrainConfig {
     }
 }
 
-/// The evaluation: normalised `L_GR` of the model per mass, with and without test-time
-/// projection.
+/// The evaluation: normalised `L_GR` of the model per mass (analytic data) or per file
+/// (simulation output), with and without test-time projection.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
-    /// The masses to evaluate (the first is taken as in-distribution when it equals the
-    /// training mass).
+    /// The masses to evaluate (`data.source = "analytic"`; the first is taken as
+    /// in-distribution when it equals the training mass).
     pub masses: Vec<f64>,
+    /// The files to evaluate (`data.source = "plotfile"` or `"hdf5"`: the same level, coarse
+    /// data and excision as the training data; default: the training files).
+    pub files: Vec<EvalFile>,
     /// L-BFGS iterations of the test-time constraint projection (0: none).
     pub projection_iterations: usize,
 }
@@ -149,8 +201,76 @@ impl Default for EvalConfig {
     fn default() -> Self {
         EvalConfig {
             masses: PAPER_MASSES.to_vec(),
+            files: Vec::new(),
             projection_iterations: 20,
         }
+    }
+}
+
+/// One file of the evaluation (`[[eval.files]]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalFile {
+    /// The plotfile folder or HDF5 file.
+    pub path: PathBuf,
+    /// The row's name in the table (default: the path).
+    #[serde(default)]
+    pub label: String,
+    /// The mass of the run (default: `massA` of the `params.txt` beside the file).
+    #[serde(default)]
+    pub mass: Option<f64>,
+}
+
+impl EvalFile {
+    /// The file as an entry: its path, no label, the mass of its `params.txt`.
+    #[must_use]
+    pub fn of_path(path: &Path) -> Self {
+        EvalFile {
+            path: path.to_path_buf(),
+            label: String::new(),
+            mass: None,
+        }
+    }
+
+    /// The label, or the path where none is given.
+    #[must_use]
+    pub fn name(&self) -> String {
+        if self.label.is_empty() {
+            self.path.display().to_string()
+        } else {
+            self.label.clone()
+        }
+    }
+
+    /// The mass: given, else `massA` (GRTeclyn's `BinaryBH` parameter) of the `params.txt`
+    /// in the folder that holds the file.
+    ///
+    /// # Errors
+    /// [`SrError::Config`] naming the file if neither gives one.
+    pub fn mass(&self) -> Result<f64> {
+        if let Some(m) = self.mass {
+            return Ok(m);
+        }
+        let params = self
+            .path
+            .parent()
+            .map(|d| d.join("params.txt"))
+            .unwrap_or_default();
+        std::fs::read_to_string(&params)
+            .ok()
+            .and_then(|text| {
+                text.lines().find_map(|l| {
+                    let (k, v) = l.split_once('=')?;
+                    (k.trim() == "massA").then(|| v.trim().parse::<f64>().ok())?
+                })
+            })
+            .ok_or_else(|| {
+                SrError::Config(format!(
+                    "eval.files: give the mass of {} (mass = ...): {} has no massA",
+                    self.path.display(),
+                    params.display()
+                ))
+            })
     }
 }
 
@@ -193,7 +313,7 @@ impl RunConfig {
             return bad("train.l1_steps > 0 needs train.labelled_boxes >= 1".into());
         }
         let nb: usize = self.data.region.boxes.iter().product();
-        if t.labelled_boxes > nb {
+        if !self.data.source.is_file() && t.labelled_boxes > nb {
             return bad(format!(
                 "train.labelled_boxes = {} but the region has {nb} boxes",
                 t.labelled_boxes
@@ -204,6 +324,7 @@ impl RunConfig {
         }
         let physics = self.data.physics()?;
         self.data.scenario.check_physics(&physics)?;
+        self.validate_files()?;
         if let Some(m) = self
             .eval
             .masses
@@ -211,6 +332,65 @@ impl RunConfig {
             .find(|m| !(m.is_finite() && **m > 0.0))
         {
             return bad(format!("eval.masses: {m} must be finite and > 0"));
+        }
+        Ok(())
+    }
+}
+
+impl RunConfig {
+    /// The checks of a file source ([`RunConfig::validate`]).
+    fn validate_files(&self) -> Result<()> {
+        let bad = |why: String| Err(SrError::Config(why));
+        let d = &self.data;
+        if !d.source.is_file() {
+            if !self.eval.files.is_empty() {
+                return bad(
+                    "eval.files needs data.source = \"plotfile\" or \"hdf5\" (the level, \
+                     coarse data and excision are those of [data])"
+                        .into(),
+                );
+            }
+            return Ok(());
+        }
+        let Some(first) = d.files.first() else {
+            return bad(format!(
+                "data.source = {:?} needs data.files = [...]",
+                d.source
+            ));
+        };
+        let eval = self.eval.files.iter().map(|f| &f.path);
+        if let Some(p) = d.files.iter().chain(eval).find(|p| !p.exists()) {
+            return bad(format!(
+                "data.files / eval.files: {} does not exist",
+                p.display()
+            ));
+        }
+        let at = format!("{} level {}", first.display(), d.level);
+        if self.model.factor < 2 {
+            return bad(format!(
+                "model.factor = {}: data from files ({at}) need a factor of 2 or more",
+                self.model.factor
+            ));
+        }
+        if self.model.align_corners {
+            return bad(format!(
+                "model.align_corners = true, but the data of {at} are cell-centred: the \
+                 interpolation's points must be the fine level's cells, set \
+                 model.align_corners = false"
+            ));
+        }
+        if d.coarse == CoarseFrom::Level && d.level == 0 {
+            return bad(format!(
+                "data.coarse = \"level\" needs a coarser level below data.level ({at})"
+            ));
+        }
+        if let Some(c) = d.excise_chi {
+            if !(c.is_finite() && c > 0.0) {
+                return bad(format!("data.excise_chi = {c} must be finite and > 0"));
+            }
+        }
+        if d.stride == Some(0) {
+            return bad("data.stride must be >= 1".into());
         }
         Ok(())
     }

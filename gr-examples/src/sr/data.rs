@@ -107,9 +107,10 @@ impl Default for Scenario {
 }
 
 /// A tiled block of boxes: `boxes` boxes of `box_size³` points (ghosts included) at spacing
-/// `dx`, the first (ghost) point of box 0 at `origin`; neighbouring interiors abut.
+/// `dx`, the first (ghost) point of box 0 at `origin`; neighbouring interiors abut. Keys left
+/// out of a config file take the values of [`Region::default`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct Region {
     /// Position of point (0, 0, 0) of box 0.
     pub origin: [f64; 3],

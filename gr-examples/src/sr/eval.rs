@@ -16,31 +16,39 @@
 //! truth.
 
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use gr_core::loss::Reduction;
 use gr_core::Boxes;
 use gr_nn::{Lbfgs, LbfgsConfig, LineSearch, Params};
 use ndarray::{s, Array2};
 
-use super::data::{generate, Region, Scenario};
+use super::config::{DataConfig, EvalFile};
+use super::data::{generate, Region, Sample, Scenario};
+use super::levels;
 use super::model::SrModel;
 use super::physics::Physics;
 use super::plot;
 use super::train::mean_abs_diff;
 use super::{Result, SrError};
 
-/// The results for one mass.
+/// The results for one mass or file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EvalRow {
+    /// The file's label (`None` for analytic data, named by the mass).
+    pub label: Option<String>,
+    /// The simulation time of the file (`None` for analytic data).
+    pub time: Option<f64>,
+    /// The boxes evaluated.
+    pub boxes: usize,
     /// The total mass.
     pub mass: f64,
     /// `(M − M_train) / M_train`.
     pub delta_m: f64,
     /// `L_GR(x)`, the interpolation baseline.
     pub baseline: f64,
-    /// `L_GR(truth) / L_GR(x)`: the exact data's own violation on the fine grid (the
-    /// finite-difference truncation error), for scale.
+    /// `L_GR(truth) / L_GR(x)`: the truth's own violation on the fine grid (for exact data
+    /// the finite-difference truncation error), for scale.
     pub truth: f64,
     /// `mean |x − truth|`, the interpolation error.
     pub baseline_l1: f64,
@@ -92,22 +100,128 @@ pub fn evaluate(
             model.interp(),
             setup.physics,
         )?;
+        let plot = (k == 0 || k + 1 == masses.len()).then(|| {
+            (
+                out_dir.join(format!("h_slice_M{mass}.png")),
+                format!("M = {mass}"),
+            )
+        });
+        let score = Scoring {
+            physics: setup.physics,
+            projection_iterations: setup.projection_iterations,
+            train_mass: setup.train_mass,
+        };
+        rows.push(score.row(model, params, &sample, plot)?);
+    }
+    gr_core::grtl::write_bytes_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
+    Ok(rows)
+}
+
+/// What [`evaluate_files`] needs besides the model.
+pub struct FileEvalSetup<'a> {
+    /// The training data's configuration: the level, coarse data, reflection, box size,
+    /// stride and excision of the boxes, and the training mass (for `ΔM`).
+    pub data: &'a DataConfig,
+    /// The files.
+    pub files: &'a [EvalFile],
+    /// The constraints of the loss.
+    pub physics: &'a Physics,
+    /// L-BFGS iterations of the projection (0: none).
+    pub projection_iterations: usize,
+}
+
+/// Evaluates the model on the boxes of every file of `setup` ([`levels::prepare`],
+/// [`levels::cut`]): one row with the excision of `data.excise_chi` and, where it is set, one
+/// without (label `… (no excision)`). The truth is the file's level itself. Writes `eval.csv`
+/// and, for the first and last file, `h_slice_<label>.png` (box 0) into `out_dir`.
+///
+/// # Errors
+/// File, data, model, loss and plot errors; [`SrError::Config`] for a file without a mass.
+pub fn evaluate_files(
+    model: &SrModel,
+    params: &Params,
+    setup: &FileEvalSetup<'_>,
+    out_dir: &Path,
+) -> Result<Vec<EvalRow>> {
+    let interp = model.interp().ok_or_else(|| {
+        SrError::Config("data from files need a model.factor of 2 or more".into())
+    })?;
+    let data = setup.data;
+    let score = Scoring {
+        physics: setup.physics,
+        projection_iterations: setup.projection_iterations,
+        train_mass: data.mass,
+    };
+    let mut rows = Vec::new();
+    for (k, file) in setup.files.iter().enumerate() {
+        let mass = file.mass()?;
+        let prepared = levels::prepare(&file.path, data, setup.physics)?;
+        let variants = std::iter::once(data.excise_chi)
+            .chain(data.excise_chi.is_some().then_some(None))
+            .collect::<Vec<_>>();
+        for (v, excise) in variants.into_iter().enumerate() {
+            let cut = levels::cut(&prepared, data, interp, excise, mass)?;
+            let mut label = file.name();
+            if v > 0 {
+                label.push_str(" (no excision)");
+            }
+            let plot = (v == 0 && (k == 0 || k + 1 == setup.files.len())).then(|| {
+                let safe: String = label
+                    .chars()
+                    .map(|c| {
+                        if c.is_ascii_alphanumeric() || c == '.' {
+                            c
+                        } else {
+                            '_'
+                        }
+                    })
+                    .collect();
+                (out_dir.join(format!("h_slice_{safe}.png")), label.clone())
+            });
+            let mut row = score.row(model, params, &cut.sample, plot)?;
+            row.label = Some(label);
+            row.time = Some(cut.time);
+            rows.push(row);
+        }
+    }
+    gr_core::grtl::write_bytes_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
+    Ok(rows)
+}
+
+/// How a sample is scored: the loss, the projection and the training mass.
+struct Scoring<'a> {
+    physics: &'a Physics,
+    projection_iterations: usize,
+    train_mass: f64,
+}
+
+impl Scoring<'_> {
+    /// The row of `sample` (no label or time); with `plot = (file, name)`, log10 |H| on the
+    /// middle z-plane of box 0 of the baseline, the model and the projection.
+    fn row(
+        &self,
+        model: &SrModel,
+        params: &Params,
+        sample: &Sample,
+        plot: Option<(PathBuf, String)>,
+    ) -> Result<EvalRow> {
+        let physics = self.physics;
         let (y, x) = model.apply(params, &sample.coarse)?;
         let dx = sample.fine_dx;
-        let loss = |b: &Boxes| setup.physics.report(b, dx).map(|r| r.total.loss);
+        let loss = |b: &Boxes| physics.report(b, dx).map(|r| r.total.loss);
         let base = loss(&x)?;
         let l_model = loss(&y)?;
         let l_truth = loss(&sample.truth)?;
         let l1_raw = mean_abs_diff(&x, &sample.truth);
         let l1_base = Some(l1_raw).filter(|&v| v > 0.0).unwrap_or(1.0);
         let (start, from_model) = projection_start(&y, &x, l_model, base);
-        let projected = (setup.projection_iterations > 0)
-            .then(|| project(start, dx, setup.physics, base, setup.projection_iterations))
+        let projected = (self.projection_iterations > 0)
+            .then(|| project(start, dx, physics, base, self.projection_iterations))
             .transpose()?;
         let l_proj = projected.as_ref().map(loss).transpose()?;
-        if k == 0 || k + 1 == masses.len() {
+        if let Some((path, name)) = plot {
             let h = |b: &Boxes| -> Result<Array2<f64>> {
-                let c = setup.physics.constraints(b, dx)?;
+                let c = physics.constraints(b, dx)?;
                 let mid = c.shape()[4] / 2;
                 Ok(c.slice(s![0, 0, .., .., mid]).to_owned())
             };
@@ -118,15 +232,19 @@ pub fn evaluate(
                 panels.push(("H, model + projection", p.view()));
             }
             plot::slice_comparison(
-                &out_dir.join(format!("h_slice_M{mass}.png")),
-                &format!("log10 |H|, middle z-plane of box 0, M = {mass}"),
+                &path,
+                &format!("log10 |H|, middle z-plane of box 0, {name}"),
                 &panels,
                 true,
             )?;
         }
-        rows.push(EvalRow {
+        let mass = sample.mass;
+        Ok(EvalRow {
+            label: None,
+            time: None,
+            boxes: sample.coarse.n_boxes(),
             mass,
-            delta_m: (mass - setup.train_mass) / setup.train_mass,
+            delta_m: (mass - self.train_mass) / self.train_mass,
             baseline: base,
             truth: l_truth / base,
             baseline_l1: l1_raw,
@@ -137,10 +255,8 @@ pub fn evaluate(
             projected_l1: projected
                 .as_ref()
                 .map(|p| mean_abs_diff(p, &sample.truth) / l1_base),
-        });
+        })
     }
-    gr_core::grtl::write_bytes_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
-    Ok(rows)
 }
 
 /// Where the test-time projection starts: the model's output `y`, unless its constraint loss
@@ -205,13 +321,13 @@ pub fn project(
 /// The rows as CSV.
 fn csv(rows: &[EvalRow]) -> String {
     let mut s = String::from(
-        "mass,delta_m,l_gr_baseline,l_gr_truth_over_baseline,l1_baseline,l_gr_model_over_baseline,l_gr_projected_over_baseline,l1_model_over_baseline,l1_projected_over_baseline,projected_from_model\n",
+        "mass,delta_m,l_gr_baseline,l_gr_truth_over_baseline,l1_baseline,l_gr_model_over_baseline,l_gr_projected_over_baseline,l1_model_over_baseline,l1_projected_over_baseline,projected_from_model,label,time,boxes\n",
     );
     let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:e}"));
     for r in rows {
         let _ = writeln!(
             s,
-            "{},{},{:e},{:e},{:e},{:e},{},{:e},{},{}",
+            "{},{},{:e},{:e},{:e},{:e},{},{:e},{},{},{},{},{}",
             r.mass,
             r.delta_m,
             r.baseline,
@@ -221,23 +337,49 @@ fn csv(rows: &[EvalRow]) -> String {
             opt(r.projected),
             r.model_l1,
             opt(r.projected_l1),
-            r.projected_from_model
+            r.projected_from_model,
+            r.label.as_deref().unwrap_or("").replace(',', ";"),
+            r.time.map_or(String::new(), |t| t.to_string()),
+            r.boxes
         );
     }
+    s.push_str(footnote(rows));
+    s
+}
+
+/// The footnote of rows whose projection started from the interpolation (else empty).
+fn footnote(rows: &[EvalRow]) -> &'static str {
     if rows
         .iter()
         .any(|r| r.projected.is_some() && !r.projected_from_model)
     {
-        s.push_str("* projection started from the interpolation: the model's L_GR was larger\n");
+        "* projection started from the interpolation: the model's L_GR was larger\n"
+    } else {
+        ""
     }
-    s
 }
 
-/// The table as text: one line per mass.
+/// The table as text: one line per mass or, for files, per file (with its label, time and
+/// box count first).
 #[must_use]
 pub fn table(rows: &[EvalRow]) -> String {
-    let mut s = String::from(
-        "normalised by the interpolation baseline x (below 1: better than interpolation); truth = the exact data on the fine grid\n     M     ΔM  L_GR(x)     L1(x)       L_GR: truth    model  +project   L1: model  +project\n",
+    let files = rows.iter().any(|r| r.label.is_some());
+    let width = rows
+        .iter()
+        .map(|r| r.label.as_deref().map_or(0, |l| l.chars().count()))
+        .max()
+        .unwrap_or(0)
+        .max(4);
+    let (truth, prefix) = if files {
+        (
+            "the file's own fine level",
+            format!("{:<width$}     t  boxes ", "data"),
+        )
+    } else {
+        ("the exact data on the fine grid", String::new())
+    };
+    let mut s = format!(
+        "normalised by the interpolation baseline x (below 1: better than interpolation); truth = {truth}\n{prefix}     M     ΔM  L_GR(x)     L1(x)       L_GR: truth    model  +project   L1: model  +project\n"
     );
     let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3e}"));
     let marked = |r: &EvalRow, v: Option<f64>| {
@@ -249,6 +391,15 @@ pub fn table(rows: &[EvalRow]) -> String {
         format!("{}{mark}", opt(v))
     };
     for r in rows {
+        if files {
+            let _ = write!(
+                s,
+                "{:<width$} {:>5.2} {:>6} ",
+                r.label.as_deref().unwrap_or(""),
+                r.time.unwrap_or(f64::NAN),
+                r.boxes
+            );
+        }
         let _ = writeln!(
             s,
             "{:.4} {:>5.0}%  {:.3e}  {:.3e}  {:>11.3e} {:>9.3e} {:>10}  {:>10.3e} {:>10}",
@@ -263,11 +414,6 @@ pub fn table(rows: &[EvalRow]) -> String {
             marked(r, r.projected_l1)
         );
     }
-    if rows
-        .iter()
-        .any(|r| r.projected.is_some() && !r.projected_from_model)
-    {
-        s.push_str("* projection started from the interpolation: the model's L_GR was larger\n");
-    }
+    s.push_str(footnote(rows));
     s
 }

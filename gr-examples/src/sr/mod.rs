@@ -14,6 +14,7 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod features;
+pub mod levels;
 pub mod model;
 pub mod physics;
 pub mod plot;
@@ -44,6 +45,25 @@ pub enum SrError {
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
+    },
+    /// Simulation output (a plotfile or an HDF5 file) that cannot be read.
+    #[error("cannot read {}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The reader's error (it names the level, box and variable where known).
+        #[source]
+        source: gr_core::GrError,
+    },
+    /// A level of a file that cannot give the data asked for.
+    #[error("{}, level {level}: {why}", path.display())]
+    Level {
+        /// The file.
+        path: PathBuf,
+        /// The level.
+        level: usize,
+        /// What is wrong.
+        why: String,
     },
     /// A checkpoint that cannot be used.
     #[error("checkpoint {}: {why}", path.display())]

@@ -31,7 +31,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::{ArrayViewD, Axis};
 
 use super::config::RunConfig;
-use super::data::{generate, Sample};
+use super::data::Sample;
+use super::levels::BoxCounts;
 use super::model::{NetworkInput, SrModel};
 use super::physics::Physics;
 use super::plot::{self, Series};
@@ -92,6 +93,8 @@ pub struct Trainer {
     /// Global step of the next step.
     step: usize,
     sample: Sample,
+    /// The boxes each training file gave (none for analytic data).
+    counts: Vec<(PathBuf, BoxCounts)>,
     /// The interpolated training boxes.
     x: Boxes,
     /// What the network reads for them.
@@ -113,13 +116,14 @@ impl Trainer {
         config.validate()?;
         let physics = config.data.physics()?;
         let model = SrModel::new(config.model.clone(), physics.vars().len())?;
-        let sample = generate(
-            &config.data.scenario,
-            config.data.mass,
-            &config.data.region,
-            model.interp(),
-            &physics,
-        )?;
+        let (sample, counts) = config.data.training_sample(model.interp(), &physics)?;
+        if config.train.labelled_boxes > sample.coarse.n_boxes() {
+            return Err(SrError::Config(format!(
+                "train.labelled_boxes = {} but the training data have {} boxes",
+                config.train.labelled_boxes,
+                sample.coarse.n_boxes()
+            )));
+        }
         let x = model.interpolate(&sample.coarse)?;
         let input = model.network_input(&x);
         let params = model.init_params(config.seed);
@@ -140,6 +144,7 @@ impl Trainer {
             lbfgs,
             step: 0,
             sample,
+            counts,
             x,
             input,
             physics,
@@ -172,6 +177,13 @@ impl Trainer {
     #[must_use]
     pub fn sample(&self) -> &Sample {
         &self.sample
+    }
+
+    /// The boxes each training file gave: kept, outside the data, excised (empty for
+    /// analytic data).
+    #[must_use]
+    pub fn file_counts(&self) -> &[(PathBuf, BoxCounts)] {
+        &self.counts
     }
 
     /// Global step of the next step.
