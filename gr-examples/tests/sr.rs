@@ -150,9 +150,9 @@ fn training_on_the_constraint_loss_lowers_it() {
 
 #[test]
 fn normalised_inputs_refuse_boxes_that_require_a_gradient() {
-    let model = SrModel::new(ModelConfig::default(), 25).unwrap();
-    let params = model.init_params(1);
     let physics = Physics::new(Formulation::CCZ4, Ricci::Evolved, &Default::default()).unwrap();
+    let model = SrModel::new(ModelConfig::default(), &physics).unwrap();
+    let params = model.init_params(1);
     let region = Region {
         boxes: [1, 1, 1],
         ..Region::default()
@@ -178,9 +178,9 @@ fn normalised_inputs_refuse_boxes_that_require_a_gradient() {
 fn evaluation_and_projection_lower_the_violation() {
     let dir = scratch("eval");
     let c = tiny(dir.clone());
-    let model = SrModel::new(c.model.clone(), 25).unwrap();
-    let params = model.init_params(3);
     let physics = c.data.physics().unwrap();
+    let model = SrModel::new(c.model.clone(), &physics).unwrap();
+    let params = model.init_params(3);
     let setup = EvalSetup {
         scenario: &c.data.scenario,
         region: &c.data.region,

@@ -216,7 +216,7 @@ fn run_eval(
 fn load_model(dir: &Path) -> Result<(RunConfig, SrModel, Params)> {
     let mut config = RunConfig::load(&dir.join("config.toml"))?;
     config.out_dir = dir.to_path_buf();
-    let model = SrModel::new(config.model.clone(), config.data.physics()?.vars().len())?;
+    let model = SrModel::new(config.model.clone(), &config.data.physics()?)?;
     let params = Params::load(&dir.join("model.safetensors")).map_err(crate::sr::SrError::from)?;
     model.check_params(&params)?;
     Ok((config, model, params))

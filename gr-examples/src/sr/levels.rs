@@ -558,6 +558,98 @@ fn lattice(lo: i64, hi: i64, stride: i64) -> Vec<i64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use gr_core::interp::{Method, Weights};
+
+    /// A level of `m³` cells at spacing `h` holding `u = sin(x + 2y − z) + 0.5 sin(2x + z)`
+    /// at the cell centres (prob_lo 0).
+    fn smooth(m: i64, h: f64) -> Hierarchy {
+        let bx = IndexBox::new([0; 3], [m - 1; 3]).unwrap();
+        let c = |i: usize| (i as f64 + 0.5) * h;
+        let data = ndarray::Array4::from_shape_fn(
+            (1, m as usize, m as usize, m as usize),
+            |(_, i, j, k)| {
+                let (x, y, z) = (c(i), c(j), c(k));
+                (x + 2.0 * y - z).sin() + 0.5 * (2.0 * x + z).sin()
+            },
+        );
+        Hierarchy {
+            vars: vec!["u".into()],
+            time: 0.0,
+            prob_lo: [0.0; 3],
+            prob_hi: [m as f64 * h; 3],
+            centering: Centering::Cell,
+            ref_ratios: Vec::new(),
+            levels: vec![Level {
+                dx: h,
+                domain: bx,
+                step: 0,
+                patches: vec![Patch { bx, data }],
+            }],
+        }
+    }
+
+    /// max |interpolated restriction − fine cells| over the truth box of the coarse box at
+    /// `c0 = 2` (16³), with the truth box shifted by `shift` fine cells.
+    fn mapping_error(h: f64, how: Restriction, method: Method, shift: i64) -> f64 {
+        let fine = smooth(40, h);
+        let coarse = Hierarchy {
+            levels: vec![tiles::restrict(&fine, 0, 2, how).unwrap()],
+            ..fine.clone()
+        };
+        let interp = Interp::new(method, 2, false).unwrap();
+        let n = 16;
+        let cb = IndexBox::new([2; 3], [2 + n - 1; 3]).unwrap();
+        let xc = tiles::extract(&coarse, 0, &[cb], Fill::Flat).unwrap();
+        assert!(xc.all_from_level(0));
+        let x = interp.apply(&xc.boxes).unwrap();
+        let offset = fine_start(&interp, Centering::Cell).unwrap() + shift;
+        let fb = fine_box(cb.lo, offset, 2, interp.output_len(n as usize).unwrap());
+        let t = tiles::extract(&fine, 0, &[fb], Fill::Flat).unwrap();
+        assert!(t.all_from_level(0));
+        x.data
+            .iter()
+            .zip(&t.boxes.data)
+            .fold(0.0, |m, (a, b)| f64::max(m, (a - b).abs()))
+    }
+
+    #[test]
+    fn interpolated_restrictions_land_on_the_fine_cells() {
+        let interp = Interp::new(Method::Lagrange4, 2, false).unwrap();
+        assert_eq!(fine_start(&interp, Centering::Cell), Some(5));
+        let b = fine_box([3, -4, 0], 5, 2, interp.output_len(16).unwrap());
+        assert_eq!((b.lo, b.hi), ([11, -3, 5], [32, 18, 26]));
+        // The vertex geometry is PyInterpX's align_corners = true; mixing them is refused.
+        let corners = Interp::new(Method::Lagrange4, 2, true).unwrap();
+        assert_eq!(fine_start(&corners, Centering::Vertex), Some(4));
+        assert_eq!(fine_start(&corners, Centering::Cell), None);
+        assert_eq!(fine_start(&interp, Centering::Vertex), None);
+        let exact = Method::LeastSquares {
+            weights: Weights::Exact,
+        };
+        // Halving dx: 4th-order errors with the 4th-order restriction, 2nd-order with the
+        // average (cell averages read as point values), and 1st order one cell off.
+        let order = |how, method, shift| {
+            (mapping_error(0.04, how, method, shift) / mapping_error(0.02, how, method, shift))
+                .log2()
+        };
+        for method in [Method::Lagrange4, exact] {
+            let o = order(Restriction::Lagrange4, method, 0);
+            assert!(
+                (3.6..4.4).contains(&o),
+                "{method:?}, Lagrange restriction: order {o}"
+            );
+            let o = order(Restriction::Average, method, 0);
+            assert!((1.8..2.2).contains(&o), "{method:?}, average: order {o}");
+            let o = order(Restriction::Lagrange4, method, 1);
+            assert!(
+                (0.8..1.2).contains(&o),
+                "{method:?}, one cell off: order {o}"
+            );
+        }
+        let lagrange = mapping_error(0.02, Restriction::Lagrange4, Method::Lagrange4, 0);
+        let average = mapping_error(0.02, Restriction::Average, Method::Lagrange4, 0);
+        assert!(lagrange < 0.01 * average, "{lagrange} vs {average}");
+    }
 
     #[test]
     fn parities_follow_the_tensor_indices() {

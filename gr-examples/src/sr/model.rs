@@ -17,13 +17,14 @@ use std::sync::Arc;
 
 use gr_core::interp::{Method, Weights};
 use gr_core::rng::SplitMix64;
-use gr_core::tape::{Tape, Var};
+use gr_core::tape::{CustomBackward, Tape, Var};
 use gr_core::{Boxes, Interp};
 use gr_nn::{Conv3d, Gelu, Module, Padding, Params, Relu, Sequential};
-use ndarray::{Array5, ArrayD, Axis, IxDyn};
+use ndarray::{s, Array4, Array5, ArrayD, ArrayView5, ArrayViewD, Axis, IxDyn, Zip};
 use serde::{Deserialize, Serialize};
 
 use super::features::{normalised, Inputs};
+use super::physics::Physics;
 use super::{Result, SrError};
 
 /// The activation between convolutions.
@@ -50,6 +51,24 @@ pub enum InterpKind {
     Lagrange4,
 }
 
+/// Which directions the correction `δx` may take (`model.correction`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Correction {
+    /// Every variable (the paper).
+    #[default]
+    All,
+    /// Only the variables the loss reads, and of `h_ij` and `A_ij` only the parts that keep
+    /// CCZ4's algebraic constraints `det h = 1` and `tr A = h^ij A_ij = 0` to first order: the
+    /// correction is projected per point by `δX_ij → δX_ij − ⅓ h_ij (h^kl δX_kl)` (`X = h, A`,
+    /// `h` of `x`). The evolution codes enforce both constraints at every step, `H` and `M_i`
+    /// do not measure them, and without the projection the network can lower `L_GR` by moving
+    /// along them (trading `K` against `tr A`, `χ` against `det h`) away from the truth; the
+    /// variables the loss does not read (the gauge, and `Γ^i` with the metric Ricci tensor)
+    /// would only be changed at random.
+    Tangent,
+}
+
 /// The architecture and the output map of the model (everything but its parameters).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -71,6 +90,8 @@ pub struct ModelConfig {
     pub scale: f64,
     /// What the network reads ([`Inputs`]; the paper: `raw`).
     pub inputs: Inputs,
+    /// Which directions the correction may take ([`Correction`]; the paper: `all`).
+    pub correction: Correction,
 }
 
 impl Default for ModelConfig {
@@ -87,6 +108,7 @@ impl Default for ModelConfig {
             activation: ActivationKind::Gelu,
             scale: 1e-2,
             inputs: Inputs::Normalised,
+            correction: Correction::All,
         }
     }
 }
@@ -170,22 +192,152 @@ impl Mask {
 }
 
 /// What the network reads for given boxes `x` ([`SrModel::network_input`]): `x` itself
-/// ([`Inputs::Raw`]) or the features and units of `x` ([`Inputs::Normalised`]), computed once
-/// and reused by every [`SrModel::correct`] of the same boxes. The units are shared with the
-/// tape's mask nodes rather than copied into each.
+/// ([`Inputs::Raw`]) or the features and units of `x` ([`Inputs::Normalised`]), and the
+/// projection of [`Correction::Tangent`] at `x`, computed once and reused by every
+/// [`SrModel::correct`] of the same boxes. The units are shared with the tape's mask nodes
+/// rather than copied into each.
 #[derive(Clone, Debug)]
-pub struct NetworkInput(Option<(Array5<f64>, Arc<ArrayD<f64>>)>);
+pub struct NetworkInput {
+    features: Option<(Array5<f64>, Arc<ArrayD<f64>>)>,
+    tangent: Option<Arc<Tangent>>,
+}
 
 impl NetworkInput {
     /// The input of the boxes `idx` (along the box axis) of those it was computed for (the
     /// features of a box do not depend on the others).
     #[must_use]
     pub fn select(&self, idx: &[usize]) -> Self {
-        NetworkInput(
-            self.0
+        NetworkInput {
+            features: self
+                .features
                 .as_ref()
                 .map(|(f, u)| (f.select(Axis(0), idx), Arc::new(u.select(Axis(0), idx)))),
-        )
+            tangent: self.tangent.as_ref().map(|t| Arc::new(t.select(idx))),
+        }
+    }
+}
+
+/// Where [`Correction::Tangent`] finds its variables: which are corrected, and `h_ij`,
+/// `A_ij` (components 11, 12, 13, 22, 23, 33) on the variable axis.
+#[derive(Clone, Debug)]
+struct TangentVars {
+    keep: Arc<ArrayD<f64>>,
+    h: [usize; 6],
+    a: [usize; 6],
+}
+
+/// The projection of [`Correction::Tangent`] at boxes `x`: per point `h_ij` and
+/// `w = (h^11, 2h^12, 2h^13, h^22, 2h^23, h^33)` (so that `w·δ = h^kl δ_kl` and `w·h = 3`),
+/// axes (box, component, x, y, z).
+#[derive(Clone, Debug)]
+struct Tangent {
+    vars: TangentVars,
+    h: Array5<f64>,
+    w: Array5<f64>,
+}
+
+impl Tangent {
+    /// The projection at the boxes `x` (axes box, variable, x, y, z).
+    fn new(vars: &TangentVars, x: ArrayView5<'_, f64>) -> Self {
+        let (nb, n) = (x.shape()[0], x.shape()[2]);
+        let mut h = Array5::<f64>::zeros((nb, 6, n, n, n));
+        for (c, &v) in vars.h.iter().enumerate() {
+            h.slice_mut(s![.., c, .., .., ..])
+                .assign(&x.slice(s![.., v, .., .., ..]));
+        }
+        let mut w = Array5::<f64>::zeros((nb, 6, n, n, n));
+        Zip::from(w.lanes_mut(Axis(1)))
+            .and(h.lanes(Axis(1)))
+            .for_each(|mut w, h| {
+                let [a, b, c, d, e, f] = [h[0], h[1], h[2], h[3], h[4], h[5]];
+                let det = a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c);
+                let inv = [
+                    (d * f - e * e) / det,
+                    2.0 * (c * e - b * f) / det,
+                    2.0 * (b * e - c * d) / det,
+                    (a * f - c * c) / det,
+                    2.0 * (b * c - a * e) / det,
+                    (a * d - b * b) / det,
+                ];
+                for (o, v) in w.iter_mut().zip(inv) {
+                    *o = v;
+                }
+            });
+        Tangent {
+            vars: vars.clone(),
+            h,
+            w,
+        }
+    }
+
+    /// The boxes `idx`.
+    fn select(&self, idx: &[usize]) -> Self {
+        Tangent {
+            vars: self.vars.clone(),
+            h: self.h.select(Axis(0), idx),
+            w: self.w.select(Axis(0), idx),
+        }
+    }
+
+    /// `P d` (`transpose = false`) or `Pᵀ d`, `P = trace removal ∘ keep` (the trace removal
+    /// `δ → δ − ⅓ h (w·δ)`, its transpose `δ → δ − ⅓ w (h·δ)`).
+    fn apply(&self, d: ArrayViewD<'_, f64>, transpose: bool) -> Result<ArrayD<f64>> {
+        let keep = self.vars.keep.broadcast(d.shape()).ok_or_else(|| {
+            SrError::Config(format!(
+                "tangent correction: boxes of shape {:?}",
+                d.shape()
+            ))
+        })?;
+        let mut out = if transpose { d.to_owned() } else { &d * &keep };
+        let mut out5 = out
+            .view_mut()
+            .into_dimensionality::<ndarray::Ix5>()
+            .map_err(|e| SrError::Config(format!("tangent correction: {e}")))?;
+        let (dot, along) = if transpose {
+            (&self.h, &self.w)
+        } else {
+            (&self.w, &self.h)
+        };
+        for comps in [self.vars.h, self.vars.a] {
+            let mut sum = Array4::<f64>::zeros(dot.index_axis(Axis(1), 0).raw_dim());
+            for (c, &v) in comps.iter().enumerate() {
+                Zip::from(&mut sum)
+                    .and(dot.index_axis(Axis(1), c))
+                    .and(out5.index_axis(Axis(1), v))
+                    .for_each(|s, &a, &b| *s += a * b);
+            }
+            for (c, &v) in comps.iter().enumerate() {
+                Zip::from(out5.index_axis_mut(Axis(1), v))
+                    .and(along.index_axis(Axis(1), c))
+                    .and(&sum)
+                    .for_each(|o, &a, &s| *o -= a * s / 3.0);
+            }
+        }
+        if transpose {
+            out *= &keep;
+        }
+        Ok(out)
+    }
+}
+
+/// The backward of [`Correction::Tangent`]'s projection: `Pᵀ`.
+struct TangentBackward(Arc<Tangent>);
+
+impl CustomBackward for TangentBackward {
+    fn backward(
+        &self,
+        grad: ArrayD<f64>,
+        _: &[ArrayViewD<'_, f64>],
+        _: &[bool],
+    ) -> gr_core::Result<Vec<Option<ArrayD<f64>>>> {
+        let g =
+            self.0
+                .apply(grad.view(), true)
+                .map_err(|e| gr_core::GrError::InvalidParameter {
+                    name: "tangent correction".into(),
+                    why: e.to_string(),
+                })?;
+        Ok(vec![Some(g)])
     }
 }
 
@@ -194,15 +346,20 @@ pub struct SrModel {
     config: ModelConfig,
     interp: Option<Interp>,
     net: Sequential,
+    tangent: Option<TangentVars>,
 }
 
 impl SrModel {
-    /// The model of `config` for boxes of `vars` variables (its input and output channels).
+    /// The model of `config` for the boxes of `physics` (their variables, [`Physics::vars`],
+    /// are the network's input and output channels; [`Correction::Tangent`] corrects those
+    /// the loss reads, [`Physics::inputs`]).
     ///
     /// # Errors
-    /// [`SrError::Config`] for a factor other than 1, 2, 4, no hidden channels or variables,
-    /// or a scale that is not finite and > 0.
-    pub fn new(config: ModelConfig, vars: usize) -> Result<Self> {
+    /// [`SrError::Config`] for a factor other than 1, 2, 4, no hidden channels, a scale that
+    /// is not finite and > 0, or [`Correction::Tangent`] without `h_ij` and `A_ij`.
+    pub fn new(config: ModelConfig, physics: &Physics) -> Result<Self> {
+        let names = physics.vars();
+        let vars = names.len();
         if vars == 0 || config.hidden == 0 || !(config.scale.is_finite() && config.scale > 0.0) {
             return Err(SrError::Config(format!(
                 "model: hidden = {} and the {vars} variables must be >= 1, scale = {} finite \
@@ -247,10 +404,15 @@ impl SrModel {
             };
             net = net.push(conv(config.hidden, out)?);
         }
+        let tangent = match config.correction {
+            Correction::All => None,
+            Correction::Tangent => Some(tangent_vars(&names, physics.inputs())?),
+        };
         Ok(SrModel {
             config,
             interp,
             net,
+            tangent,
         })
     }
 
@@ -307,13 +469,19 @@ impl SrModel {
     /// What the network reads for the boxes `x` ([`NetworkInput`]).
     #[must_use]
     pub fn network_input(&self, x: &Boxes) -> NetworkInput {
-        NetworkInput(match self.config.inputs {
-            Inputs::Raw => None,
-            Inputs::Normalised => {
-                let (features, units) = normalised(x.data.view(), self.config.factor);
-                Some((features, Arc::new(units.into_dyn())))
-            }
-        })
+        NetworkInput {
+            features: match self.config.inputs {
+                Inputs::Raw => None,
+                Inputs::Normalised => {
+                    let (features, units) = normalised(x.data.view(), self.config.factor);
+                    Some((features, Arc::new(units.into_dyn())))
+                }
+            },
+            tangent: self
+                .tangent
+                .as_ref()
+                .map(|v| Arc::new(Tangent::new(v, x.data.view()))),
+        }
     }
 
     /// `y = x + m ⊙ s·CNN(x)` (with [`Inputs::Normalised`]: `x + m ⊙ s·unit ⊙ CNN(features)`)
@@ -333,7 +501,7 @@ impl SrModel {
         vars: &[Var],
         mask: Option<Arc<ArrayD<f64>>>,
     ) -> Result<Var> {
-        let mut d = match &input.0 {
+        let mut d = match &input.features {
             None => self.net.forward(tape, x, vars)?,
             Some((features, units)) => {
                 // The features and units are functions of `x` taken as constants: a gradient
@@ -353,6 +521,11 @@ impl SrModel {
         d = tape.scale(d, self.config.scale)?;
         if let Some(m) = mask {
             d = tape.mask_mul(d, m)?;
+        }
+        if let Some(t) = &input.tangent {
+            let value = t.apply(tape.value(d)?, false)?;
+            let t = Arc::clone(t);
+            d = tape.custom("tangent", value, None, &[d], || TangentBackward(t))?;
         }
         Ok(tape.add(x, d)?)
     }
@@ -377,5 +550,116 @@ impl SrModel {
             .into_dimensionality()
             .map_err(|e| SrError::Config(format!("model output: {e}")))?;
         Ok((Boxes::new(data, x.vars.clone())?, x))
+    }
+}
+
+/// The variables of [`Correction::Tangent`] among `names`: those of `loss_inputs` are
+/// corrected.
+fn tangent_vars(names: &[&str], loss_inputs: &[&str]) -> Result<TangentVars> {
+    let find = |n: &str| {
+        names.iter().position(|v| *v == n).ok_or_else(|| {
+            SrError::Config(format!(
+                "model.correction = \"tangent\" needs the variable {n} (the variables are {})",
+                names.join(", ")
+            ))
+        })
+    };
+    let comps = ["11", "12", "13", "22", "23", "33"];
+    let h = comps.map(|c| find(&format!("h{c}")));
+    let a = comps.map(|c| find(&format!("A{c}")));
+    let keep: Vec<f64> = names
+        .iter()
+        .map(|n| f64::from(u8::from(loss_inputs.contains(n))))
+        .collect();
+    let keep = ArrayD::from_shape_vec(IxDyn(&[1, names.len(), 1, 1, 1]), keep)
+        .map_err(|e| SrError::Config(format!("tangent correction: {e}")))?;
+    Ok(TangentVars {
+        keep: Arc::new(keep),
+        h: h.into_iter()
+            .collect::<Result<Vec<_>>>()?
+            .try_into()
+            .map_err(|_| SrError::Config("tangent correction: six components of h".into()))?,
+        a: a.into_iter()
+            .collect::<Result<Vec<_>>>()?
+            .try_into()
+            .map_err(|_| SrError::Config("tangent correction: six components of A".into()))?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two boxes of 3³ points with the CCZ4 variable layout: a non-trivial metric `h`,
+    /// everything else arbitrary.
+    fn state() -> (Vec<&'static str>, Array5<f64>) {
+        let names: Vec<&str> = gr_core::CCZ4_VARS.to_vec();
+        let x = Array5::from_shape_fn((2, names.len(), 3, 3, 3), |(b, v, i, j, k)| {
+            let t = (1 + b + 2 * v + 3 * i + 5 * j + 7 * k) as f64;
+            match names[v] {
+                "h11" | "h22" | "h33" => 1.0 + 0.1 * t.sin(),
+                _ => 0.1 * t.cos(),
+            }
+        });
+        (names, x)
+    }
+
+    fn det(h: [f64; 6]) -> f64 {
+        let [a, b, c, d, e, f] = h;
+        a * (d * f - e * e) - b * (b * f - e * c) + c * (b * e - d * c)
+    }
+
+    #[test]
+    fn the_tangent_projection_keeps_the_algebraic_constraints_to_first_order() {
+        let (names, x) = state();
+        let fixed = ["lapse", "shift1", "B2"];
+        let inputs: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|n| !fixed.contains(n))
+            .collect();
+        let vars = tangent_vars(&names, &inputs).unwrap();
+        let t = Tangent::new(&vars, x.view());
+        let d = Array5::from_shape_fn(x.raw_dim(), |(b, v, i, j, k)| {
+            ((b + 3 * v + 2 * i + j + 4 * k) as f64).sin()
+        })
+        .into_dyn();
+        let pd = t.apply(d.view(), false).unwrap();
+        // A projection (P(Pd) = Pd) that leaves the variables the loss does not read alone.
+        let ppd = t.apply(pd.view(), false).unwrap();
+        assert!(pd.iter().zip(&ppd).all(|(a, b)| (a - b).abs() < 1e-14));
+        for n in fixed {
+            let v = names.iter().position(|m| *m == n).unwrap();
+            assert!(pd.index_axis(Axis(1), v).iter().all(|&a| a == 0.0));
+        }
+        // Its transpose: <g, P d> = <Pᵀ g, d>.
+        let g = d.mapv(|a| (3.0 * a).cos());
+        let ptg = t.apply(g.view(), true).unwrap();
+        let dot =
+            |a: &ArrayD<f64>, b: &ArrayD<f64>| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        assert!((dot(&g, &pd) - dot(&ptg, &d)).abs() < 1e-12 * dot(&g, &pd).abs());
+        // h^ij (Pδ)_ij = 0 for δh and δA at every point (w·h = 3), so ln det h and tr A
+        // change at second order only.
+        for ((b, _, i, j, k), _) in t.h.slice(s![.., 0..1, .., .., ..]).indexed_iter() {
+            let w = |c: usize| t.w[[b, c, i, j, k]];
+            let tr = |comps: [usize; 6]| -> f64 {
+                comps
+                    .iter()
+                    .enumerate()
+                    .map(|(c, &v)| w(c) * pd[[b, v, i, j, k]])
+                    .sum()
+            };
+            assert!(tr(vars.h).abs() < 1e-13 && tr(vars.a).abs() < 1e-13);
+            let wh: f64 = (0..6).map(|c| w(c) * t.h[[b, c, i, j, k]]).sum();
+            assert!((wh - 3.0).abs() < 1e-13, "w·h = {wh}");
+            let ln_det = |eps: f64| {
+                det(vars
+                    .h
+                    .map(|v| x[[b, v, i, j, k]] + eps * pd[[b, v, i, j, k]]))
+                .ln()
+            };
+            let (a, c) = (ln_det(1e-3) - ln_det(0.0), ln_det(5e-4) - ln_det(0.0));
+            assert!((a / c - 4.0).abs() < 0.05, "second order: {a} {c}");
+        }
     }
 }

@@ -72,6 +72,12 @@ impl Physics {
         self.formulation.vars()
     }
 
+    /// The variables the constraints read (a subset of [`Physics::vars`]: not the gauge).
+    #[must_use]
+    pub fn inputs(&self) -> &'static [&'static str] {
+        self.loss.call().kernel().info().inputs
+    }
+
     /// The value of parameter `name`: given, else the formulation's default, else 0 (a
     /// coupling the formulation switches off, e.g. `g2` of the plain scalar field, or a
     /// name the kernel does not have).

@@ -115,7 +115,7 @@ impl Trainer {
     pub fn new(config: RunConfig, resume: bool) -> Result<Self> {
         config.validate()?;
         let physics = config.data.physics()?;
-        let model = SrModel::new(config.model.clone(), physics.vars().len())?;
+        let model = SrModel::new(config.model.clone(), &physics)?;
         let (sample, counts) = config.data.training_sample(model.interp(), &physics)?;
         if config.train.labelled_boxes > sample.coarse.n_boxes() {
             return Err(SrError::Config(format!(
