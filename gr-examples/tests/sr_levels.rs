@@ -341,3 +341,22 @@ fn configuration_errors_name_the_file_and_level() {
     c.eval.files = vec![gr_examples::sr::config::EvalFile::of_path(&path)];
     assert!(c.validate().unwrap_err().to_string().contains("eval.files"));
 }
+
+#[test]
+fn the_bbh_config_file_parses_and_masses_come_from_params_txt() {
+    // The config's paths are relative to the checkout root.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    std::env::set_current_dir(&root).unwrap();
+    let c = RunConfig::load(&root.join("configs/sr-bbh-amr.toml")).unwrap();
+    assert_eq!((c.data.source, c.data.level), (Source::Plotfile, 1));
+    assert_eq!(c.data.coarse, CoarseFrom::Restrict);
+    assert_eq!(c.eval.files.len(), 3);
+    assert!(!c.model.align_corners);
+    let file = gr_examples::sr::config::EvalFile::of_path(&bbh("m0.6884/plt00032"));
+    assert_eq!(file.mass().unwrap(), 0.6884);
+    let e = gr_examples::sr::config::EvalFile::of_path(Path::new("/nowhere/plt00000"))
+        .mass()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("/nowhere/plt00000") && e.contains("mass"), "{e}");
+}

@@ -154,62 +154,57 @@ fn train(a: &TrainArgs, out: &mut dyn Write) -> Result<()> {
             ),
         )?;
     }
-    let rows = run_eval(
+    let table = run_eval(
         t.model(),
         t.params(),
         &config,
         config.eval.projection_iterations,
     )?;
-    report(out, &eval::table(&rows))
+    report(out, &table)
 }
 
+/// The evaluation table of `config`: per mass (analytic data) or per file (the config's
+/// eval.files, else its training files), and the files that gave no box.
 fn run_eval(
     model: &SrModel,
     params: &Params,
     config: &RunConfig,
     projection_iterations: usize,
-) -> Result<Vec<eval::EvalRow>> {
+) -> Result<String> {
     let physics = config.data.physics()?;
-    if config.data.source.is_file() {
-        let training: Vec<EvalFile>;
-        let files = if config.eval.files.is_empty() {
-            training = config
-                .data
-                .files
-                .iter()
-                .map(|p| EvalFile::of_path(p))
-                .collect();
-            &training
-        } else {
-            &config.eval.files
-        };
-        let setup = FileEvalSetup {
-            data: &config.data,
-            files,
+    if !config.data.source.is_file() {
+        let setup = EvalSetup {
+            scenario: &config.data.scenario,
+            region: &config.data.region,
+            train_mass: config.data.mass,
             physics: &physics,
             projection_iterations,
         };
-        return Ok(eval::evaluate_files(
-            model,
-            params,
-            &setup,
-            &config.out_dir,
-        )?);
+        let rows = eval::evaluate(model, params, &setup, &config.eval.masses, &config.out_dir)?;
+        return Ok(eval::table(&rows));
     }
-    let setup = EvalSetup {
-        scenario: &config.data.scenario,
-        region: &config.data.region,
-        train_mass: config.data.mass,
+    let training: Vec<EvalFile> = config
+        .data
+        .files
+        .iter()
+        .map(|p| EvalFile::of_path(p))
+        .collect();
+    let setup = FileEvalSetup {
+        data: &config.data,
+        files: if config.eval.files.is_empty() {
+            &training
+        } else {
+            &config.eval.files
+        },
         physics: &physics,
         projection_iterations,
     };
-    Ok(eval::evaluate(
-        model,
-        params,
-        &setup,
-        &config.eval.masses,
-        &config.out_dir,
-    )?)
+    let r = eval::evaluate_files(model, params, &setup, &config.out_dir)?;
+    let mut text = eval::table(&r.rows);
+    for s in &r.skipped {
+        text.push_str(&format!("not evaluated: {s}\n"));
+    }
+    Ok(text)
 }
 
 /// The configuration and parameters of a trained model in `dir`.
@@ -227,8 +222,8 @@ fn evaluate(a: &EvalArgs, out: &mut dyn Write) -> Result<()> {
     let k = a
         .projection_iterations
         .unwrap_or(config.eval.projection_iterations);
-    let rows = run_eval(&model, &params, &config, k)?;
-    report(out, &eval::table(&rows))
+    let table = run_eval(&model, &params, &config, k)?;
+    report(out, &table)
 }
 
 fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {

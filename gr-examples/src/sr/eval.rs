@@ -130,10 +130,21 @@ pub struct FileEvalSetup<'a> {
     pub projection_iterations: usize,
 }
 
+/// The rows of [`evaluate_files`], and the files (with and without excision) that gave no
+/// box.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FileRows {
+    /// One row per file and excision.
+    pub rows: Vec<EvalRow>,
+    /// `label: why` for each file and excision without boxes.
+    pub skipped: Vec<String>,
+}
+
 /// Evaluates the model on the boxes of every file of `setup` ([`levels::prepare`],
 /// [`levels::cut`]): one row with the excision of `data.excise_chi` and, where it is set, one
-/// without (label `… (no excision)`). The truth is the file's level itself. Writes `eval.csv`
-/// and, for the first and last file, `h_slice_<label>.png` (box 0) into `out_dir`.
+/// without (label `… (no excision)`); a file whose level holds no such box is listed in
+/// [`FileRows::skipped`]. The truth is the file's level itself. Writes `eval.csv` and, for the
+/// first and last file, `h_slice_<label>.png` (box 0) into `out_dir`.
 ///
 /// # Errors
 /// File, data, model, loss and plot errors; [`SrError::Config`] for a file without a mass.
@@ -142,7 +153,7 @@ pub fn evaluate_files(
     params: &Params,
     setup: &FileEvalSetup<'_>,
     out_dir: &Path,
-) -> Result<Vec<EvalRow>> {
+) -> Result<FileRows> {
     let interp = model.interp().ok_or_else(|| {
         SrError::Config("data from files need a model.factor of 2 or more".into())
     })?;
@@ -153,6 +164,7 @@ pub fn evaluate_files(
         train_mass: data.mass,
     };
     let mut rows = Vec::new();
+    let mut skipped = Vec::new();
     for (k, file) in setup.files.iter().enumerate() {
         let mass = file.mass()?;
         let prepared = levels::prepare(&file.path, data, setup.physics)?;
@@ -160,11 +172,17 @@ pub fn evaluate_files(
             .chain(data.excise_chi.is_some().then_some(None))
             .collect::<Vec<_>>();
         for (v, excise) in variants.into_iter().enumerate() {
-            let cut = levels::cut(&prepared, data, interp, excise, mass)?;
             let mut label = file.name();
             if v > 0 {
                 label.push_str(" (no excision)");
             }
+            let cut = match levels::cut(&prepared, data, interp, excise, mass) {
+                Err(SrError::NoBoxes { why, .. }) => {
+                    skipped.push(format!("{label}: {why}"));
+                    continue;
+                }
+                other => other?,
+            };
             let plot = (v == 0 && (k == 0 || k + 1 == setup.files.len())).then(|| {
                 let safe: String = label
                     .chars()
@@ -185,7 +203,7 @@ pub fn evaluate_files(
         }
     }
     gr_core::grtl::write_bytes_atomic(&out_dir.join("eval.csv"), csv(&rows).as_bytes())?;
-    Ok(rows)
+    Ok(FileRows { rows, skipped })
 }
 
 /// How a sample is scored: the loss, the projection and the training mass.

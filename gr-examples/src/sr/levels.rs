@@ -270,8 +270,8 @@ pub fn prepare(path: &Path, data: &DataConfig, physics: &Physics) -> Result<Prep
 /// # Errors
 /// [`SrError::Level`] naming the file and level if the interpolation's points are not cells
 /// of the fine level (`align_corners`), the coarse level is not refined by the model's
-/// factor, the data have no `chi` for the excision, or no box is kept; the errors of
-/// [`tiles::restrict`] and [`tiles::extract`].
+/// factor or the data have no `chi` for the excision; [`SrError::NoBoxes`] if no box is
+/// kept; the errors of [`tiles::restrict`] and [`tiles::extract`].
 pub fn cut(
     p: &Prepared,
     data: &DataConfig,
@@ -355,8 +355,13 @@ pub fn cut(
         candidates: coarse_boxes.len(),
         ..BoxCounts::default()
     };
+    let no_boxes = |why: String| SrError::NoBoxes {
+        path: p.path.clone(),
+        level: l,
+        why,
+    };
     if coarse_boxes.is_empty() {
-        return Err(level_err(format!(
+        return Err(no_boxes(format!(
             "no box of {n}^3 coarse cells (data.region.box_size) fits in the data: the \
              coarse data span {cb}, the level {fb}"
         )));
@@ -382,7 +387,7 @@ pub fn cut(
     }
     counts.kept = kept.len();
     if kept.is_empty() {
-        return Err(level_err(format!(
+        return Err(no_boxes(format!(
             "no box of {n}^3 coarse cells is kept ({counts})"
         )));
     }

@@ -1,13 +1,14 @@
 //! The super-resolution (SR) example: "Super-Resolution without High-Resolution Labels for
-//! Black Hole Simulations", end to end, on data it makes itself.
+//! Black Hole Simulations", end to end, on data it makes itself or on simulation output.
 //!
-//! Coarse boxes of a black-hole spacetime ([`data`]) are interpolated to a finer grid, a 3-D
-//! CNN predicts a correction ([`model`]), and the network is trained ([`train`]) to minimise
-//! the Hamiltonian and momentum constraint violation `L_GR` of the corrected data ([`physics`]:
-//! vacuum CCZ4, or a formulation with a scalar field on [`scalar_cloud`] data), with no
-//! high-resolution labels (an optional L1 warm start uses a few). [`eval`] prints the
-//! paper's table of normalised `L_GR` per mass change, with and without test-time constraint
-//! projection; [`plot`] draws the training curves and slices of `H`. [`config`] is the TOML
+//! Coarse boxes of a black-hole spacetime ([`data`], or of a level of a GRTeclyn plotfile or
+//! Chombo HDF5 file: its restriction or the coarser level, [`levels`]) are interpolated to a
+//! finer grid, a 3-D CNN predicts a correction ([`model`]), and the network is trained
+//! ([`train`]) to minimise the Hamiltonian and momentum constraint violation `L_GR` of the
+//! corrected data ([`physics`]: vacuum CCZ4, or a formulation with a scalar field on
+//! [`scalar_cloud`] data), with no high-resolution labels (an optional L1 warm start uses a
+//! few). [`eval`] prints the paper's table of normalised `L_GR` per mass change or file, with
+//! and without test-time constraint projection; [`plot`] draws the training curves and slices of `H`. [`config`] is the TOML
 //! file that drives a run (`gr sr train --config FILE.toml`).
 
 pub mod config;
@@ -63,6 +64,16 @@ pub enum SrError {
         /// The level.
         level: usize,
         /// What is wrong.
+        why: String,
+    },
+    /// A level of a file that holds no box of the size asked for (or only excised ones).
+    #[error("{}, level {level}: {why}", path.display())]
+    NoBoxes {
+        /// The file.
+        path: PathBuf,
+        /// The level.
+        level: usize,
+        /// The box size and counts.
         why: String,
     },
     /// A checkpoint that cannot be used.
