@@ -360,3 +360,39 @@ fn the_bbh_config_file_parses_and_masses_come_from_params_txt() {
         .to_string();
     assert!(e.contains("/nowhere/plt00000") && e.contains("mass"), "{e}");
 }
+
+#[cfg(feature = "hdf5")]
+#[test]
+fn an_hdf5_file_gives_the_boxes_of_the_same_plotfile() {
+    // The same state as a plotfile and as AMReX's Chombo-layout HDF5 file.
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/grteclyn");
+    let plt = data.join("regression_amr/plt00008");
+    let h5 = data.join("chombo_hdf5/binarybh_amr_plt00008.h5");
+    let mut c = config(&plt, 1, 8, scratch("hdf5"));
+    c.data.stride = Some(2);
+    let physics = c.data.physics().unwrap();
+    let model = SrModel::new(c.model.clone(), &physics).unwrap();
+    let interp = model.interp().unwrap();
+    let a = levels::cut(
+        &levels::prepare(&plt, &c.data, &physics).unwrap(),
+        &c.data,
+        interp,
+        None,
+        0.5,
+    )
+    .unwrap();
+    c.data.source = Source::Hdf5;
+    let b = levels::cut(
+        &levels::prepare(&h5, &c.data, &physics).unwrap(),
+        &c.data,
+        interp,
+        None,
+        0.5,
+    )
+    .unwrap();
+    assert!(a.counts.kept > 0);
+    assert_eq!(a.counts, b.counts);
+    assert_eq!(a.fine_boxes, b.fine_boxes);
+    assert_eq!(a.sample.coarse.data, b.sample.coarse.data);
+    assert_eq!(a.sample.truth.data, b.sample.truth.data);
+}

@@ -20,7 +20,7 @@ use crate::sr::SrError;
 /// The subcommands of `gr sr`.
 #[derive(Clone, Debug, Subcommand)]
 pub enum SrCommand {
-    /// Train a model, then print the table of normalised L_GR per mass change.
+    /// Train a model, then print the table of normalised L_GR per mass change or file.
     ///
     /// Generates the training data (no download) or cuts them from the level of the
     /// config's plotfiles or HDF5 files (data.source, data.files, data.level; it prints how
@@ -88,7 +88,8 @@ pub struct ApplyArgs {
     /// Grid spacing of a GRTL box file (levels carry their own).
     #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
     pub dx: Option<f64>,
-    /// Points per box edge of the input, ghosts included.
+    /// Points per box edge of a GRTL box file, ghosts included (a level is cut into boxes of
+    /// the model's data.region.box_size).
     #[arg(long, value_name = "N", default_value_t = 16, value_parser = super::box_size)]
     pub box_size: usize,
     /// What to write: the corrected GRTL box file (boxes of the interpolated size) or, for a
@@ -285,9 +286,7 @@ fn apply_level(
     } else {
         Source::Plotfile
     };
-    let interp = model.interp().ok_or_else(|| {
-        SrError::Config("data from files need a model.factor of 2 or more".into())
-    })?;
+    let interp = levels::need_interp(model.interp())?;
     let prepared = levels::prepare(&a.input, &data, physics)?;
     let cut = levels::cut(&prepared, &data, interp, data.excise_chi, data.mass)?;
     let (y, mut text) = correct(

@@ -115,10 +115,7 @@ impl DataConfig {
             let s = generate(&self.scenario, self.mass, &self.region, interp, physics)?;
             return Ok((s, Vec::new()));
         }
-        let interp = interp.ok_or_else(|| {
-            SrError::Config("data from files need a model.factor of 2 or more".into())
-        })?;
-        levels::training_sample(self, interp, physics)
+        levels::training_sample(self, levels::need_interp(interp)?, physics)
     }
 }
 

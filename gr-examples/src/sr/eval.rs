@@ -154,9 +154,7 @@ pub fn evaluate_files(
     setup: &FileEvalSetup<'_>,
     out_dir: &Path,
 ) -> Result<FileRows> {
-    let interp = model.interp().ok_or_else(|| {
-        SrError::Config("data from files need a model.factor of 2 or more".into())
-    })?;
+    let interp = levels::need_interp(model.interp())?;
     let data = setup.data;
     let score = Scoring {
         physics: setup.physics,

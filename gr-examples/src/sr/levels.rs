@@ -196,6 +196,14 @@ pub fn reflect(h: &Hierarchy, axes: &[Axis3]) -> Hierarchy {
     out
 }
 
+/// The model's interpolation, which data from files need.
+///
+/// # Errors
+/// [`SrError::Config`] without one (`model.factor = 1`).
+pub fn need_interp(interp: Option<&Interp>) -> Result<&Interp> {
+    interp.ok_or_else(|| SrError::Config("data from files need a model.factor of 2 or more".into()))
+}
+
 /// The fine cell of output point 0 of a box whose first point is coarse index 0, on each
 /// axis (module docs): `F·(c + ½) − ½` for the output's coarse index coordinate `c` of cell
 /// data, `F·c` of vertex data; `None` if that is not an integer, i.e. the interpolation's

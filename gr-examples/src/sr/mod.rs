@@ -8,8 +8,8 @@
 //! corrected data ([`physics`]: vacuum CCZ4, or a formulation with a scalar field on
 //! [`scalar_cloud`] data), with no high-resolution labels (an optional L1 warm start uses a
 //! few). [`eval`] prints the paper's table of normalised `L_GR` per mass change or file, with
-//! and without test-time constraint projection; [`plot`] draws the training curves and slices of `H`. [`config`] is the TOML
-//! file that drives a run (`gr sr train --config FILE.toml`).
+//! and without test-time constraint projection; [`plot`] draws the training curves and slices
+//! of `H`. [`config`] is the TOML file that drives a run (`gr sr train --config FILE.toml`).
 
 pub mod config;
 pub mod data;

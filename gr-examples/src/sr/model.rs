@@ -61,11 +61,12 @@ pub enum Correction {
     /// Only the variables the loss reads, and of `h_ij` and `A_ij` only the parts that keep
     /// CCZ4's algebraic constraints `det h = 1` and `tr A = h^ij A_ij = 0` to first order: the
     /// correction is projected per point by `δX_ij → δX_ij − ⅓ h_ij (h^kl δX_kl)` (`X = h, A`,
-    /// `h` of `x`). The evolution codes enforce both constraints at every step, `H` and `M_i`
-    /// do not measure them, and without the projection the network can lower `L_GR` by moving
-    /// along them (trading `K` against `tr A`, `χ` against `det h`) away from the truth; the
-    /// variables the loss does not read (the gauge, and `Γ^i` with the metric Ricci tensor)
-    /// would only be changed at random.
+    /// `h` of `x`). Evolved data satisfy both (GRTeclyn's binary: mean |det h − 1| 1.3e-6,
+    /// |tr A| 1.8e-6), `H` and `M_i` do not measure them, and without the projection the
+    /// network can lower `L_GR` by leaving them (e.g. trading `K` against `tr A`) and so move
+    /// away from the truth; the
+    /// variables the loss does not read (for CCZ4 `Θ` and the gauge: lapse, shift, `B^i`) would
+    /// only be changed at random.
     Tangent,
 }
 
