@@ -374,8 +374,8 @@ pub fn cut(
              coarse data span {cb}, the level {fb}"
         )));
     }
-    let xc = tiles::extract(&coarse, 0, &coarse_boxes, Fill::Flat)?;
-    let xf = tiles::extract(h, l, &fine_boxes, Fill::Flat)?;
+    let xc = tiles::extract(&coarse, 0, &coarse_boxes, Fill::Flat, None)?;
+    let xf = tiles::extract(h, l, &fine_boxes, Fill::Flat, None)?;
     let chi = h.var_index("chi");
     let mut kept = Vec::new();
     for b in 0..coarse_boxes.len() {
@@ -612,12 +612,12 @@ mod tests {
         let interp = Interp::new(method, 2, false).unwrap();
         let n = 16;
         let cb = IndexBox::new([2; 3], [2 + n - 1; 3]).unwrap();
-        let xc = tiles::extract(&coarse, 0, &[cb], Fill::Flat).unwrap();
+        let xc = tiles::extract(&coarse, 0, &[cb], Fill::Flat, None).unwrap();
         assert!(xc.all_from_level(0));
         let x = interp.apply(&xc.boxes).unwrap();
         let offset = fine_start(&interp, Centering::Cell).unwrap() + shift;
         let fb = fine_box(cb.lo, offset, 2, interp.output_len(n as usize).unwrap());
-        let t = tiles::extract(&fine, 0, &[fb], Fill::Flat).unwrap();
+        let t = tiles::extract(&fine, 0, &[fb], Fill::Flat, None).unwrap();
         assert!(t.all_from_level(0));
         x.data
             .iter()
