@@ -7,7 +7,7 @@ use std::ops::Range;
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
 use crate::exec::precision::Precision;
-use crate::kernel::{check_call, PointKernel};
+use crate::kernel::{check_boxes, check_call, PointKernel};
 use crate::stencil::Stencil;
 
 use super::context::GpuContext;
@@ -62,30 +62,10 @@ impl Job {
     ) -> Result<Self> {
         let info = &K::INFO;
         check_call::<K>(dx, params)?;
+        let input_var = check_boxes(info, boxes)?;
         let s = boxes.data.shape();
         let (nb, nv, n) = (s[0], s[1], s[2]);
         let g = info.order.ghost();
-        if s[2] != s[3] || s[3] != s[4] || nv != boxes.vars.len() || n <= 2 * g {
-            return Err(GrError::Shape {
-                what: format!(
-                    "boxes for kernel {} ({:?}-order stencils, {g} ghost points)",
-                    info.name, info.order
-                ),
-                expected: format!("(boxes, {}, N, N, N) with N > {}", boxes.vars.len(), 2 * g),
-                got: format!("{s:?}"),
-            });
-        }
-        let input_var = info
-            .inputs
-            .iter()
-            .map(|name| {
-                boxes.var_index(name).ok_or_else(|| GrError::MissingField {
-                    kernel: info.name.into(),
-                    field: (*name).into(),
-                    available: boxes.vars.join(", "),
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
         let n_in = info.inputs.len();
         let meta_err = |why: String| GrError::InvalidParameter {
             name: format!("metadata of kernel {}", info.name),
