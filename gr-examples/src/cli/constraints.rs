@@ -341,6 +341,29 @@ pub struct Norms {
     pub max: [f64; 4],
 }
 
+impl Norms {
+    /// The columns `rms(H) max|H| ... max|M3|` of a summary table, ending the line.
+    fn write_header(f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for c in ["H", "M1", "M2", "M3"] {
+            write!(
+                f,
+                " {:>11} {:>11}",
+                format!("rms({c})"),
+                format!("max|{c}|")
+            )?;
+        }
+        writeln!(f)
+    }
+
+    /// The values under [`Norms::write_header`]'s columns, ending the line.
+    fn write_row(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for c in 0..4 {
+            write!(f, " {:>11.4e} {:>11.4e}", self.rms[c], self.max[c])?;
+        }
+        writeln!(f)
+    }
+}
+
 /// What `gr constraints` computed, with [`fmt::Display`] as the summary table.
 #[derive(Clone, Debug)]
 pub struct ConstraintsReport {
@@ -404,21 +427,10 @@ impl fmt::Display for ConstraintsReport {
             "rms = sqrt(mean of squares over the {ni}^3 interior points of a box), max = max |.| over the same points"
         )?;
         write!(f, "{:>4}", "box")?;
-        for c in ["H", "M1", "M2", "M3"] {
-            write!(
-                f,
-                " {:>11} {:>11}",
-                format!("rms({c})"),
-                format!("max|{c}|")
-            )?;
-        }
-        writeln!(f)?;
+        Norms::write_header(f)?;
         let row = |f: &mut fmt::Formatter<'_>, label: &str, nm: &Norms| {
             write!(f, "{label:>4}")?;
-            for c in 0..4 {
-                write!(f, " {:>11.4e} {:>11.4e}", nm.rms[c], nm.max[c])?;
-            }
-            writeln!(f)
+            nm.write_row(f)
         };
         for (b, nm) in self.per_box.iter().enumerate() {
             row(f, &b.to_string(), nm)?;
@@ -640,25 +652,14 @@ impl fmt::Display for LevelsReport {
             "{:>5} {:>9} {:>9} {:>8}",
             "level", "dx", "cells", "no value"
         )?;
-        for c in ["H", "M1", "M2", "M3"] {
-            write!(
-                f,
-                " {:>11} {:>11}",
-                format!("rms({c})"),
-                format!("max|{c}|")
-            )?;
-        }
-        writeln!(f)?;
+        Norms::write_header(f)?;
         for ((run, nm), lev) in self.result.runs.iter().zip(&self.norms).zip(&h.levels) {
             write!(
                 f,
                 "{:>5} {:>9} {:>9} {:>8}",
                 run.level, lev.dx, run.cells, run.nan_cells
             )?;
-            for c in 0..4 {
-                write!(f, " {:>11.4e} {:>11.4e}", nm.rms[c], nm.max[c])?;
-            }
-            writeln!(f)?;
+            nm.write_row(f)?;
         }
         for (run, agree) in self.result.runs.iter().zip(&self.agreement) {
             if let Some(a) = agree {
