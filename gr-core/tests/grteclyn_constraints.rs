@@ -118,3 +118,22 @@ fn constraints_reproduce_grteclyn_on_the_hdf5_file_and_write_back_as_hdf5() {
         }
     }
 }
+
+#[test]
+fn a_bad_cell_is_named_by_level_patch_and_cell() {
+    let mut h = plotfile::read(&path("regression_amr/plt00008")).unwrap();
+    let chi = h.var_index("chi").unwrap();
+    let patch = &mut h.levels[1].patches[3];
+    let cell = [patch.bx.lo[0] + 4, patch.bx.lo[1] + 5, patch.bx.lo[2] + 6];
+    patch.data[(chi, 4, 5, 6)] = -1.0;
+    let e = ccz4::kernel(Ricci::Metric)
+        .call()
+        .forward_levels(&h, &[0, 1], LevelOptions::default(), "plt00008")
+        .unwrap_err()
+        .to_string();
+    let at = format!("({}, {}, {})", cell[0], cell[1], cell[2]);
+    assert!(
+        e.contains("plt00008: level 1") && e.contains("in box 3") && e.contains(&at),
+        "{e}"
+    );
+}

@@ -131,62 +131,36 @@ impl Call {
 }
 
 /// A validation error of the boxes of `lb` restated at the level's patch and cell.
-fn locate(e: GrError, lb: &LevelBoxes, level: &Level, l: usize, origin: &str) -> GrError {
-    let place = |boxi: usize, p: [usize; 3]| -> (String, usize, [i64; 3]) {
+fn locate(mut e: GrError, lb: &LevelBoxes, level: &Level, l: usize, origin: &str) -> GrError {
+    if let GrError::NonFinite {
+        origin: o,
+        boxi,
+        x,
+        y,
+        z,
+        ..
+    }
+    | GrError::BadState {
+        origin: o,
+        boxi,
+        x,
+        y,
+        z,
+        ..
+    } = &mut e
+    {
         let g = lb.ghost as i64;
-        let tile = lb.tiles[boxi];
+        let tile = lb.tiles[*boxi];
+        let p = [*x, *y, *z];
         let cell: [i64; 3] = std::array::from_fn(|d| tile.lo[d] - g + p[d] as i64);
         let patch = level
             .patches
             .iter()
             .position(|q| q.bx.contains(cell))
-            .unwrap_or(lb.patch_of[boxi]);
-        let what =
-            format!("{origin}: level {l} (box = patch of the level, point = its cell index)");
-        (what, patch, cell)
-    };
-    let cell_usize = |c: [i64; 3]| c.map(|x| usize::try_from(x).unwrap_or(0));
-    match e {
-        GrError::NonFinite {
-            var,
-            boxi,
-            x,
-            y,
-            z,
-            value,
-            ..
-        } => {
-            let (origin, patch, c) = place(boxi, [x, y, z]);
-            let [x, y, z] = cell_usize(c);
-            GrError::NonFinite {
-                origin,
-                var,
-                boxi: patch,
-                x,
-                y,
-                z,
-                value,
-            }
-        }
-        GrError::BadState {
-            what,
-            boxi,
-            x,
-            y,
-            z,
-            ..
-        } => {
-            let (origin, patch, c) = place(boxi, [x, y, z]);
-            let [x, y, z] = cell_usize(c);
-            GrError::BadState {
-                origin,
-                what,
-                boxi: patch,
-                x,
-                y,
-                z,
-            }
-        }
-        other => other,
+            .unwrap_or(lb.patch_of[*boxi]);
+        *o = format!("{origin}: level {l} (box = patch of the level, point = its cell index)");
+        *boxi = patch;
+        [*x, *y, *z] = cell.map(|c| usize::try_from(c).unwrap_or(0));
     }
+    e
 }
