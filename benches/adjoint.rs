@@ -17,7 +17,7 @@
 //! - `GR_ADJOINT_TABLE_ONLY=1`: skips criterion, prints the table only (`GR_ADJOINT_CASE=1x64`
 //!   or `12x16`: of that case only).
 //! - `GR_ADJOINT_POINTWISE=1`: times the generated pointwise functions alone, `forward` and
-//!   `adjoint` (seeded as in the loss) of each kernel on one chunk of `LANES` points whose
+//!   `adjoint` (seeded as in the loss) of each kernel on one chunk of SIMD lanes whose
 //!   inputs stay in the L1 cache, and prints the nanoseconds per call and their ratio. No
 //!   stencils, no memory traffic: the cost of the straight-line code the macro emits, the
 //!   number to watch when changing how `gr-macros` builds or emits the adjoint. The adjoint's
@@ -33,7 +33,7 @@ use criterion::{BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
 use gr::core::cpu;
 use gr::core::rng::SplitMix64;
-use gr::core::{Boxes, Lanes, PointKernel, Real};
+use gr::core::{Boxes, Chunk, OnLanes, PointKernel, Simd};
 use ndarray::Array5;
 
 mod common;
@@ -252,65 +252,80 @@ fn once(case: &str) {
     );
 }
 
-/// Nanoseconds per call of `K::forward` and of `K::adjoint` on one chunk of [`Lanes`], best
+/// Nanoseconds per call of `K::forward` and of `K::adjoint` on one chunk of lanes `S` (run by
+/// [`Simd::run`] on the path of `GR_SIMD` or the CPU's best), best
 /// of 15 alternated rounds of 20 000 calls each. The inputs are a perturbed flat metric
 /// (`h_ij = δ_ij + O(0.1)`, `χ ≈ 0.5`, everything else `O(0.1)`), so that every value is an
 /// ordinary double (no NaN, no subnormals); the adjoint gets `out_bar = 1` and output weights
 /// 0.1, as in the loss, which seeds it from the outputs.
-fn pointwise<K: PointKernel>() -> (f64, f64) {
-    let info = &K::INFO;
-    let mut rng = SplitMix64(1);
-    let mut small = || Lanes::from_f64(rng.uniform(-0.05, 0.05));
-    let u: Vec<Lanes> = info
-        .inputs
-        .iter()
-        .map(|name| {
-            let base = match *name {
-                "chi" => 0.5,
-                "h11" | "h22" | "h33" => 1.0,
-                _ => 0.0,
-            };
-            Lanes::from_f64(base) + small()
-        })
-        .collect();
-    let d1: Vec<Lanes> = info.d1.iter().map(|_| small()).collect();
-    let d2: Vec<Lanes> = info.d2.iter().map(|_| small()).collect();
-    let zero = Lanes::from_f64(0.0);
-    let out_bar = vec![Lanes::from_f64(1.0); info.outputs.len()];
-    let out_weight = vec![0.1; info.outputs.len()];
-    let mut out = vec![zero; info.outputs.len()];
-    let (mut u_bar, mut d1_bar, mut d2_bar) = (
-        vec![zero; u.len()],
-        vec![zero; d1.len()],
-        vec![zero; d2.len()],
-    );
-    const CALLS: usize = 20_000;
-    let per_call = |t: Instant| t.elapsed().as_secs_f64() * 1e9 / CALLS as f64;
-    let (mut tf, mut ta) = (f64::MAX, f64::MAX);
-    for _ in 0..15 {
-        let t = Instant::now();
-        for _ in 0..CALLS {
-            K::forward(black_box(&u), &d1, &d2, &LAMBDA, black_box(&mut out));
+struct Pointwise<K>(std::marker::PhantomData<K>);
+
+impl<K: PointKernel> OnLanes for Pointwise<K> {
+    type Output = (f64, f64);
+
+    #[inline(always)]
+    fn run<S: Chunk>(self) -> (f64, f64) {
+        let info = &K::INFO;
+        let mut rng = SplitMix64(1);
+        let mut small = || S::from_f64(rng.uniform(-0.05, 0.05));
+        let u: Vec<S> = info
+            .inputs
+            .iter()
+            .map(|name| {
+                let base = match *name {
+                    "chi" => 0.5,
+                    "h11" | "h22" | "h33" => 1.0,
+                    _ => 0.0,
+                };
+                S::from_f64(base) + small()
+            })
+            .collect();
+        let d1: Vec<S> = info.d1.iter().map(|_| small()).collect();
+        let d2: Vec<S> = info.d2.iter().map(|_| small()).collect();
+        let zero = S::from_f64(0.0);
+        let out_bar = vec![S::from_f64(1.0); info.outputs.len()];
+        let out_weight = vec![0.1; info.outputs.len()];
+        let mut out = vec![zero; info.outputs.len()];
+        let (mut u_bar, mut d1_bar, mut d2_bar) = (
+            vec![zero; u.len()],
+            vec![zero; d1.len()],
+            vec![zero; d2.len()],
+        );
+        const CALLS: usize = 20_000;
+        let per_call = |t: Instant| t.elapsed().as_secs_f64() * 1e9 / CALLS as f64;
+        let (mut tf, mut ta) = (f64::MAX, f64::MAX);
+        for _ in 0..15 {
+            let t = Instant::now();
+            for _ in 0..CALLS {
+                K::forward(black_box(&u), &d1, &d2, &LAMBDA, black_box(&mut out));
+            }
+            tf = tf.min(per_call(t));
+            let t = Instant::now();
+            for _ in 0..CALLS {
+                K::adjoint(
+                    black_box(&u),
+                    &d1,
+                    &d2,
+                    &LAMBDA,
+                    &out_bar,
+                    &out_weight,
+                    &mut out,
+                    &mut u_bar,
+                    &mut d1_bar,
+                    black_box(&mut d2_bar),
+                );
+            }
+            ta = ta.min(per_call(t));
         }
-        tf = tf.min(per_call(t));
-        let t = Instant::now();
-        for _ in 0..CALLS {
-            K::adjoint(
-                black_box(&u),
-                &d1,
-                &d2,
-                &LAMBDA,
-                &out_bar,
-                &out_weight,
-                &mut out,
-                &mut u_bar,
-                &mut d1_bar,
-                black_box(&mut d2_bar),
-            );
-        }
-        ta = ta.min(per_call(t));
+        (tf, ta)
     }
-    (tf, ta)
+}
+
+/// [`Pointwise`] on the current SIMD path.
+fn pointwise<K: PointKernel>() -> (f64, f64) {
+    Simd::current()
+        .expect("GR_SIMD names a path this CPU has")
+        .run(Pointwise::<K>(std::marker::PhantomData))
 }
 
 /// The process's peak resident set size so far (`VmHWM` of `/proc/self/status`), in kB (0
@@ -327,10 +342,14 @@ fn peak_rss_kb() -> u64 {
 }
 
 fn main() {
+    println!("{}", gr::core::simd::machine_line().unwrap());
     if std::env::var_os("GR_ADJOINT_POINTWISE").is_some() {
+        let path = Simd::current()
+            .expect("GR_SIMD names a path this CPU has")
+            .path();
         println!(
-            "pointwise functions alone, one chunk of {} points, ns per call:",
-            gr::core::LANES
+            "pointwise functions alone, one chunk of {} points ({path}), ns per call:",
+            path.lanes()
         );
         for (info, (tf, ta)) in [
             (Ccz4Metric::INFO, pointwise::<Ccz4Metric>()),

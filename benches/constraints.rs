@@ -2,7 +2,8 @@
 //! boxes of 16³ and on one 64³ box of a boosted, spinning Kerr–Schild black hole (the
 //! gradient is timed by `benches/adjoint.rs`).
 //!
-//! `cargo bench --bench constraints` (set `RAYON_NUM_THREADS=1` for one core).
+//! `cargo bench --bench constraints` (set `RAYON_NUM_THREADS=1` for one core, `GR_SIMD` to
+//! force a SIMD path); the first line names the CPU and the SIMD path.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{self, Ricci};
@@ -11,6 +12,7 @@ mod common;
 use common::{kerr_boxes, DX};
 
 fn forward(c: &mut Criterion) {
+    println!("{}", gr::core::simd::machine_line().unwrap());
     let mut g = c.benchmark_group("ccz4_forward");
     for (label, n, nb) in [("12x16^3", 16usize, 12usize), ("1x64^3", 64, 1)] {
         let boxes = kerr_boxes(n, nb);

@@ -99,6 +99,37 @@ fn ricci_defaults_to_metric_and_output_is_optional() {
     kernel_line(&text);
 }
 
+/// `GR_SIMD` forces the CPU executor's SIMD path: the `device:` line names it, the values do not
+/// change, and a name that is no path is an error naming the variable.
+#[test]
+fn gr_simd_chooses_the_path_and_the_device_line_names_it() {
+    let run = |simd: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_gr"))
+            .args(["constraints", s(&random_state()), "--dx", "0.0625"])
+            .env("GR_SIMD", simd)
+            .output()
+            .unwrap()
+    };
+    let norms = |text: &str| -> Vec<String> {
+        text.lines()
+            .filter(|l| l.contains("H") && !l.starts_with("device") && !l.starts_with("kernel"))
+            .map(str::to_owned)
+            .collect()
+    };
+    let portable = run("portable");
+    assert!(portable.status.success(), "{}", stderr(&portable));
+    let text = stdout(&portable);
+    assert!(text.contains("device: cpu (f64, portable,"), "{text}");
+    for path in gr_core::SimdPath::available() {
+        let o = run(path.name());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let t = stdout(&o);
+        assert!(t.contains(&format!("device: cpu (f64, {path},")), "{t}");
+        assert_eq!(norms(&t), norms(&text), "{path} against portable");
+    }
+    assert_failure(&run("sse9"), &["GR_SIMD=sse9", "avx512, avx2, portable"]);
+}
+
 #[test]
 fn nonexistent_file_is_an_error_naming_it() {
     let o = gr(&["constraints", "no/such/file.dat", "--dx", "0.1"]);

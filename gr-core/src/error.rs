@@ -144,6 +144,15 @@ pub enum GrError {
         /// What to install or change.
         fix: String,
     },
+    /// A SIMD path was asked for (by `GR_SIMD` or by name) that is not one, or that this CPU
+    /// lacks.
+    #[error("SIMD path {path}: {problem}")]
+    Simd {
+        /// The path asked for (`GR_SIMD=...` where the variable named it).
+        path: String,
+        /// Why it cannot be used.
+        problem: String,
+    },
 }
 
 /// The message of [`GrError::Format`]: `path: level L, box B, variable 'V': what`, with the

@@ -69,7 +69,7 @@ pub mod rng;
 pub use autodiff::{loss, tape};
 #[cfg(feature = "gpu")]
 pub use exec::gpu;
-pub use exec::{cpu, device, handle, kernel, levels, real};
+pub use exec::{cpu, device, handle, kernel, lanes, levels, real, simd};
 pub use grid::{amr, boxes, interp, stencil, tiles, validate};
 #[cfg(feature = "hdf5")]
 pub use io::chombo;
@@ -84,11 +84,13 @@ pub use handle::{Call, Kernel, Params};
 pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
 pub use interp::Interp;
 pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder, WgslShaders};
+pub use lanes::{Chunk, OnChunk, OnLanes};
 pub use levels::{LevelOptions, LevelOutputs, LevelRun};
 /// The array crate of the public API ([`Boxes::data`] is an [`ndarray::Array5`]), at the
 /// version `gr-core` uses.
 pub use ndarray;
-pub use real::{Lanes, Real, LANES};
+pub use real::Real;
+pub use simd::{Simd, SimdPath};
 pub use stencil::Stencil;
 pub use tape::{CustomBackward, Gradients, Tape, Var};
 pub use validate::{check_constraint_inputs, check_finite};

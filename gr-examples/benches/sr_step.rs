@@ -63,6 +63,10 @@ fn best(repeat: usize, mut f: impl FnMut()) -> (f64, f64) {
 
 fn main() {
     // `cargo bench` passes `--bench`; nothing else is read from the command line.
+    println!(
+        "{}",
+        gr_core::simd::machine_line().expect("GR_SIMD names a path this CPU has")
+    );
     let repeat: usize = std::env::var("GR_SR_REPEAT")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -54,15 +54,18 @@ impl Device {
 
     /// Opens the device (for the GPU: the process-wide context, created on the first call)
     /// and checks that it can run in the requested precision; returns a one-line
-    /// description (for the GPU: the adapter's name, backend, device type and `f64` support).
+    /// description (for the CPU: the SIMD path and the threads; for the GPU: the adapter's
+    /// name, backend, device type and `f64` support).
     ///
     /// # Errors
+    /// [`GrError::Simd`] for the CPU if `GR_SIMD` names a path this CPU lacks;
     /// [`GrError::Gpu`]: no adapter, no `f64` when `f64` was asked for,
     /// or a build without the `gpu` feature.
     pub fn open(self) -> Result<String> {
         match self {
             Device::Cpu => Ok(format!(
-                "cpu (f64, {} threads)",
+                "cpu (f64, {}, {} threads)",
+                crate::simd::Simd::current()?.path(),
                 rayon::current_num_threads()
             )),
             Device::Gpu(o) => {

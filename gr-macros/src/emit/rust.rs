@@ -262,12 +262,14 @@ pub fn kernel(
                 wgsl_f32: #wgsl_f32,
             };
 
+            #[inline(always)]
             fn forward<S: #krate::Real>(u: &[S], d1: &[S], d2: &[S], params: &[f64], out: &mut [S]) {
                 let (u, d1, d2, params, out) =
                     (&u[..#nu], &d1[..#nd1], &d2[..#nd2], &params[..#np], &mut out[..#no]);
                 #fcode
             }
 
+            #[inline(always)]
             fn adjoint<S: #krate::Real>(
                 u: &[S], d1: &[S], d2: &[S], params: &[f64], out_bar: &[S], out_weight: &[f64],
                 out: &mut [S], u_bar: &mut [S], d1_bar: &mut [S], d2_bar: &mut [S],

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
 use crate::kernel::PointKernel;
-use crate::real::{Lanes, LANES};
+use crate::lanes::{OnChunk, OnLanes};
 
 use super::chunk::{chunks, store_unchecked, Chunk};
 use super::gather::{AlignedZeros, Gather};
@@ -173,14 +173,18 @@ fn run_adjoint<K: PointKernel>(
     let len: usize = gradient_shape(plan, boxes).iter().product();
     assert_eq!(grad.1, len, "gradient of the wrong size");
     if len > 0 {
-        // The tasks of `adjoint_run` cover every (box, row y) once, and each writes its rows
+        // The tasks of `AdjointRun` cover every (box, row y) once, and each writes its rows
         // of every variable and x-plane (the first `2g` planes by zeroing them, the others in
         // the gather; the variables no slot reads by zeroing them whole).
-        if plan.ni >= LANES {
-            adjoint_run::<K, Lanes>(plan, split, data, seed, params, grad);
-        } else {
-            adjoint_run::<K, f64>(plan, split, data, seed, params, grad);
-        }
+        plan.dispatch(AdjointRun::<K> {
+            plan,
+            split,
+            data,
+            seed,
+            params,
+            grad,
+            kernel: std::marker::PhantomData,
+        });
     }
     Ok(())
 }
@@ -211,95 +215,142 @@ fn adjoint_blocks(n_boxes: usize, n: usize, threads: usize) -> usize {
 /// taps; the taps of a sum in the order of [`Gather::rows`]), the contributions of every tap
 /// whose source is interior, and is written by one task only: the result depends neither on
 /// the blocks, nor on the passes, nor on the number of threads.
-fn adjoint_run<K: PointKernel, S: Chunk>(
-    plan: &Plan,
+struct AdjointRun<'a, K> {
+    plan: &'a Plan,
     split: Split,
-    data: &[f64],
-    seed: Seed<'_>,
-    params: &[f64],
+    data: &'a [f64],
+    seed: Seed<'a>,
+    params: &'a [f64],
     grad: SharedOut,
-) {
-    let (n, g, ni) = (plan.n, plan.g, plan.ni);
-    let box_len = plan.nv * n * n * n;
-    let obox_len = plan.n_out * ni * ni * ni;
-    let blocks = split
-        .blocks
-        .unwrap_or_else(|| adjoint_blocks(grad.1 / box_len, n, rayon::current_num_threads()));
-    let yb = n.div_ceil(blocks.clamp(1, n));
-    let gather = &Gather::new(plan, yb, split.pass_rows);
-    let tasks: Vec<(usize, usize)> = (0..grad.1 / box_len)
-        .flat_map(|b| (0..n.div_ceil(yb)).map(move |j| (b, j)))
-        .collect();
-    let slab_len = gather.slab_len(plan);
-    tasks.into_par_iter().for_each_init(
-        || {
-            // The zeros the slab's layout relies on (before each slot's rows, and after each
-            // row's interior values) are never written.
-            (Buffers::<S>::new(plan), AlignedZeros::new(slab_len))
-        },
-        |(buf, slab), (b, j)| {
-            let slab = &mut slab.values_mut()[..slab_len];
-            let task = Task {
-                plan,
-                gather,
-                db: &data[b * box_len..(b + 1) * box_len],
-                seed: match seed {
-                    Seed::Given(ob) => BoxSeed::Given(&ob[b * obox_len..(b + 1) * obox_len]),
-                    Seed::Quadratic { weights, squares } => BoxSeed::Quadratic {
-                        weights,
-                        squares,
-                        at: b * ni * plan.n_out,
+    kernel: std::marker::PhantomData<fn() -> K>,
+}
+
+impl<K: PointKernel> OnLanes for AdjointRun<'_, K> {
+    type Output = ();
+
+    fn run<S: Chunk>(self) {
+        let AdjointRun {
+            plan,
+            split,
+            data,
+            seed,
+            params,
+            grad,
+            ..
+        } = self;
+        let (n, ni) = (plan.n, plan.ni);
+        let box_len = plan.nv * n * n * n;
+        let obox_len = plan.n_out * ni * ni * ni;
+        let blocks = split
+            .blocks
+            .unwrap_or_else(|| adjoint_blocks(grad.1 / box_len, n, rayon::current_num_threads()));
+        let yb = n.div_ceil(blocks.clamp(1, n));
+        let gather = &Gather::new(plan, yb, split.pass_rows);
+        let tasks: Vec<(usize, usize)> = (0..grad.1 / box_len)
+            .flat_map(|b| (0..n.div_ceil(yb)).map(move |j| (b, j)))
+            .collect();
+        let slab_len = gather.slab_len(plan);
+        tasks.into_par_iter().for_each_init(
+            || {
+                // The zeros the slab's layout relies on (before each slot's rows, and after
+                // each row's interior values) are never written.
+                (Buffers::<S>::new(plan), AlignedZeros::new(slab_len))
+            },
+            |(buf, slab), (b, j)| {
+                let task = Task {
+                    plan,
+                    gather,
+                    db: &data[b * box_len..(b + 1) * box_len],
+                    seed: match seed {
+                        Seed::Given(ob) => BoxSeed::Given(&ob[b * obox_len..(b + 1) * obox_len]),
+                        Seed::Quadratic { weights, squares } => BoxSeed::Quadratic {
+                            weights,
+                            squares,
+                            at: b * ni * plan.n_out,
+                        },
                     },
-                },
-                grad,
-                gb: b * box_len,
-                y0: j * yb,
-                y1: ((j + 1) * yb).min(n),
-            };
-            // Gridpoint plane x first receives from interior plane max(x − 2g, 0): planes
-            // 0..2g are zeroed before, and the gather of interior plane qx writes the first
-            // values of plane qx + 2g. The variables no slot reads are zeroed whole.
-            task.zero_unread();
-            for x in 0..2 * g {
-                task.zero_plane(x);
-            }
-            let (rows, m) = (gather.pass_rows, gather.ring_rows);
-            let passes = (task.y1 - task.y0).div_ceil(rows);
-            // Slab row v holds interior row qy = v + y0 − 2g (zeros if it is not interior).
-            let first = task.y0 as isize - 2 * g as isize;
-            for qx in 0..ni {
-                // With one pass, the rows that are not interior are at the same positions in
-                // every plane.
-                let zero_again = qx == 0 || passes > 1;
-                let mut next = first;
-                for k in 0..passes {
-                    let ys = task.y0 + k * rows;
-                    let ye = (ys + rows).min(task.y1);
-                    while next < ye as isize {
-                        let pos = (next - first) as usize % m;
-                        match usize::try_from(next) {
-                            Ok(qy) if qy < ni => {
-                                task.pointwise_row::<K, S>(qx, qy, slab, pos, params, buf);
-                            }
-                            _ if zero_again => task.zero_slab_row(slab, pos),
-                            _ => {}
+                    grad,
+                    gb: b * box_len,
+                    y0: j * yb,
+                    y1: ((j + 1) * yb).min(n),
+                };
+                S::enter(Planes::<K, S> {
+                    task: &task,
+                    slab: &mut slab.values_mut()[..slab_len],
+                    buf,
+                    params,
+                    kernel: std::marker::PhantomData,
+                });
+            },
+        );
+    }
+}
+
+/// The work of one [`Task`], plane by plane.
+struct Planes<'a, K, S> {
+    task: &'a Task<'a>,
+    slab: &'a mut [f64],
+    buf: &'a mut Buffers<S>,
+    params: &'a [f64],
+    kernel: std::marker::PhantomData<fn() -> K>,
+}
+
+impl<K: PointKernel, S: Chunk> OnChunk<S> for Planes<'_, K, S> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let Planes {
+            task,
+            slab,
+            buf,
+            params,
+            ..
+        } = self;
+        let (n, g, ni, gather) = (task.plan.n, task.plan.g, task.plan.ni, task.gather);
+        // Gridpoint plane x first receives from interior plane max(x − 2g, 0): planes 0..2g
+        // are zeroed before, and the gather of interior plane qx writes the first values of
+        // plane qx + 2g. The variables no slot reads are zeroed whole.
+        task.zero_unread();
+        for x in 0..2 * g {
+            task.zero_plane(x);
+        }
+        let (rows, m) = (gather.pass_rows, gather.ring_rows);
+        let passes = (task.y1 - task.y0).div_ceil(rows);
+        // Slab row v holds interior row qy = v + y0 − 2g (zeros if it is not interior).
+        let first = task.y0 as isize - 2 * g as isize;
+        for qx in 0..ni {
+            // With one pass, the rows that are not interior are at the same positions in
+            // every plane.
+            let zero_again = qx == 0 || passes > 1;
+            let mut next = first;
+            for k in 0..passes {
+                let ys = task.y0 + k * rows;
+                let ye = (ys + rows).min(task.y1);
+                while next < ye as isize {
+                    let pos = (next - first) as usize % m;
+                    match usize::try_from(next) {
+                        Ok(qy) if qy < ni => {
+                            task.pointwise_row::<K, S>(qx, qy, slab, pos, params, buf);
                         }
-                        next += 1;
+                        _ if zero_again => task.zero_slab_row(slab, pos),
+                        _ => {}
                     }
-                    let window = k * rows % m;
-                    if (ye - ys) * n >= LANES {
-                        task.gather_pass::<Lanes>(slab, qx, ys..ye, window);
-                    } else {
-                        task.gather_pass::<f64>(slab, qx, ys..ye, window);
-                    }
+                    next += 1;
+                }
+                let window = k * rows % m;
+                if (ye - ys) * n >= S::W {
+                    task.gather_pass::<S>(slab, qx, ys..ye, window);
+                } else {
+                    task.gather_pass::<f64>(slab, qx, ys..ye, window);
                 }
             }
-        },
-    );
+        }
+    }
 }
 
 /// One task of the adjoint: block `y0..y1` of the gridpoint rows of one box (see
-/// [`adjoint_run`]).
+/// [`AdjointRun`]).
 pub(super) struct Task<'a> {
     pub(super) plan: &'a Plan,
     pub(super) gather: &'a Gather,

@@ -1,9 +1,12 @@
 //! The forward pass: tasks of (box, block of rows along y) that walk x, evaluating the
 //! derivatives and the pointwise kernel chunk by chunk.
 
+use std::marker::PhantomData;
+
 use rayon::prelude::*;
 
 use crate::kernel::PointKernel;
+use crate::lanes::{OnChunk, OnLanes};
 
 use super::chunk::{chunks, Chunk};
 use super::plan::{Buffers, Plan};
@@ -14,41 +17,75 @@ use super::shared::SharedOut;
 /// moves (on one 64³ box this is ~1.4× faster than one task per x-plane).
 const Y_BLOCK: usize = 4;
 
-pub(super) fn forward_run<K: PointKernel, S: Chunk>(
-    plan: &Plan,
-    data: &[f64],
-    params: &[f64],
-    out: &mut [f64],
-) {
-    let (n, ni) = (plan.n, plan.ni);
-    let box_len = plan.nv * n * n * n;
-    let box_out = plan.n_out * ni * ni * ni;
-    // Tasks: (box, block of y rows). Each task writes the rows (o, x, y, ·) of its block only.
-    let blocks = ni.div_ceil(Y_BLOCK);
-    let tasks: Vec<(usize, usize)> = (0..out.len() / box_out)
-        .flat_map(|b| (0..blocks).map(move |k| (b, k)))
-        .collect();
-    let out_ptr = SharedOut(out.as_mut_ptr(), out.len());
-    tasks.into_par_iter().for_each_init(
-        || Buffers::<S>::new(plan),
-        |buf, (b, k)| {
-            let db = &data[b * box_len..(b + 1) * box_len];
-            let Buffers { u, der, out, .. } = buf;
-            for xi in 0..ni {
-                for yi in k * Y_BLOCK..((k + 1) * Y_BLOCK).min(ni) {
-                    for (zs, _) in chunks(ni, S::W) {
-                        plan.eval_point(db, xi * n * n + yi * n + zs, u, der);
-                        let (d1, d2) = der.split_at(plan.n_d1);
-                        K::forward(u, d1, d2, params, out);
-                        for (o, v) in out.iter().enumerate() {
-                            let at = b * box_out + ((o * ni + xi) * ni + yi) * ni + zs;
-                            // SAFETY: rows (o, xi, yi) with yi in this task's block belong to
-                            // this task alone, and `at + W <= len` (zs + W <= ni).
-                            v.store(unsafe { out_ptr.row(at, S::W) });
-                        }
+/// The forward pass of `K` over every box of `data` into `out` (axes box, output, x, y, z
+/// over the interior), on the lanes it is run on.
+pub(super) struct Forward<'a, K> {
+    pub(super) plan: &'a Plan,
+    pub(super) data: &'a [f64],
+    pub(super) params: &'a [f64],
+    pub(super) out: SharedOut,
+    pub(super) kernel: PhantomData<fn() -> K>,
+}
+
+impl<K: PointKernel> OnLanes for Forward<'_, K> {
+    type Output = ();
+
+    fn run<S: Chunk>(self) {
+        let (plan, ni) = (self.plan, self.plan.ni);
+        let box_out = plan.n_out * ni * ni * ni;
+        // Tasks: (box, block of y rows). Each task writes the rows (o, x, y, ·) of its block
+        // only.
+        let blocks = ni.div_ceil(Y_BLOCK);
+        let tasks: Vec<(usize, usize)> = (0..self.out.1 / box_out)
+            .flat_map(|b| (0..blocks).map(move |k| (b, k)))
+            .collect();
+        let this = &self;
+        tasks.into_par_iter().for_each_init(
+            || Buffers::<S>::new(plan),
+            |buf, (b, k)| S::enter(Block { f: this, buf, b, k }),
+        );
+    }
+}
+
+/// One task of [`Forward`]: the rows of y-block `k` of box `b`.
+struct Block<'a, 'f, K, S> {
+    f: &'a Forward<'f, K>,
+    buf: &'a mut Buffers<S>,
+    b: usize,
+    k: usize,
+}
+
+impl<K: PointKernel, S: Chunk> OnChunk<S> for Block<'_, '_, K, S> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let Forward {
+            plan,
+            data,
+            params,
+            out: out_ptr,
+            ..
+        } = *self.f;
+        let (n, ni, b, k) = (plan.n, plan.ni, self.b, self.k);
+        let box_len = plan.nv * n * n * n;
+        let box_out = plan.n_out * ni * ni * ni;
+        let db = &data[b * box_len..(b + 1) * box_len];
+        let Buffers { u, der, out, .. } = self.buf;
+        for xi in 0..ni {
+            for yi in k * Y_BLOCK..((k + 1) * Y_BLOCK).min(ni) {
+                for (zs, _) in chunks(ni, S::W) {
+                    plan.eval_point(db, xi * n * n + yi * n + zs, u, der);
+                    let (d1, d2) = der.split_at(plan.n_d1);
+                    K::forward(u, d1, d2, params, out);
+                    for (o, v) in out.iter().enumerate() {
+                        let at = b * box_out + ((o * ni + xi) * ni + yi) * ni + zs;
+                        // SAFETY: rows (o, xi, yi) with yi in this task's block belong to
+                        // this task alone, and `at + W <= len` (zs + W <= ni).
+                        v.store(unsafe { out_ptr.row(at, S::W) });
                     }
                 }
             }
-        },
-    );
+        }
+    }
 }

@@ -2,14 +2,14 @@
 //! ([`Gather`]), and the transposed stencils in gather form that a task's passes run over it
 //! ([`Task::gather_pass`], [`Group`]).
 
-use crate::real::LANES;
+use crate::lanes::MAX_LANES;
 
 use super::adjoint::Task;
 use super::chunk::{chunk, load_unchecked, Chunk};
 use super::plan::{AlongX, GatherTap, Plan, MAX_SHIFTS};
 
-/// Values starting at a multiple of 64 bytes (a cache line, and the alignment of one
-/// [`Lanes`](crate::Lanes) on AVX-512), initially zero.
+/// Values starting at a multiple of 64 bytes (a cache line, and the alignment of one AVX-512
+/// vector), initially zero.
 pub(super) struct AlignedZeros(Vec<CacheLine>);
 
 /// One cache line of values.
@@ -53,7 +53,7 @@ pub(super) struct Gather {
     /// Positions `0..2g` are stored again after the ring (the task takes several passes).
     mirror: bool,
     /// Values per slot: `2g` zeros and the rows (the ring's and the mirrored ones), rounded up
-    /// to a multiple of [`LANES`].
+    /// to a multiple of [`MAX_LANES`].
     pub(super) seg: usize,
     /// The gather taps of every variable and gridpoint row `y`: entry `var · N + y` holds
     /// three ranges of [`Gather::taps`], `(offset, weight)` each, of the taps of the slots
@@ -86,7 +86,7 @@ impl Gather {
     /// all of them if the slab takes at most [`ONE_PASS_BYTES`], else [`PASS_ROWS`]).
     pub(super) fn new(plan: &Plan, task_rows: usize, pass_rows: Option<usize>) -> Self {
         let (n, g, ni) = (plan.n, plan.g, plan.ni);
-        let seg_of = |rows: usize| (2 * g + rows * n).next_multiple_of(LANES);
+        let seg_of = |rows: usize| (2 * g + rows * n).next_multiple_of(MAX_LANES);
         let one_pass = seg_of(task_rows + 2 * g) * plan.slots.len() * 8 <= ONE_PASS_BYTES;
         let pass_rows = pass_rows
             .unwrap_or(if one_pass { task_rows } else { PASS_ROWS })
@@ -160,7 +160,7 @@ impl Task<'_> {
     /// where there are no taps) instead of added.
     ///
     /// # Panics
-    /// If `slab` does not have the size [`adjoint_run`] gives it, or the pass has fewer than
+    /// If `slab` does not have the size [`AdjointRun`](super::adjoint::AdjointRun) gives it, or the pass has fewer than
     /// `S::W` points (internal errors).
     pub(super) fn gather_pass<S: Chunk>(
         &self,

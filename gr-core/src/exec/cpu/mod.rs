@@ -2,7 +2,7 @@
 //!
 //! **Forward** ([`forward`]) is fused: for each row along `z` the executor loads the field
 //! values and evaluates every first and second derivative the kernel reads straight from the
-//! grid, [`LANES`] consecutive points at a time in SIMD lanes ([`Lanes`]), into small per-task
+//! grid, several consecutive points at a time in SIMD lanes ([`lanes`](crate::lanes)), into small per-task
 //! buffers, then calls the pointwise kernel and stores its outputs. No derivative array of a
 //! whole box is ever built. Work is spread with rayon over tasks of (box, block of rows along
 //! y) that walk x, so the planes the stencils read stay in cache.
@@ -30,8 +30,8 @@
 //! collecting from its neighbours) and the result depends neither on the blocks nor on the
 //! number of threads.
 //!
-//! Chunking along `z`: with `nz` interior points per row, chunks of `L =` [`LANES`] (8 with
-//! AVX-512, 4 with AVX2) start at `0, L, 2L, …`; if `nz` is not a multiple of `L` the last
+//! Chunking along `z`: with `nz` interior points per row, chunks of `L` lanes (8 with
+//! AVX-512, 4 with AVX2, 1 on the portable path) start at `0, L, 2L, …`; if `nz` is not a multiple of `L` the last
 //! chunk starts at `nz − L` and overlaps the previous one, so every lane holds a valid point.
 //! The lanes already done are computed again, to the same values (all arithmetic is
 //! lane-wise); stores of them are harmless, and in the adjoint, where `ū` is *added* to the
@@ -39,8 +39,14 @@
 //! turn a `0 · ∞` partial into NaN.) If `nz < L` the executor runs one point at a time in
 //! `f64`.
 //!
+//! **SIMD path.** Each call runs on the path of [`Simd::current`](crate::Simd::current) (the
+//! fastest the CPU has, or the one `GR_SIMD` names), fixed when the call starts: the tasks'
+//! loops run inside a function compiled with the path's instructions
+//! ([`Chunk::enter`](crate::Chunk::enter)), into which the generated kernel is inlined. The
+//! values are the same on every path (see [`simd`](crate::simd)).
+//!
 //! The parts: `plan` (the checked shapes, the derivative slots and their stencils), `chunk`
-//! (rows in chunks of [`LANES`] points), `shared` (output rows written by several tasks),
+//! (rows in chunks of `L` points), `shared` (output rows written by several tasks),
 //! `forward` (the forward tasks), `adjoint` (the adjoint's tasks and their pointwise step) and
 //! `gather` (the slab and the transposed stencils in gather form).
 
@@ -56,12 +62,11 @@ use ndarray::{Array2, Array5, ArrayView5, ArrayViewMut5};
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
 use crate::kernel::PointKernel;
-use crate::real::{Lanes, LANES};
 
 use adjoint::{
     adjoint_in_blocks, gradient_shape, squares_and_gradient_in_blocks, squares_run, Split,
 };
-use forward::forward_run;
+use forward::Forward;
 use plan::Plan;
 use shared::SharedOut;
 
@@ -103,11 +108,13 @@ pub fn forward<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Result
     let shape = [nb, plan.n_out, ni, ni, ni];
     let mut out = vec![0.0; shape.iter().product()];
     if !out.is_empty() {
-        if ni >= LANES {
-            forward_run::<K, Lanes>(&plan, data, params, &mut out);
-        } else {
-            forward_run::<K, f64>(&plan, data, params, &mut out);
-        }
+        plan.dispatch(Forward::<K> {
+            plan: &plan,
+            data,
+            params,
+            out: SharedOut(out.as_mut_ptr(), out.len()),
+            kernel: std::marker::PhantomData,
+        });
     }
     into_array5(shape, out, "forward output (box, output, x, y, z)")
 }

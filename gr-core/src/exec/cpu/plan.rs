@@ -5,6 +5,8 @@
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
 use crate::kernel::{check_boxes, check_call, PointKernel, StencilOrder};
+use crate::lanes::OnLanes;
+use crate::simd::Simd;
 use crate::stencil::{Folded, Stencil};
 
 use super::chunk::{load_unchecked, Chunk};
@@ -92,6 +94,8 @@ pub(super) struct Plan {
     /// The largest offset (from interior point (0, 0, 0)) of any value the stencils or `u`
     /// read.
     pub(super) max_offset: usize,
+    /// The SIMD path the call runs on.
+    pub(super) simd: Simd,
 }
 
 fn kernel_meta_error<K: PointKernel>(why: String) -> GrError {
@@ -104,6 +108,7 @@ fn kernel_meta_error<K: PointKernel>(why: String) -> GrError {
 impl Plan {
     pub(super) fn new<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Result<Self> {
         let info = &K::INFO;
+        let simd = Simd::current()?;
         check_call::<K>(dx, params)?;
         let input_var = check_boxes(info, boxes)?;
         let (n, nv) = (boxes.n(), boxes.vars.len());
@@ -219,7 +224,18 @@ impl Plan {
             max_offset,
             var_taps,
             x_profiles,
+            simd,
         })
+    }
+
+    /// Runs `f` on the lanes of the plan's SIMD path, or one point at a time in `f64` if a row
+    /// has fewer interior points than a vector has lanes.
+    pub(super) fn dispatch<F: OnLanes>(&self, f: F) -> F::Output {
+        if self.ni >= self.simd.path().lanes() {
+            self.simd.run(f)
+        } else {
+            f.run::<f64>()
+        }
     }
 
     /// Loads `u` and evaluates every derivative slot at interior point offset `pi`

@@ -1,11 +1,11 @@
 //! [`SharedOut`]: an output buffer that several tasks write at disjoint rows.
 
-/// The output buffer of [`forward_run`] (and the gradient of [`adjoint_run`]), written by
+/// The output buffer of [`Forward`](super::forward::Forward) (and the gradient of [`AdjointRun`](super::adjoint::AdjointRun)), written by
 /// several tasks at disjoint rows.
 #[derive(Clone, Copy)]
 pub(super) struct SharedOut(pub(super) *mut f64, pub(super) usize);
 
-// SAFETY: tasks write disjoint rows only (see `forward_run` and `adjoint_run`).
+// SAFETY: tasks write disjoint rows only (see `Forward` and `AdjointRun`).
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 
