@@ -68,7 +68,10 @@ pub trait Chunk: Real + fmt::Debug + 'static {
     fn squares_from(self, skip: usize) -> Self;
     /// `Σ self[k]` over the lanes, in lane order.
     fn lane_sum(self) -> f64;
-    /// Runs `f` in a function compiled with the target features of this lane type.
+    /// Runs `f` in a function of its own (never inlined) compiled with the target features of
+    /// this lane type. Call it around a loop to run the loop on these instructions, and
+    /// around each call of a generated kernel inside a loop: inlined into the loop, LLVM
+    /// hoists the kernel's hundreds of constants out of it and spills them (half the speed).
     fn enter<F: OnChunk<Self>>(f: F) -> F::Output;
 }
 
@@ -102,7 +105,11 @@ impl Chunk for f64 {
     }
     #[inline(always)]
     fn enter<F: OnChunk<Self>>(f: F) -> F::Output {
-        f.run()
+        #[inline(never)]
+        fn apart<F: OnChunk<f64>>(f: F) -> F::Output {
+            f.run()
+        }
+        apart(f)
     }
 }
 
@@ -133,7 +140,7 @@ pub(crate) trait Vector: Copy + Send + Sync + fmt::Debug + 'static {
     fn ge01(self, b: Self) -> Self;
     /// 1, −1 or 0 by the sign (0 for zeros and NaN).
     fn signum0(self) -> Self;
-    /// Runs `f` in a function compiled with this instruction set's target features.
+    /// [`Chunk::enter`] of the lanes.
     fn enter<F: OnChunk<Lanes<Self>>>(f: F) -> F::Output;
 }
 
@@ -388,6 +395,7 @@ mod x86 {
         }
         #[inline(always)]
         fn enter<F: OnChunk<Lanes<Self>>>(f: F) -> F::Output {
+            #[inline(never)]
             #[target_feature(enable = "avx2,fma")]
             unsafe fn with_avx2<F: OnChunk<Avx2Lanes>>(f: F) -> F::Output {
                 f.run()
@@ -475,6 +483,7 @@ mod x86 {
         }
         #[inline(always)]
         fn enter<F: OnChunk<Lanes<Self>>>(f: F) -> F::Output {
+            #[inline(never)]
             #[target_feature(enable = "avx512f,avx2,fma")]
             unsafe fn with_avx512<F: OnChunk<Avx512Lanes>>(f: F) -> F::Output {
                 f.run()

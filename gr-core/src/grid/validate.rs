@@ -25,26 +25,47 @@ pub const CONSTRAINT_CHECK_VARS: [&str; 7] = ["chi", "h11", "h12", "h13", "h22",
 /// [`GrError::NonFinite`] with the box, point, variable name and value of the first
 /// non-finite value.
 pub fn check_finite(boxes: &Boxes, origin: &str) -> Result<()> {
+    let all: Vec<usize> = (0..boxes.vars.len()).collect();
+    check_finite_vars(boxes, &all, origin)
+}
+
+/// Values scanned by one parallel task of the checks.
+const CHUNK: usize = 1 << 14;
+
+/// [`check_finite`] of the variables `vars` (indices into `boxes.vars`, ascending) only, in
+/// place: "first" in memory order among them.
+fn check_finite_vars(boxes: &Boxes, vars: &[usize], origin: &str) -> Result<()> {
     let data = boxes.data.as_standard_layout();
     let shape = data.shape().to_vec();
+    let (nv, nx, ny, nz) = (shape[1], shape[2], shape[3], shape[4]);
+    let n3 = nx * ny * nz;
     let found = match data.as_slice() {
-        // Chunks in parallel, each scanned sequentially (vectorisable); then the exact index.
-        Some(s) => s
-            .par_chunks(1 << 14)
-            .position_first(|c| !c.iter().all(|v| v.is_finite()))
-            .and_then(|c| {
-                let start = c << 14;
-                s[start..]
-                    .iter()
-                    .position(|v| !v.is_finite())
-                    .map(|i| start + i)
-            }),
-        None => data.iter().position(|v| !v.is_finite()),
+        // Chunks of every (box, variable) in memory order, in parallel, each scanned
+        // sequentially (vectorisable); then the exact index in the first bad chunk.
+        Some(s) => {
+            let chunks: Vec<(usize, usize)> = (0..shape[0])
+                .flat_map(|b| vars.iter().map(move |&v| (b * nv + v) * n3))
+                .flat_map(|start| {
+                    (0..n3.div_ceil(CHUNK))
+                        .map(move |c| (start + c * CHUNK, start + ((c + 1) * CHUNK).min(n3)))
+                })
+                .collect();
+            chunks
+                .par_iter()
+                .position_first(|&(a, b)| !s[a..b].iter().all(|v| v.is_finite()))
+                .and_then(|c| {
+                    let (a, b) = chunks[c];
+                    s[a..b].iter().position(|v| !v.is_finite()).map(|i| a + i)
+                })
+        }
+        None => data
+            .indexed_iter()
+            .find(|((_, v, ..), x)| vars.contains(v) && !x.is_finite())
+            .map(|((b, v, x, y, z), _)| (((b * nv + v) * nx + x) * ny + y) * nz + z),
     };
     let Some(k) = found else {
         return Ok(());
     };
-    let (nv, nx, ny, nz) = (shape[1], shape[2], shape[3], shape[4]);
     let z = k % nz;
     let y = (k / nz) % ny;
     let x = (k / (nz * ny)) % nx;
@@ -101,35 +122,40 @@ pub fn check_constraint_inputs(boxes: &Boxes, origin: &str) -> Result<()> {
         return Ok(());
     }
 
-    // Per box: (points with bad chi, points with bad h, first bad point in the box).
-    let per_box: Vec<(usize, usize, Option<usize>)> = values
-        .par_chunks(nv * n3)
-        .map(|b| {
-            let field = |i: usize| &b[idx[i] * n3..(idx[i] + 1) * n3];
+    // Per chunk of points of a box, in order: (points with bad chi, points with bad h, first
+    // bad point (box, point)).
+    type Counts = (usize, usize, Option<(usize, usize)>);
+    let chunks: Vec<(usize, usize)> = (0..n_boxes)
+        .flat_map(|b| (0..n3.div_ceil(CHUNK)).map(move |c| (b, c * CHUNK)))
+        .collect();
+    let per_chunk: Vec<Counts> = chunks
+        .par_iter()
+        .map(|&(b, p0)| {
+            let p1 = (p0 + CHUNK).min(n3);
+            let field = |i: usize| {
+                let at = (b * nv + idx[i]) * n3;
+                &values[at + p0..at + p1]
+            };
             let f: [&[f64]; 7] = std::array::from_fn(field);
             let (mut bad_chi, mut bad_h, mut first) = (0, 0, None);
             // One index into seven slices: a range loop is the clear form here.
             #[allow(clippy::needless_range_loop)]
-            for p in 0..n3 {
+            for p in 0..p1 - p0 {
                 let u: [f64; 7] = std::array::from_fn(|i| f[i][p]);
                 let (chi_ok, h_ok) = (chi_ok(u[0]), metric_ok(&u[1..]));
                 bad_chi += usize::from(!chi_ok);
                 bad_h += usize::from(!h_ok);
                 if first.is_none() && !(chi_ok && h_ok) {
-                    first = Some(p);
+                    first = Some((b, p0 + p));
                 }
             }
             (bad_chi, bad_h, first)
         })
         .collect();
 
-    let bad_chi: usize = per_box.iter().map(|r| r.0).sum();
-    let bad_h: usize = per_box.iter().map(|r| r.1).sum();
-    let Some((boxi, p)) = per_box
-        .iter()
-        .enumerate()
-        .find_map(|(b, r)| r.2.map(|p| (b, p)))
-    else {
+    let bad_chi: usize = per_chunk.iter().map(|r| r.0).sum();
+    let bad_h: usize = per_chunk.iter().map(|r| r.1).sum();
+    let Some((boxi, p)) = per_chunk.iter().find_map(|r| r.2) else {
         return Ok(());
     };
     let total = n_boxes * n3;
@@ -174,14 +200,10 @@ pub fn check_constraint_inputs(boxes: &Boxes, origin: &str) -> Result<()> {
 /// # Errors
 /// [`GrError::NonFinite`] or [`GrError::BadState`] at the first bad point.
 pub fn check_kernel_inputs(boxes: &Boxes, inputs: &[&str], origin: &str) -> Result<()> {
-    let read: Vec<usize> = inputs.iter().filter_map(|n| boxes.var_index(n)).collect();
-    if read.len() == boxes.vars.len() {
-        check_finite(boxes, origin)?;
-    } else {
-        let data = boxes.data.select(ndarray::Axis(1), &read);
-        let vars = read.iter().map(|&i| boxes.vars[i].clone()).collect();
-        check_finite(&Boxes::new(data, vars)?, origin)?;
-    }
+    let mut read: Vec<usize> = inputs.iter().filter_map(|n| boxes.var_index(n)).collect();
+    read.sort_unstable();
+    read.dedup();
+    check_finite_vars(boxes, &read, origin)?;
     let reads = |n: &str| inputs.contains(&n) && boxes.var_index(n).is_some();
     if CONSTRAINT_CHECK_VARS.iter().all(|n| reads(n)) {
         check_constraint_inputs(boxes, origin)?;
@@ -216,5 +238,88 @@ fn num(v: f64) -> String {
         format!("{v}")
     } else {
         format!("{v:e}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use ndarray::Array5;
+
+    use super::*;
+
+    /// Two boxes of 26³ points (more than one chunk per field) of a flat state, variables
+    /// `a`, the seven the constraint check reads, and `z`.
+    fn flat() -> Boxes {
+        let mut vars: Vec<String> = vec!["a".into()];
+        vars.extend(CONSTRAINT_CHECK_VARS.iter().map(|s| s.to_string()));
+        vars.push("z".into());
+        let mut data = Array5::zeros((2, vars.len(), 26, 26, 26));
+        for v in ["chi", "h11", "h22", "h33"] {
+            let i = vars.iter().position(|n| n == v).unwrap();
+            data.slice_mut(ndarray::s![.., i, .., .., ..]).fill(1.0);
+        }
+        Boxes::new(data, vars).unwrap()
+    }
+
+    /// The first non-finite value in memory order among the variables read is reported, and
+    /// the variables the kernel does not read are not looked at.
+    #[test]
+    fn the_first_bad_value_of_the_variables_read_is_reported() {
+        let mut b = flat();
+        let z = b.var_index("z").unwrap();
+        b.data[[0, z, 0, 0, 0]] = f64::NAN;
+        let h12 = b.var_index("h12").unwrap();
+        b.data[[1, h12, 20, 3, 4]] = f64::INFINITY;
+        b.data[[1, h12, 25, 0, 0]] = f64::NAN;
+        let chi = b.var_index("chi").unwrap();
+        b.data[[1, chi, 21, 0, 0]] = f64::NAN;
+        let inputs = ["h12", "chi", "a"];
+        match check_kernel_inputs(&b, &inputs, "t").unwrap_err() {
+            GrError::NonFinite {
+                var, boxi, x, y, z, ..
+            } => assert_eq!((var.as_str(), boxi, x, y, z), ("chi", 1, 21, 0, 0)),
+            e => panic!("{e}"),
+        }
+        b.data[[1, chi, 21, 0, 0]] = 1.0;
+        match check_kernel_inputs(&b, &inputs, "t").unwrap_err() {
+            GrError::NonFinite { var, boxi, x, .. } => {
+                assert_eq!((var.as_str(), boxi, x), ("h12", 1, 20));
+            }
+            e => panic!("{e}"),
+        }
+        // Every variable: `z` of box 0 comes first.
+        match check_finite(&b, "t").unwrap_err() {
+            GrError::NonFinite { var, boxi, .. } => assert_eq!((var.as_str(), boxi), ("z", 0)),
+            e => panic!("{e}"),
+        }
+    }
+
+    /// The first bad point of the constraint inputs across chunks and boxes, and the counts.
+    #[test]
+    fn bad_points_are_counted_and_the_first_is_located() {
+        let mut b = flat();
+        assert!(check_constraint_inputs(&b, "t").is_ok());
+        let chi = b.var_index("chi").unwrap();
+        let h11 = b.var_index("h11").unwrap();
+        b.data[[1, chi, 25, 25, 25]] = -1.0;
+        b.data[[1, h11, 24, 1, 2]] = 0.0;
+        b.data[[0, h11, 25, 0, 1]] = -2.0;
+        match check_constraint_inputs(&b, "t").unwrap_err() {
+            GrError::BadState {
+                boxi,
+                x,
+                y,
+                z,
+                what,
+                ..
+            } => {
+                assert_eq!((boxi, x, y, z), (0, 25, 0, 1));
+                assert!(
+                    what.contains("chi <= 0 at 1 and h not positive definite at 2 of 35152"),
+                    "{what}"
+                );
+            }
+            e => panic!("{e}"),
+        }
     }
 }

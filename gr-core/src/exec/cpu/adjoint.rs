@@ -10,6 +10,7 @@ use crate::error::{GrError, Result};
 use crate::kernel::PointKernel;
 use crate::lanes::{OnChunk, OnLanes};
 
+use super::call::AdjointCall;
 use super::chunk::{chunks, store_unchecked, Chunk};
 use super::gather::{AlignedZeros, Gather};
 use super::plan::{Buffers, Plan};
@@ -229,15 +230,8 @@ impl<K: PointKernel> OnLanes for AdjointRun<'_, K> {
     type Output = ();
 
     fn run<S: Chunk>(self) {
-        let AdjointRun {
-            plan,
-            split,
-            data,
-            seed,
-            params,
-            grad,
-            ..
-        } = self;
+        let (plan, split, data, seed) = (self.plan, self.split, self.data, self.seed);
+        let (params, grad) = (self.params, self.grad);
         let (n, ni) = (plan.n, plan.ni);
         let box_len = plan.nv * n * n * n;
         let obox_len = plan.n_out * ni * ni * ni;
@@ -470,9 +464,19 @@ impl Task<'_> {
             }
             let (d1, d2) = der.split_at(plan.n_d1);
             let (d1_bar, d2_bar) = der_bar.split_at_mut(plan.n_d1);
-            K::adjoint(
-                u, d1, d2, params, out_bar, out_weight, out, u_bar, d1_bar, d2_bar,
-            );
+            S::enter(AdjointCall::<K, S> {
+                u,
+                d1,
+                d2,
+                params,
+                out_bar,
+                out_weight,
+                out,
+                u_bar,
+                d1_bar,
+                d2_bar,
+                kernel: std::marker::PhantomData,
+            });
             for (sq, &v) in out_sq.iter_mut().zip(out.iter()) {
                 *sq += v.squares_from(skip);
             }

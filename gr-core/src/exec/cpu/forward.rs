@@ -8,6 +8,7 @@ use rayon::prelude::*;
 use crate::kernel::PointKernel;
 use crate::lanes::{OnChunk, OnLanes};
 
+use super::call::ForwardCall;
 use super::chunk::{chunks, Chunk};
 use super::plan::{Buffers, Plan};
 use super::shared::SharedOut;
@@ -77,7 +78,14 @@ impl<K: PointKernel, S: Chunk> OnChunk<S> for Block<'_, '_, K, S> {
                 for (zs, _) in chunks(ni, S::W) {
                     plan.eval_point(db, xi * n * n + yi * n + zs, u, der);
                     let (d1, d2) = der.split_at(plan.n_d1);
-                    K::forward(u, d1, d2, params, out);
+                    S::enter(ForwardCall::<K, S> {
+                        u,
+                        d1,
+                        d2,
+                        params,
+                        out,
+                        kernel: PhantomData,
+                    });
                     for (o, v) in out.iter().enumerate() {
                         let at = b * box_out + ((o * ni + xi) * ni + yi) * ni + zs;
                         // SAFETY: rows (o, xi, yi) with yi in this task's block belong to

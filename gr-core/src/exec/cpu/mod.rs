@@ -51,6 +51,7 @@
 //! `gather` (the slab and the transposed stencils in gather form).
 
 mod adjoint;
+mod call;
 mod chunk;
 mod forward;
 mod gather;
