@@ -1,11 +1,13 @@
 //! Conv3d 64→64 (k = 3, same, bias) forward and forward+backward (gradients of input, weight
 //! and bias of `mean(y²)`) on 4 boxes × 64 channels × 22³, f64, and the 6-layer
 //! super-resolution CNN (25→64→64→64→64→64→25, GELU between; input 4 × 25 × 22³, a
-//! constant) forward+backward to the flat parameter gradient (~135 GFlop). Each runs on
-//! [`ConvBackend::Auto`] (the AVX-512 kernels where the CPU has AVX-512F); the CNN is also
-//! timed on [`ConvBackend::Portable`], the matrixmultiply kernels, for a before/after in one
-//! run.
-//! Wall time on all of rayon's threads (`RAYON_NUM_THREADS` to change).
+//! constant) forward+backward to the flat parameter gradient (~131 GFlop). Each runs on
+//! [`ConvBackend::Auto`] (the AVX-512 kernels where the CPU has AVX-512F, else the AVX2 ones
+//! where it has AVX2 and FMA, or the one `GR_SIMD` names); the CNN is also timed on
+//! [`ConvBackend::Portable`], the matrixmultiply kernels, for a before/after in one run.
+//! Wall time on all of rayon's threads (`RAYON_NUM_THREADS` to change). The first line
+//! printed names the path `Auto` takes, the CPU, the threads and `GLIBC_TUNABLES` (whose
+//! `glibc.malloc.hugetlb=1` puts the large arrays on huge pages).
 //! `conv3d_torch.py` beside this file times the same in PyTorch (f64, 2 threads).
 //!
 //! Run: `cargo bench -p gr-nn --bench conv3d` (append `-- cnn` for the CNN only).
@@ -35,7 +37,32 @@ fn cnn(backend: ConvBackend) -> Sequential {
     net.push(conv(64, 25))
 }
 
+/// The CPU's model name from `/proc/cpuinfo`, where there is one.
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
 fn bench(c: &mut Criterion) {
+    let env = |name: &str| std::env::var(name).unwrap_or_else(|_| "unset".into());
+    let auto = ConvBackend::Auto
+        .resolve()
+        .expect("the backend GR_SIMD names runs here");
+    println!(
+        "SIMD path: {} (GR_SIMD {}), CPU: {}, threads: {}, GLIBC_TUNABLES: {}",
+        auto.name(),
+        env(gr_nn::conv::SIMD_ENV),
+        cpu_model(),
+        rayon::current_num_threads(),
+        env("GLIBC_TUNABLES"),
+    );
     let mut g = c.benchmark_group("conv3d");
     g.sample_size(10);
     let conv = Conv3d::new(64, 64, 3, Padding::Same, true).expect("valid conv");
@@ -66,19 +93,14 @@ fn bench(c: &mut Criterion) {
         });
     });
     let x = random(&[4, 25, 22, 22, 22], 4);
-    for (name, backend) in [
-        (
-            "cnn 6 layers gelu 4x22^3 forward+backward",
-            ConvBackend::Auto,
-        ),
-        (
-            "cnn 6 layers gelu 4x22^3 forward+backward (portable path)",
-            ConvBackend::Portable,
-        ),
-    ] {
+    for backend in [ConvBackend::Auto, ConvBackend::Portable] {
+        let name = format!(
+            "cnn 6 layers gelu 4x22^3 forward+backward ({} path)",
+            backend.resolve().expect("resolved above").name()
+        );
         let net = cnn(backend);
         let params = net.init_params(3);
-        g.bench_function(name, |b| {
+        g.bench_function(&name, |b| {
             b.iter(|| {
                 let mut tape = Tape::new();
                 let vars = params.record(&mut tape).expect("params");

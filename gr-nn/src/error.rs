@@ -35,7 +35,7 @@ pub enum NnError {
         /// The backend asked for.
         backend: crate::conv::ConvBackend,
         /// Why it cannot run.
-        why: &'static str,
+        why: String,
     },
     /// A file could not be read or written.
     #[error("{path}: {source}")]

@@ -131,10 +131,12 @@ fn gradients_valid_match_finite_differences() {
     check_gradients(Padding::Valid);
 }
 
-/// The value and the three gradients of the AVX-512 backend (where the CPU has it; a note
-/// says when it is skipped) against the portable backend, on shapes off the tile sizes; and
-/// each backend gives the same bits on 1, 2 and 3 threads (a training run is deterministic
-/// given its seed).
+/// The value and the three gradients of each SIMD backend (AVX2, AVX-512; where the CPU
+/// lacks one a note says it is skipped) against the portable backend, on shapes off the tile
+/// sizes (odd extents, channel counts that are no multiple of the tiles' rows, columns or
+/// output channels, rows shorter and longer than a tile along z, kernels 1 and 3, both
+/// paddings); and each backend gives the same bits on 1, 2 and 3 threads (a training run is
+/// deterministic given its seed).
 #[test]
 fn simd_and_portable_backends_agree_and_do_not_depend_on_the_threads() {
     let run =
@@ -155,17 +157,25 @@ fn simd_and_portable_backends_agree_and_do_not_depend_on_the_threads() {
                 g.get(bv).unwrap().clone(),
             ]
         };
-    for (seed, (cin, cout, pad, shape)) in [
-        (5, 19, Padding::Same, [2, 5, 4, 5, 29]),
-        (17, 9, Padding::Valid, [1, 17, 5, 4, 31]),
-        (25, 64, Padding::Same, [1, 25, 3, 6, 22]),
+    for (seed, (cin, cout, k, pad, shape)) in [
+        (5, 19, 3, Padding::Same, [2, 5, 4, 5, 29]),
+        (17, 9, 3, Padding::Valid, [1, 17, 5, 4, 31]),
+        (25, 64, 3, Padding::Same, [1, 25, 3, 6, 22]),
+        (64, 25, 3, Padding::Same, [1, 64, 2, 3, 22]),
         // Many blocks of x-planes (the portable weight gradient sums over them).
-        (4, 8, Padding::Same, [2, 4, 22, 22, 22]),
+        (4, 8, 3, Padding::Same, [2, 4, 22, 22, 22]),
+        // Tiny odd boxes: rows shorter than a tile, a single channel in and out.
+        (1, 1, 3, Padding::Same, [1, 1, 3, 1, 5]),
+        (3, 7, 3, Padding::Valid, [2, 3, 3, 5, 3]),
+        (13, 11, 3, Padding::Same, [1, 13, 5, 7, 13]),
+        // Kernel 1: one tap, same and valid alike.
+        (7, 5, 1, Padding::Same, [2, 7, 3, 5, 9]),
+        (6, 13, 1, Padding::Valid, [1, 6, 4, 3, 27]),
     ]
     .into_iter()
     .enumerate()
     {
-        let conv = Conv3d::new(cin, cout, 3, pad, true).unwrap();
+        let conv = Conv3d::new(cin, cout, k, pad, true).unwrap();
         let s = 40 + 10 * seed as u64;
         let x = random(&shape, s);
         let w = random(&conv.weight_shape(), s + 1);
@@ -198,39 +208,54 @@ fn simd_and_portable_backends_agree_and_do_not_depend_on_the_threads() {
             runs.into_iter().next().unwrap()
         };
         let portable = on_threads(&conv.clone().with_backend(ConvBackend::Portable).unwrap());
-        let fast = match conv.with_backend(ConvBackend::Avx512) {
-            Ok(conv) => on_threads(&conv),
-            Err(e) => {
-                println!(
-                    "case {seed}: AVX-512 backend skipped, only the portable one checked ({e})"
+        for backend in [ConvBackend::Avx2, ConvBackend::Avx512] {
+            let fast = match conv.clone().with_backend(backend) {
+                Ok(conv) => on_threads(&conv),
+                Err(e) => {
+                    println!("case {seed}: {backend:?} backend skipped ({e})");
+                    continue;
+                }
+            };
+            for (what, (a, b)) in ["value", "x", "weight", "bias"]
+                .iter()
+                .zip(fast.iter().zip(&portable))
+            {
+                let e = rel_err(a, b);
+                assert!(
+                    e < 1e-13,
+                    "case {seed} ({cin}->{cout}, k={k}, {pad:?}, {shape:?}), {backend:?}, \
+                     {what}: error {e:e}"
                 );
-                continue;
             }
-        };
-        for (what, (a, b)) in ["value", "x", "weight", "bias"]
-            .iter()
-            .zip(fast.iter().zip(&portable))
-        {
-            let e = rel_err(a, b);
-            assert!(e < 1e-13, "case {seed}, {what}: error {e:e}");
         }
     }
 }
 
-/// `Auto` runs on the fastest backend the CPU has; asking for AVX-512 on a CPU without it is
-/// a typed error, and the layer keeps the backend it was given.
+/// `Auto` runs on the fastest backend the CPU has (AVX-512, then AVX2, then portable; unless
+/// `GR_SIMD` is set, which `tests/simd_env.rs` checks); asking for a SIMD backend on a CPU
+/// without it is a typed error naming what the CPU lacks, and the layer keeps the backend it
+/// was given.
 #[test]
 fn backends_are_chosen_explicitly_and_checked_against_the_cpu() {
     #[cfg(target_arch = "x86_64")]
-    let avx512 = std::arch::is_x86_feature_detected!("avx512f");
+    let (avx512, avx2) = (
+        std::arch::is_x86_feature_detected!("avx512f"),
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+    );
     #[cfg(not(target_arch = "x86_64"))]
-    let avx512 = false;
+    let (avx512, avx2) = (false, false);
     let best = if avx512 {
         ConvBackend::Avx512
+    } else if avx2 {
+        ConvBackend::Avx2
     } else {
         ConvBackend::Portable
     };
-    assert_eq!(ConvBackend::Auto.resolve().unwrap(), best);
+    if std::env::var_os(gr_nn::conv::SIMD_ENV).is_some_and(|v| !v.is_empty()) {
+        println!("GR_SIMD is set: the choice of Auto not checked here");
+    } else {
+        assert_eq!(ConvBackend::Auto.resolve().unwrap(), best);
+    }
     assert_eq!(
         ConvBackend::Portable.resolve().unwrap(),
         ConvBackend::Portable
@@ -239,24 +264,24 @@ fn backends_are_chosen_explicitly_and_checked_against_the_cpu() {
     assert_eq!(conv.backend(), ConvBackend::Auto);
     let portable = conv.clone().with_backend(ConvBackend::Portable).unwrap();
     assert_eq!(portable.backend(), ConvBackend::Portable);
-    match conv.with_backend(ConvBackend::Avx512) {
-        Ok(c) => {
-            assert!(avx512, "AVX-512 accepted on a CPU without it");
-            assert_eq!(c.backend(), ConvBackend::Avx512);
-        }
-        Err(e) => {
-            assert!(!avx512, "AVX-512 refused on a CPU with it: {e}");
-            assert!(
-                matches!(
-                    e,
-                    NnError::BackendUnavailable {
-                        backend: ConvBackend::Avx512,
-                        ..
-                    }
-                ),
-                "{e}"
-            );
-            assert!(e.to_string().contains("AVX-512F"), "{e}");
+    for (backend, has, needs) in [
+        (ConvBackend::Avx2, avx2, "AVX2 and FMA"),
+        (ConvBackend::Avx512, avx512, "AVX-512F"),
+    ] {
+        assert_eq!(backend.resolve().ok(), has.then_some(backend));
+        match conv.clone().with_backend(backend) {
+            Ok(c) => {
+                assert!(has, "{backend:?} accepted on a CPU without {needs}");
+                assert_eq!(c.backend(), backend);
+            }
+            Err(e) => {
+                assert!(!has, "{backend:?} refused on a CPU with {needs}: {e}");
+                assert!(
+                    matches!(e, NnError::BackendUnavailable { backend: b, .. } if b == backend),
+                    "{e}"
+                );
+                assert!(e.to_string().contains(needs), "{e}");
+            }
         }
     }
 }

@@ -1,53 +1,132 @@
-//! The choice of kernels for a convolution: [`ConvBackend`], what a layer asks for, and
-//! `Kernels`, a backend this CPU runs, to which the geometry hands its shift-GEMMs and
-//! weight gradients.
+//! The choice of kernels for a convolution: [`ConvBackend`], what a layer asks for (and, for
+//! [`ConvBackend::Auto`], what the environment variable [`SIMD_ENV`] forces), and `Kernels`,
+//! a backend this CPU runs, to which the geometry hands its shift-GEMMs and weight
+//! gradients.
 
 use super::geom::{Block, Geom, OutGrad, Shift};
 use super::portable;
 use crate::error::{NnError, Result};
 
 #[cfg(target_arch = "x86_64")]
-use super::avx512::{self, Avx512};
+use super::{avx2::Avx2, avx512::Avx512, simd};
+
+/// The environment variable that forces the backend [`ConvBackend::Auto`] runs on: `avx512`,
+/// `avx2` or `portable` ([`ConvBackend::name`]); unset or empty, `Auto` takes the fastest
+/// the CPU supports.
+pub const SIMD_ENV: &str = "GR_SIMD";
 
 /// Which kernels compute a [`Conv3d`](super::Conv3d).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum ConvBackend {
-    /// The fastest backend the CPU supports, detected at run time.
+    /// The backend [`SIMD_ENV`] names, or else the fastest the CPU supports (AVX-512, then
+    /// AVX2, then portable), detected at run time.
     #[default]
     Auto,
     /// `matrixmultiply` GEMMs: every CPU.
     Portable,
+    /// Register-blocked AVX2 + FMA tiles: x86_64 CPUs with AVX2 and FMA.
+    Avx2,
     /// Register-blocked AVX-512F tiles: x86_64 CPUs with AVX-512F.
     Avx512,
 }
 
+/// The backends [`SIMD_ENV`] can name, fastest first.
+const FORCEABLE: [ConvBackend; 3] = [
+    ConvBackend::Avx512,
+    ConvBackend::Avx2,
+    ConvBackend::Portable,
+];
+
 impl ConvBackend {
-    /// The backend this choice runs on here: itself, or for [`ConvBackend::Auto`] the
-    /// fastest the CPU supports (never `Auto`).
+    /// The backend this choice runs on here: itself, or for [`ConvBackend::Auto`] the one
+    /// [`SIMD_ENV`] forces or else the fastest the CPU supports (never `Auto`).
     ///
     /// # Errors
-    /// [`NnError::BackendUnavailable`] for a backend the CPU does not support.
+    /// [`NnError::BackendUnavailable`] for a backend the CPU does not support (asked for, or
+    /// forced by [`SIMD_ENV`]); [`NnError::InvalidParameter`] for `Auto` with an unknown
+    /// value of [`SIMD_ENV`].
     pub fn resolve(self) -> Result<ConvBackend> {
         self.kernels().map(Kernels::backend)
+    }
+
+    /// The name of the backend, as [`SIMD_ENV`] spells it: `auto`, `portable`, `avx2` or
+    /// `avx512`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvBackend::Auto => "auto",
+            ConvBackend::Portable => "portable",
+            ConvBackend::Avx2 => "avx2",
+            ConvBackend::Avx512 => "avx512",
+        }
+    }
+
+    /// The backend [`SIMD_ENV`] forces on [`ConvBackend::Auto`]: `None` where it is unset or
+    /// empty (whether this CPU runs it is for [`ConvBackend::resolve`] to say).
+    ///
+    /// # Errors
+    /// [`NnError::InvalidParameter`] for a value that is not `avx512`, `avx2` or `portable`.
+    pub fn from_env() -> Result<Option<ConvBackend>> {
+        let Some(value) = std::env::var_os(SIMD_ENV) else {
+            return Ok(None);
+        };
+        if value.is_empty() {
+            return Ok(None);
+        }
+        FORCEABLE
+            .into_iter()
+            .find(|b| value == b.name())
+            .map(Some)
+            .ok_or_else(|| {
+                NnError::invalid(
+                    SIMD_ENV,
+                    format!(
+                        "{value:?}: expected one of {} (or unset for the fastest this CPU \
+                         supports)",
+                        FORCEABLE.map(ConvBackend::name).join(", ")
+                    ),
+                )
+            })
     }
 
     /// The kernels of this choice on this CPU.
     ///
     /// # Errors
-    /// [`NnError::BackendUnavailable`] for a backend the CPU does not support.
+    /// As [`ConvBackend::resolve`].
     pub(super) fn kernels(self) -> Result<Kernels> {
         match self {
-            ConvBackend::Portable => Ok(Kernels::Portable),
-            ConvBackend::Auto => Ok(Kernels::best()),
-            ConvBackend::Avx512 => Kernels::avx512().ok_or(NnError::BackendUnavailable {
-                backend: self,
-                why: if cfg!(target_arch = "x86_64") {
-                    "this CPU lacks AVX-512F"
-                } else {
-                    "it needs an x86_64 CPU with AVX-512F"
-                },
-            }),
+            ConvBackend::Auto => match ConvBackend::from_env()? {
+                Some(forced) => forced.kernels_here(true),
+                None => Ok(Kernels::best()),
+            },
+            _ => self.kernels_here(false),
         }
+    }
+
+    /// The kernels of this backend (not `Auto`) on this CPU; `forced` where [`SIMD_ENV`]
+    /// asked for it.
+    fn kernels_here(self, forced: bool) -> Result<Kernels> {
+        let (found, needs) = match self {
+            ConvBackend::Auto | ConvBackend::Portable => return Ok(Kernels::Portable),
+            ConvBackend::Avx2 => (Kernels::avx2(), "AVX2 and FMA"),
+            ConvBackend::Avx512 => (Kernels::avx512(), "AVX-512F"),
+        };
+        found.ok_or_else(|| NnError::BackendUnavailable {
+            backend: self,
+            why: format!(
+                "{}{}",
+                if forced {
+                    format!("{SIMD_ENV}={} asks for it, but ", self.name())
+                } else {
+                    String::new()
+                },
+                if cfg!(target_arch = "x86_64") {
+                    format!("this CPU lacks {needs}")
+                } else {
+                    format!("it needs an x86_64 CPU with {needs}")
+                }
+            ),
+        })
     }
 }
 
@@ -56,12 +135,27 @@ impl ConvBackend {
 pub(super) enum Kernels {
     /// [`portable`].
     Portable,
-    /// [`avx512`], with the proof that the CPU has AVX-512F.
+    /// The [`simd`] tiles on AVX2, with the proof that the CPU has AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    Avx2(Avx2),
+    /// The [`simd`] tiles on AVX-512, with the proof that the CPU has AVX-512F.
     #[cfg(target_arch = "x86_64")]
     Avx512(Avx512),
 }
 
 impl Kernels {
+    /// The AVX2 kernels, where the CPU has AVX2 and FMA.
+    fn avx2() -> Option<Kernels> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Avx2::detect().map(Kernels::Avx2)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            None
+        }
+    }
+
     /// The AVX-512 kernels, where the CPU has AVX-512F.
     fn avx512() -> Option<Kernels> {
         #[cfg(target_arch = "x86_64")]
@@ -76,13 +170,17 @@ impl Kernels {
 
     /// The fastest kernels the CPU supports.
     fn best() -> Kernels {
-        Kernels::avx512().unwrap_or(Kernels::Portable)
+        Kernels::avx512()
+            .or_else(Kernels::avx2)
+            .unwrap_or(Kernels::Portable)
     }
 
     /// The backend these kernels are.
     fn backend(self) -> ConvBackend {
         match self {
             Kernels::Portable => ConvBackend::Portable,
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2(_) => ConvBackend::Avx2,
             #[cfg(target_arch = "x86_64")]
             Kernels::Avx512(_) => ConvBackend::Avx512,
         }
@@ -93,7 +191,9 @@ impl Kernels {
         match self {
             Kernels::Portable => portable::shift(p, blocks),
             #[cfg(target_arch = "x86_64")]
-            Kernels::Avx512(cpu) => avx512::shift(cpu, p, blocks),
+            Kernels::Avx2(cpu) => simd::shift(cpu, p, blocks),
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512(cpu) => simd::shift(cpu, p, blocks),
         }
     }
 
@@ -103,7 +203,9 @@ impl Kernels {
         match self {
             Kernels::Portable => portable::weight_grad(g, gout.padded(), x),
             #[cfg(target_arch = "x86_64")]
-            Kernels::Avx512(cpu) => avx512::weight_grad(cpu, g, gout.flat, x),
+            Kernels::Avx2(cpu) => simd::weight_grad(cpu, g, gout.flat, x),
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512(cpu) => simd::weight_grad(cpu, g, gout.flat, x),
         }
     }
 }

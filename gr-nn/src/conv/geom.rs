@@ -11,10 +11,21 @@ use rayon::prelude::*;
 use super::backend::Kernels;
 use crate::error::{NnError, Result};
 
-/// Zeros after the last padded row: the SIMD tiles read up to this many points minus one
-/// past the last point they keep.
+/// Zeros after the last padded row: the SIMD shift tiles read up to their width minus one
+/// points past the last point they keep.
 #[cfg(target_arch = "x86_64")]
-const READ_PAST: usize = super::avx512::NQ;
+const READ_PAST: usize = {
+    use super::simd::Tiles;
+    let (a, b) = (
+        <super::avx512::Avx512 as Tiles>::NQ,
+        <super::avx2::Avx2 as Tiles>::NQ,
+    );
+    if a > b {
+        a
+    } else {
+        b
+    }
+};
 /// Zeros after the last padded row: none without SIMD tiles.
 #[cfg(not(target_arch = "x86_64"))]
 const READ_PAST: usize = 0;

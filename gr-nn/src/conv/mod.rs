@@ -23,23 +23,29 @@
 //!
 //! A [`ConvBackend`] picks the kernels per layer ([`Conv3d::with_backend`]):
 //! [`ConvBackend::Portable`] runs the sums as `matrixmultiply` GEMMs on any CPU;
-//! [`ConvBackend::Avx512`] runs them in register-blocked AVX-512F tiles (x86_64 CPUs with
-//! AVX-512F); [`ConvBackend::Auto`], the default, takes the fastest the CPU supports,
-//! detected at run time.
+//! [`ConvBackend::Avx2`] and [`ConvBackend::Avx512`] run them in register-blocked tiles
+//! (x86_64 CPUs with AVX2 and FMA, with AVX-512F); [`ConvBackend::Auto`], the default, takes
+//! the backend the environment variable [`SIMD_ENV`] (`GR_SIMD`) names, or else the fastest
+//! the CPU supports, detected at run time (AVX-512, then AVX2, then portable).
 //!
 //! # Modules
 //!
 //! `layer` holds the [`Conv3d`] type and its tape node; `geom` the shapes, the padding and
 //! the tap offsets, and the shift-GEMM problems; `backend` the choice of kernels; `portable`
-//! and `avx512` the kernels.
+//! the portable kernels; `simd` the register-blocked tiles and their drivers, written once
+//! over a vector type, and `avx2` and `avx512` the instruction sets they run on.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod backend;
 mod geom;
 mod layer;
 mod portable;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 
-pub use backend::ConvBackend;
+pub use backend::{ConvBackend, SIMD_ENV};
 pub use geom::Padding;
 pub use layer::Conv3d;
