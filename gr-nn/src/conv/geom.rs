@@ -193,9 +193,16 @@ impl Geom {
         (self.k - 1) * (self.sx() + self.np[2] + 1)
     }
 
-    /// Row length of the padded output gradient (taps past the padded box read zeros).
+    /// Stride of a channel of the padded input: [`Geom::plen`] rounded up by
+    /// [`spread_rows`].
+    pub(super) fn in_row(&self) -> usize {
+        spread_rows(self.plen())
+    }
+
+    /// Row length of the padded output gradient (taps past the padded box read zeros),
+    /// rounded up by [`spread_rows`].
     pub(super) fn glen(&self) -> usize {
-        self.plen() + self.smax()
+        spread_rows(self.plen() + self.smax())
     }
 
     /// Flat offset of each tap `(a, b, d)`, in weight memory order.
@@ -211,9 +218,10 @@ impl Geom {
         (1536 / self.sx()).max(1)
     }
 
-    /// The input (batch, in, x, y, z) zero-padded, box after box.
+    /// The input (batch, in, x, y, z) zero-padded, box after box, in rows of
+    /// [`Geom::in_row`].
     pub(super) fn padded_input(&self, x: &[f64]) -> Vec<f64> {
-        pad_rows(x, self.n, self.pad, self.np, self.plen())
+        pad_rows(x, self.n, self.pad, self.np, self.in_row())
     }
 
     /// The output gradient `flat` (batch, out, x, y, z), padded when first asked for.
@@ -233,7 +241,7 @@ impl Geom {
         w: &[f64],
         b: Option<&[f64]>,
     ) -> Array5<f64> {
-        let plen = self.plen();
+        let in_row = self.in_row();
         let inpad = self.padded_input(x);
         let offsets = self.offsets();
         let shift = Shift {
@@ -246,8 +254,8 @@ impl Geom {
             m: self.cout,
             kdim: self.cin,
             src: &inpad,
-            src_row: plen,
-            per_box: self.cin * plen,
+            src_row: in_row,
+            per_box: self.cin * in_row,
             offsets: &offsets,
             base: 0,
             strides: (self.sx(), self.np[2]),
@@ -288,6 +296,16 @@ impl Geom {
         kernels.shift(&shift, plane_blocks(&mut gx, self.planes_per_block()));
         gx
     }
+}
+
+/// A row length of at least `len` values that is an odd number of 64-byte cache lines, so
+/// that the same point of consecutive rows (channels) falls into different sets of the L1
+/// cache. A padded box of 24³ points, 27 × 4 KiB, would otherwise put every channel's copy
+/// of a point into one set, and the shift tiles, which read many channels at one point,
+/// would evict their own data.
+fn spread_rows(len: usize) -> usize {
+    let lines = len.div_ceil(8);
+    (lines | 1) * 8
 }
 
 /// The blocks of work over an array (batch, rows, x, y, z), `planes` x-planes each (fewer

@@ -76,7 +76,7 @@ fn shift_block(p: &Shift<'_>, src: &[f64], x0: usize, mut dst: ArrayViewMut4<'_,
 /// input `x`: `Σ_q gout[o, q] · in[c, q + off]`, one GEMM per tap and block, summed over the
 /// blocks (the same bits for any number of threads).
 pub(super) fn weight_grad(g: &Geom, gpad: &[f64], x: &[f64]) -> Vec<f64> {
-    let (plen, glen, sx, smax) = (g.plen(), g.glen(), g.sx(), g.smax());
+    let (plen, in_row, glen, sx, smax) = (g.plen(), g.in_row(), g.glen(), g.sx(), g.smax());
     let inpad = g.padded_input(x);
     let offsets = g.offsets();
     let (k3, cin, cout) = (g.k3(), g.cin, g.cout);
@@ -98,12 +98,13 @@ pub(super) fn weight_grad(g: &Geom, gpad: &[f64], x: &[f64]) -> Vec<f64> {
                 let q0 = x0 * sx;
                 let q1 = ((x0 + ppb) * sx).min(qlen);
                 let gb = &gpad[bi * cout * glen..(bi + 1) * cout * glen];
-                let inp = &inpad[bi * cin * plen..(bi + 1) * cin * plen];
+                let inp = &inpad[bi * cin * in_row..(bi + 1) * cin * in_row];
                 assert!(smax + q1 <= glen && q1 + offsets[k3 - 1] <= plen);
                 for (s, &off) in offsets.iter().enumerate() {
                     // SAFETY: rows `o < cout` of `gb` read `gb[o·glen + smax + q0 ..
-                    // o·glen + smax + q1]`, rows `c < cin` of `inp` read `inp[c·plen + q0 +
-                    // off .. c·plen + q1 + off]` (in bounds by the assertion), and the
+                    // o·glen + smax + q1]`, rows `c < cin` of `inp` read `inp[c·in_row + q0
+                    // + off .. c·in_row + q1 + off]` (in bounds by the assertion, `plen ≤
+                    // in_row`), and the
                     // result `acc[o·cin·k3 + c·k3 + s]` lies in `acc` (length cout·cin·k3).
                     unsafe {
                         matrixmultiply::dgemm(
@@ -116,7 +117,7 @@ pub(super) fn weight_grad(g: &Geom, gpad: &[f64], x: &[f64]) -> Vec<f64> {
                             1,
                             inp.as_ptr().add(q0 + off),
                             1,
-                            plen as isize,
+                            in_row as isize,
                             1.0,
                             acc.as_mut_ptr().add(s),
                             (cin * k3) as isize,

@@ -364,7 +364,7 @@ fn shift_block<K: Tiles>(
 /// threads).
 pub(super) fn weight_grad<K: Tiles>(cpu: K, g: &Geom, gout: &[f64], x: &[f64]) -> Vec<f64> {
     let (wc, wo) = (K::WC, K::WO);
-    let (plen, sx, sy) = (g.plen(), g.sx(), g.np[2]);
+    let (in_row, sx, sy) = (g.in_row(), g.sx(), g.np[2]);
     let (k3, cin, cout, no) = (g.k3(), g.cin, g.cout, g.no);
     let inpad = g.padded_input(x);
     let offsets = g.offsets();
@@ -403,7 +403,7 @@ pub(super) fn weight_grad<K: Tiles>(cpu: K, g: &Geom, gout: &[f64], x: &[f64]) -
                     for (t, acc_t) in (t0..t1).zip(acc.chunks_exact_mut(tile_len)) {
                         for (j, c) in cols.iter_mut().enumerate() {
                             let col = (t * wc + j).min(ncols - 1);
-                            *c = (bi * cin + col / k3) * plen + offsets[col % k3];
+                            *c = (bi * cin + col / k3) * in_row + offsets[col % k3];
                         }
                         for (ot, acc_o) in acc_t.chunks_exact_mut(wc * wo).enumerate() {
                             let operands = WgradTile {
