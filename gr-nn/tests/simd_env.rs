@@ -61,7 +61,15 @@ fn gr_simd_forces_the_backend_of_auto_and_bad_values_are_errors() {
         }
     }
 
-    for bad in ["AVX2", "sse", "auto", "avx2 "] {
+    // Parsed as gr-core parses it for its kernels: case and surrounding spaces do not matter.
+    for (alias, backend) in [
+        ("AVX2", ConvBackend::Avx2),
+        (" portable ", ConvBackend::Portable),
+    ] {
+        std::env::set_var(SIMD_ENV, alias);
+        assert_eq!(ConvBackend::from_env().unwrap(), Some(backend));
+    }
+    for bad in ["sse", "auto", "avx3"] {
         let (resolved, applied) = with_env(bad);
         for e in [
             ConvBackend::from_env().unwrap_err(),

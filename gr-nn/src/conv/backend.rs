@@ -11,9 +11,10 @@ use crate::error::{NnError, Result};
 use super::{avx2::Avx2, avx512::Avx512, simd};
 
 /// The environment variable that forces the backend [`ConvBackend::Auto`] runs on: `avx512`,
-/// `avx2` or `portable` ([`ConvBackend::name`]); unset or empty, `Auto` takes the fastest
-/// the CPU supports.
-pub const SIMD_ENV: &str = "GR_SIMD";
+/// `avx2` or `portable` ([`ConvBackend::name`]), as it forces the SIMD path of gr-core's
+/// kernels ([`gr_core::SimdPath`], which parses it); unset or empty, `Auto` takes the
+/// fastest the CPU supports.
+pub use gr_core::simd::SIMD_ENV;
 
 /// Which kernels compute a [`Conv3d`](super::Conv3d).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -30,12 +31,16 @@ pub enum ConvBackend {
     Avx512,
 }
 
-/// The backends [`SIMD_ENV`] can name, fastest first.
-const FORCEABLE: [ConvBackend; 3] = [
-    ConvBackend::Avx512,
-    ConvBackend::Avx2,
-    ConvBackend::Portable,
-];
+impl From<gr_core::SimdPath> for ConvBackend {
+    /// The convolution kernels of a SIMD path.
+    fn from(p: gr_core::SimdPath) -> Self {
+        match p {
+            gr_core::SimdPath::Avx512 => ConvBackend::Avx512,
+            gr_core::SimdPath::Avx2 => ConvBackend::Avx2,
+            gr_core::SimdPath::Portable => ConvBackend::Portable,
+        }
+    }
+}
 
 impl ConvBackend {
     /// The backend this choice runs on here: itself, or for [`ConvBackend::Auto`] the one
@@ -70,21 +75,17 @@ impl ConvBackend {
         let Some(value) = std::env::var_os(SIMD_ENV) else {
             return Ok(None);
         };
-        if value.is_empty() {
+        let value = value.to_string_lossy();
+        if value.trim().is_empty() {
             return Ok(None);
         }
-        FORCEABLE
-            .into_iter()
-            .find(|b| value == b.name())
-            .map(Some)
-            .ok_or_else(|| {
+        value
+            .parse::<gr_core::SimdPath>()
+            .map(|p| Some(p.into()))
+            .map_err(|e| {
                 NnError::invalid(
                     SIMD_ENV,
-                    format!(
-                        "{value:?}: expected one of {} (or unset for the fastest this CPU \
-                         supports)",
-                        FORCEABLE.map(ConvBackend::name).join(", ")
-                    ),
+                    format!("{e} (or unset for the fastest this CPU supports)"),
                 )
             })
     }
