@@ -126,7 +126,11 @@ fn train(a: &TrainArgs, out: &mut dyn Write) -> Result<()> {
         config.out_dir.clone_from(dir);
     }
     let mut t = Trainer::new(config.clone(), a.resume)?;
-    let mut text = String::new();
+    let mut text = format!(
+        "device: {}; convolutions: {}\n",
+        gr_core::Device::Cpu.open().map_err(SrError::from)?,
+        gr_nn::ConvBackend::Auto.resolve().map_err(SrError::from)?.name()
+    );
     for (path, counts) in t.file_counts() {
         text.push_str(&format!(
             "{} level {}: {counts}\n",
