@@ -129,7 +129,10 @@ fn train(a: &TrainArgs, out: &mut dyn Write) -> Result<()> {
     let mut text = format!(
         "device: {}; convolutions: {}\n",
         gr_core::Device::Cpu.open().map_err(SrError::from)?,
-        gr_nn::ConvBackend::Auto.resolve().map_err(SrError::from)?.name()
+        gr_nn::ConvBackend::Auto
+            .resolve()
+            .map_err(SrError::from)?
+            .name()
     );
     for (path, counts) in t.file_counts() {
         text.push_str(&format!(

@@ -410,6 +410,8 @@ impl Task<'_> {
     /// gradient (and, for [`BoxSeed::Quadratic`], the outputs' squares to the row sums) if its
     /// gridpoint row `yi + g` is the task's, and stores the slot cotangents at ring position
     /// `pos` (and its mirror, see [`Gather`]).
+    // Inlined into the caller's `Chunk::enter` (see `gather_pass`).
+    #[inline(always)]
     fn pointwise_row<K: PointKernel, S: Chunk>(
         &self,
         xi: usize,

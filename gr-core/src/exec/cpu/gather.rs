@@ -160,8 +160,11 @@ impl Task<'_> {
     /// where there are no taps) instead of added.
     ///
     /// # Panics
-    /// If `slab` does not have the size [`AdjointRun`](super::adjoint::AdjointRun) gives it, or the pass has fewer than
-    /// `S::W` points (internal errors).
+    /// If `slab` does not have the size [`AdjointRun`](super::adjoint::AdjointRun) gives it,
+    /// or the pass has fewer than `S::W` points (internal errors).
+    // Inlined into the caller's `Chunk::enter`, so that its lanes run on the path's
+    // instructions (a function of its own would call every intrinsic).
+    #[inline(always)]
     pub(super) fn gather_pass<S: Chunk>(
         &self,
         slab: &[f64],
@@ -173,7 +176,13 @@ impl Task<'_> {
         let (n, g) = (plan.n, plan.g);
         let n2 = n * n;
         let gt = self.gather;
-        let profiles = plan.x_profiles.map(|w| w.map(S::from_f64));
+        // Loops, not `array::map` (see `Group::run`).
+        let mut profiles = [[S::from_f64(0.0); MAX_SHIFTS]; 2];
+        for (p, w) in profiles.iter_mut().zip(&plan.x_profiles) {
+            for (p, &w) in p.iter_mut().zip(w) {
+                *p = S::from_f64(w);
+            }
+        }
         // The size and length that make every load below in bounds (see the SAFETY note).
         assert!(
             slab.len() == gt.slab_len(plan) && ys.len() <= gt.pass_rows,
@@ -332,7 +341,12 @@ impl<S: Chunk> Group<'_, S> {
         match *qt {
             [] => spread!(|_, _| S::from_f64(0.0)),
             [(o, c)] => {
-                let wq = w2.map(|w| w * S::from_f64(c));
+                // A loop, not `array::map`: its closure would be a function of its own,
+                // without the path's instructions.
+                let mut wq = *w2;
+                for w in &mut wq {
+                    *w *= S::from_f64(c);
+                }
                 // SAFETY: at[i] + o + W <= slab.len() (guaranteed by the caller).
                 spread!(
                     |sx: usize, i: usize| unsafe { load_unchecked::<S>(slab, at[i] + o) } * wq[sx]
