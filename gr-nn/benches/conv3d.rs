@@ -37,30 +37,15 @@ fn cnn(backend: ConvBackend) -> Sequential {
     net.push(conv(64, 25))
 }
 
-/// The CPU's model name from `/proc/cpuinfo`, where there is one.
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|info| {
-            info.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split_once(':'))
-                .map(|(_, name)| name.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into())
-}
-
 fn bench(c: &mut Criterion) {
     let env = |name: &str| std::env::var(name).unwrap_or_else(|_| "unset".into());
     let auto = ConvBackend::Auto
         .resolve()
         .expect("the backend GR_SIMD names runs here");
     println!(
-        "SIMD path: {} (GR_SIMD {}), CPU: {}, threads: {}, GLIBC_TUNABLES: {}",
+        "{}; convolutions: {}; GLIBC_TUNABLES: {}",
+        gr_core::simd::machine_line().expect("GR_SIMD names a path this CPU has"),
         auto.name(),
-        env(gr_nn::conv::SIMD_ENV),
-        cpu_model(),
-        rayon::current_num_threads(),
         env("GLIBC_TUNABLES"),
     );
     let mut g = c.benchmark_group("conv3d");
