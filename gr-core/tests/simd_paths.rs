@@ -93,6 +93,35 @@ fn every_path_gives_the_portable_values_evolved_ricci() {
     paths_agree::<Ccz4Evolved>(17);
 }
 
+/// On every path, the results do not depend on the number of threads: bit for bit, the sums
+/// of squares included (each row's sum is added by one task, the rows in a fixed order).
+#[test]
+fn every_path_is_independent_of_the_thread_count() {
+    let b = boxes(14, 3);
+    for path in SimdPath::available() {
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| run::<Ccz4Evolved>(path, &b))
+        };
+        let (one, two, three) = (on(1), on(2), on(3));
+        let bits = |r: &(Array5<f64>, Array5<f64>, Vec<f64>, Array5<f64>)| {
+            let mut v: Vec<u64> =
+                r.0.iter()
+                    .chain(&r.1)
+                    .chain(&r.3)
+                    .map(|x| x.to_bits())
+                    .collect();
+            v.extend(r.2.iter().map(|x| x.to_bits()));
+            v
+        };
+        assert!(bits(&one) == bits(&two), "{path}: 1 and 2 threads differ");
+        assert!(bits(&one) == bits(&three), "{path}: 1 and 3 threads differ");
+    }
+}
+
 #[test]
 fn unknown_or_missing_paths_are_typed_errors() {
     let e = "sse9".parse::<SimdPath>().unwrap_err();
