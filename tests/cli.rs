@@ -110,11 +110,18 @@ fn gr_simd_chooses_the_path_and_the_device_line_names_it() {
             .output()
             .unwrap()
     };
+    // The rows of the norm table: one per box, and `all`.
     let norms = |text: &str| -> Vec<String> {
-        text.lines()
-            .filter(|l| l.contains("H") && !l.starts_with("device") && !l.starts_with("kernel"))
+        let rows: Vec<String> = text
+            .lines()
+            .filter(|l| {
+                let l = l.trim_start();
+                l.starts_with(|c: char| c.is_ascii_digit()) || l.starts_with("all ")
+            })
             .map(str::to_owned)
-            .collect()
+            .collect();
+        assert_eq!(rows.len(), 3, "{text}");
+        rows
     };
     let portable = run("portable");
     assert!(portable.status.success(), "{}", stderr(&portable));
