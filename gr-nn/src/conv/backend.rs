@@ -96,6 +96,10 @@ impl ConvBackend {
     /// As [`ConvBackend::resolve`].
     pub(super) fn kernels(self) -> Result<Kernels> {
         match self {
+            #[cfg(all(test, target_arch = "x86_64"))]
+            ConvBackend::Auto if super::emulated::on() => {
+                Ok(Kernels::Emulated(super::emulated::Emulated8))
+            }
             ConvBackend::Auto => match ConvBackend::from_env()? {
                 Some(forced) => forced.kernels_here(true),
                 None => Ok(Kernels::best()),
@@ -142,6 +146,9 @@ pub(super) enum Kernels {
     /// The [`simd`] tiles on AVX-512, with the proof that the CPU has AVX-512F.
     #[cfg(target_arch = "x86_64")]
     Avx512(Avx512),
+    /// Tests only: the AVX-512 tile shapes on emulated 8-lane vectors.
+    #[cfg(all(test, target_arch = "x86_64"))]
+    Emulated(super::emulated::Emulated8),
 }
 
 impl Kernels {
@@ -184,6 +191,8 @@ impl Kernels {
             Kernels::Avx2(_) => ConvBackend::Avx2,
             #[cfg(target_arch = "x86_64")]
             Kernels::Avx512(_) => ConvBackend::Avx512,
+            #[cfg(all(test, target_arch = "x86_64"))]
+            Kernels::Emulated(_) => ConvBackend::Avx512,
         }
     }
 
@@ -195,6 +204,8 @@ impl Kernels {
             Kernels::Avx2(cpu) => simd::shift(cpu, p, blocks),
             #[cfg(target_arch = "x86_64")]
             Kernels::Avx512(cpu) => simd::shift(cpu, p, blocks),
+            #[cfg(all(test, target_arch = "x86_64"))]
+            Kernels::Emulated(cpu) => simd::shift(cpu, p, blocks),
         }
     }
 
@@ -207,6 +218,8 @@ impl Kernels {
             Kernels::Avx2(cpu) => simd::weight_grad(cpu, g, gout.flat, x),
             #[cfg(target_arch = "x86_64")]
             Kernels::Avx512(cpu) => simd::weight_grad(cpu, g, gout.flat, x),
+            #[cfg(all(test, target_arch = "x86_64"))]
+            Kernels::Emulated(cpu) => simd::weight_grad(cpu, g, gout.flat, x),
         }
     }
 }

@@ -40,6 +40,8 @@ mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod backend;
+#[cfg(all(test, target_arch = "x86_64"))]
+mod emulated;
 mod geom;
 mod layer;
 mod portable;
