@@ -295,6 +295,58 @@ impl<V: Vector> Chunk for Lanes<V> {
     }
 }
 
+/// Tests only: 8 lanes of plain arrays, AVX-512's width on any CPU, so that the executor's
+/// chunking with 8 lanes runs where AVX-512 does not.
+#[cfg(test)]
+impl Vector for [f64; 8] {
+    const WIDTH: usize = 8;
+    fn load(s: &[f64]) -> Self {
+        std::array::from_fn(|k| s[k])
+    }
+    fn store(self, d: &mut [f64]) {
+        d[..8].copy_from_slice(&self);
+    }
+    fn splat(c: f64) -> Self {
+        [c; 8]
+    }
+    fn add(self, b: Self) -> Self {
+        std::array::from_fn(|k| self[k] + b[k])
+    }
+    fn sub(self, b: Self) -> Self {
+        std::array::from_fn(|k| self[k] - b[k])
+    }
+    fn mul(self, b: Self) -> Self {
+        std::array::from_fn(|k| self[k] * b[k])
+    }
+    fn div(self, b: Self) -> Self {
+        std::array::from_fn(|k| self[k] / b[k])
+    }
+    fn fma(self, b: Self, c: Self) -> Self {
+        std::array::from_fn(|k| self[k].mul_add(b[k], c[k]))
+    }
+    fn neg(self) -> Self {
+        self.map(|x| -x)
+    }
+    fn sqrt(self) -> Self {
+        self.map(f64::sqrt)
+    }
+    fn abs(self) -> Self {
+        self.map(f64::abs)
+    }
+    fn max(self, b: Self) -> Self {
+        std::array::from_fn(|k| Real::max(self[k], b[k]))
+    }
+    fn ge01(self, b: Self) -> Self {
+        std::array::from_fn(|k| Real::ge01(self[k], b[k]))
+    }
+    fn signum0(self) -> Self {
+        self.map(Real::signum0)
+    }
+    fn enter<F: OnChunk<Lanes<Self>>>(f: F) -> F::Output {
+        f.run()
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 pub(crate) use x86::{Avx2Lanes, Avx512Lanes};
 

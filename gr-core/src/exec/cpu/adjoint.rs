@@ -682,6 +682,66 @@ mod tests {
         grad
     }
 
+    /// The forward and the adjoint of `Mix` on lanes `S`, at the default split.
+    fn on_lanes<S: Chunk, const SIXTH: bool>(
+        boxes: &Boxes,
+        w: &Array5<f64>,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let plan = Plan::new::<Mix<SIXTH>>(boxes, 0.3, &[]).unwrap();
+        let data = boxes.data.as_slice().unwrap();
+        let mut out = vec![0.0; w.len()];
+        crate::exec::cpu::forward::Forward::<Mix<SIXTH>> {
+            plan: &plan,
+            data,
+            params: &[],
+            out: SharedOut(out.as_mut_ptr(), out.len()),
+            kernel: std::marker::PhantomData,
+        }
+        .run::<S>();
+        let mut grad = vec![0.0; boxes.data.len()];
+        AdjointRun::<Mix<SIXTH>> {
+            plan: &plan,
+            split: Split::default(),
+            data,
+            seed: Seed::Given(w.as_slice().unwrap()),
+            params: &[],
+            grad: SharedOut(grad.as_mut_ptr(), grad.len()),
+            kernel: std::marker::PhantomData,
+        }
+        .run::<S>();
+        (out, grad)
+    }
+
+    /// With 8 lanes (AVX-512's width, emulated by arrays) the executor gives the values of one
+    /// point at a time: the forward bit for bit, the gradient equal (a zero's sign aside), on
+    /// rows of a whole number of chunks, with an overlapping last chunk, and of one chunk.
+    #[test]
+    fn eight_lanes_give_the_values_of_one_point_at_a_time() {
+        fn case<const SIXTH: bool>(n: usize) {
+            let ni = n - 2 * Mix::<SIXTH>::INFO.order.ghost();
+            let boxes = Boxes::new(
+                pseudo_random([2, 3, n, n, n], 5 + n as u64),
+                vec!["b".into(), "x".into(), "a".into()],
+            )
+            .unwrap();
+            let w = pseudo_random([2, 1, ni, ni, ni], 6 + n as u64);
+            let lanes = on_lanes::<crate::lanes::Lanes<[f64; 8]>, SIXTH>(&boxes, &w);
+            let points = on_lanes::<f64, SIXTH>(&boxes, &w);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(
+                bits(&lanes.0) == bits(&points.0),
+                "N = {n}: forward differs"
+            );
+            assert!(lanes.1 == points.1, "N = {n}: gradient differs");
+        }
+        for n in [12, 15, 20] {
+            case::<false>(n);
+        }
+        for n in [14, 19] {
+            case::<true>(n);
+        }
+    }
+
     /// Every block size, down to one row (less than the 2g rows a block recomputes), gives the
     /// same gradient bit for bit, with SIMD lanes and in the scalar fallback.
     fn check<const SIXTH: bool>(n: usize) {
