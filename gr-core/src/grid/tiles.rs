@@ -17,7 +17,7 @@
 //! cells and `i/r` for vertices; [`Fill::Coarse`] and [`restrict`] follow the hierarchy's
 //! [`Centering`].
 
-use ndarray::{s, Array3, Array4, Array5, ArrayView5, Axis};
+use ndarray::{s, Array3, Array4, Array5, ArrayView5, Axis, Slice};
 use rayon::prelude::*;
 
 use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
@@ -115,20 +115,18 @@ impl LevelBoxes {
     }
 }
 
-/// `a` or'ed with its neighbours within `k` along `axis`.
+/// `a` or'ed with its neighbours within `k` along `axis`: for each shift, one pass over
+/// shifted slices (not a lookup of `2k + 1` neighbours per point).
 fn dilate(a: &Array3<bool>, axis: usize, k: usize) -> Array3<bool> {
-    let n = a.shape()[axis] as i64;
-    Array3::from_shape_fn(a.raw_dim(), |(x, y, z)| {
-        let p = [x, y, z];
-        let c = p[axis] as i64;
-        (c - k as i64..=c + k as i64)
-            .filter(|&i| (0..n).contains(&i))
-            .any(|i| {
-                let mut q = p;
-                q[axis] = i as usize;
-                a[q]
-            })
-    })
+    let (ax, n) = (Axis(axis), a.shape()[axis]);
+    let mut out = a.clone();
+    for s in 1..=k.min(n.saturating_sub(1)) {
+        out.slice_axis_mut(ax, Slice::from(..n - s))
+            .zip_mut_with(&a.slice_axis(ax, Slice::from(s..)), |o, &v| *o |= v);
+        out.slice_axis_mut(ax, Slice::from(s..))
+            .zip_mut_with(&a.slice_axis(ax, Slice::from(..n - s)), |o, &v| *o |= v);
+    }
+    out
 }
 
 /// A lookup of a level's values by index: for each point of the patches' bounding box, the
@@ -825,4 +823,35 @@ fn window_all(a: &Array3<bool>, axis: usize, k: usize) -> Array3<bool> {
             a[q]
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use ndarray::Array3;
+
+    use super::dilate;
+
+    /// The dilation by shifted slices against the definition: a point is set where a point
+    /// within `k` along the axis is (inside the array).
+    #[test]
+    fn dilation_matches_its_definition() {
+        let mut rng = crate::rng::SplitMix64(3);
+        let a = Array3::from_shape_simple_fn((7, 5, 9), || rng.uniform(0.0, 1.0) < 0.1);
+        for axis in 0..3 {
+            for k in 0..5 {
+                let n = a.shape()[axis] as i64;
+                let want = Array3::from_shape_fn(a.raw_dim(), |(x, y, z)| {
+                    let p = [x, y, z];
+                    (p[axis] as i64 - k as i64..=p[axis] as i64 + k as i64)
+                        .filter(|i| (0..n).contains(i))
+                        .any(|i| {
+                            let mut q = p;
+                            q[axis] = i as usize;
+                            a[q]
+                        })
+                });
+                assert_eq!(dilate(&a, axis, k), want, "axis {axis}, k {k}");
+            }
+        }
+    }
 }
