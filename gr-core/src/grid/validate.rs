@@ -5,6 +5,9 @@
 //! values, so that a bad file can be traced. `origin` names where the data came from (a file
 //! name or a description) and starts every message.
 
+use std::ops::Range;
+
+use ndarray::{CowArray, Ix5};
 use rayon::prelude::*;
 
 use crate::boxes::Boxes;
@@ -32,37 +35,45 @@ pub fn check_finite(boxes: &Boxes, origin: &str) -> Result<()> {
 /// Values scanned by one parallel task of the checks.
 const CHUNK: usize = 1 << 14;
 
+/// The points `0..n3` of a field in the ranges that the checks' parallel tasks scan.
+fn point_chunks(n3: usize) -> impl Iterator<Item = Range<usize>> {
+    (0..n3.div_ceil(CHUNK)).map(move |c| c * CHUNK..((c + 1) * CHUNK).min(n3))
+}
+
+/// The values of `data` (already in standard layout), or the error naming `origin` if they are
+/// not one slice.
+fn slice_of<'a>(data: &'a CowArray<'_, f64, Ix5>, origin: &str) -> Result<&'a [f64]> {
+    data.as_slice().ok_or_else(|| GrError::Shape {
+        what: format!("{origin}: box data"),
+        expected: "standard layout".into(),
+        got: "non-contiguous array".into(),
+    })
+}
+
 /// [`check_finite`] of the variables `vars` (indices into `boxes.vars`, ascending) only, in
 /// place: "first" in memory order among them.
 fn check_finite_vars(boxes: &Boxes, vars: &[usize], origin: &str) -> Result<()> {
     let data = boxes.data.as_standard_layout();
+    let s = slice_of(&data, origin)?;
     let shape = data.shape().to_vec();
     let (nv, nx, ny, nz) = (shape[1], shape[2], shape[3], shape[4]);
     let n3 = nx * ny * nz;
-    let found = match data.as_slice() {
-        // Chunks of every (box, variable) in memory order, in parallel, each scanned
-        // sequentially (vectorisable); then the exact index in the first bad chunk.
-        Some(s) => {
-            let chunks: Vec<(usize, usize)> = (0..shape[0])
-                .flat_map(|b| vars.iter().map(move |&v| (b * nv + v) * n3))
-                .flat_map(|start| {
-                    (0..n3.div_ceil(CHUNK))
-                        .map(move |c| (start + c * CHUNK, start + ((c + 1) * CHUNK).min(n3)))
-                })
-                .collect();
-            chunks
-                .par_iter()
-                .position_first(|&(a, b)| !s[a..b].iter().all(|v| v.is_finite()))
-                .and_then(|c| {
-                    let (a, b) = chunks[c];
-                    s[a..b].iter().position(|v| !v.is_finite()).map(|i| a + i)
-                })
-        }
-        None => data
-            .indexed_iter()
-            .find(|((_, v, ..), x)| vars.contains(v) && !x.is_finite())
-            .map(|((b, v, x, y, z), _)| (((b * nv + v) * nx + x) * ny + y) * nz + z),
-    };
+    // Chunks of every (box, variable) in memory order, in parallel, each scanned sequentially
+    // (vectorisable); then the exact index in the first bad chunk.
+    let chunks: Vec<Range<usize>> = (0..shape[0])
+        .flat_map(|b| vars.iter().map(move |&v| (b * nv + v) * n3))
+        .flat_map(|start| point_chunks(n3).map(move |r| start + r.start..start + r.end))
+        .collect();
+    let found = chunks
+        .par_iter()
+        .position_first(|r| !s[r.clone()].iter().all(|v| v.is_finite()))
+        .and_then(|c| {
+            let r = chunks[c].clone();
+            s[r.clone()]
+                .iter()
+                .position(|v| !v.is_finite())
+                .map(|i| r.start + i)
+        });
     let Some(k) = found else {
         return Ok(());
     };
@@ -108,16 +119,10 @@ pub fn check_constraint_inputs(boxes: &Boxes, origin: &str) -> Result<()> {
         })?;
     }
     let data = boxes.data.as_standard_layout();
+    let values = slice_of(&data, origin)?;
     let s = data.shape();
     let (n_boxes, nv, n3) = (s[0], s[1], s[2] * s[3] * s[4]);
     let (ny, nz) = (s[3], s[4]);
-    let Some(values) = data.as_slice() else {
-        return Err(GrError::Shape {
-            what: format!("{origin}: box data"),
-            expected: "standard layout".into(),
-            got: "non-contiguous array".into(),
-        });
-    };
     if n3 == 0 {
         return Ok(());
     }
@@ -125,13 +130,12 @@ pub fn check_constraint_inputs(boxes: &Boxes, origin: &str) -> Result<()> {
     // Per chunk of points of a box, in order: (points with bad chi, points with bad h, first
     // bad point (box, point)).
     type Counts = (usize, usize, Option<(usize, usize)>);
-    let chunks: Vec<(usize, usize)> = (0..n_boxes)
-        .flat_map(|b| (0..n3.div_ceil(CHUNK)).map(move |c| (b, c * CHUNK)))
+    let chunks: Vec<(usize, Range<usize>)> = (0..n_boxes)
+        .flat_map(|b| point_chunks(n3).map(move |r| (b, r)))
         .collect();
     let per_chunk: Vec<Counts> = chunks
         .par_iter()
-        .map(|&(b, p0)| {
-            let p1 = (p0 + CHUNK).min(n3);
+        .map(|&(b, Range { start: p0, end: p1 })| {
             let field = |i: usize| {
                 let at = (b * nv + idx[i]) * n3;
                 &values[at + p0..at + p1]
