@@ -20,8 +20,7 @@ pub(super) struct Avx2(());
 impl Avx2 {
     /// The proof, where the CPU has AVX2 and FMA.
     pub(super) fn detect() -> Option<Self> {
-        (std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"))
-            .then_some(Avx2(()))
+        gr_core::SimdPath::Avx2.is_available().then_some(Avx2(()))
     }
 }
 

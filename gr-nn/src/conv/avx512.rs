@@ -18,7 +18,9 @@ pub(super) struct Avx512(());
 impl Avx512 {
     /// The proof, where the CPU has AVX-512F.
     pub(super) fn detect() -> Option<Self> {
-        std::arch::is_x86_feature_detected!("avx512f").then_some(Avx512(()))
+        gr_core::SimdPath::Avx512
+            .is_available()
+            .then_some(Avx512(()))
     }
 }
 
