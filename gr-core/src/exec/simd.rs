@@ -65,6 +65,17 @@ impl SimdPath {
         }
     }
 
+    /// The instructions the path needs beyond the architecture's baseline: `AVX-512F`,
+    /// `AVX2 and FMA`, or none.
+    #[must_use]
+    pub const fn instructions(self) -> &'static str {
+        match self {
+            SimdPath::Avx512 => "AVX-512F",
+            SimdPath::Avx2 => "AVX2 and FMA",
+            SimdPath::Portable => "none",
+        }
+    }
+
     /// Whether this CPU has the path's instructions (detected at run time).
     #[must_use]
     pub fn is_available(self) -> bool {
@@ -108,15 +119,11 @@ impl SimdPath {
         if self.is_available() {
             Ok(Simd(self))
         } else {
-            let needs = match self {
-                SimdPath::Avx512 => "AVX-512F",
-                SimdPath::Avx2 => "AVX2 and FMA",
-                SimdPath::Portable => unreachable!("the portable path runs everywhere"),
-            };
             Err(GrError::Simd {
                 path: self.name().into(),
                 problem: format!(
-                    "this CPU lacks {needs} (it has: {})",
+                    "this CPU lacks {} (it has: {})",
+                    self.instructions(),
                     names(&SimdPath::available())
                 ),
             })

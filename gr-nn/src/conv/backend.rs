@@ -113,8 +113,8 @@ impl ConvBackend {
     fn kernels_here(self, forced: bool) -> Result<Kernels> {
         let (found, needs) = match self {
             ConvBackend::Auto | ConvBackend::Portable => return Ok(Kernels::Portable),
-            ConvBackend::Avx2 => (Kernels::avx2(), "AVX2 and FMA"),
-            ConvBackend::Avx512 => (Kernels::avx512(), "AVX-512F"),
+            ConvBackend::Avx2 => (Kernels::avx2(), gr_core::SimdPath::Avx2.instructions()),
+            ConvBackend::Avx512 => (Kernels::avx512(), gr_core::SimdPath::Avx512.instructions()),
         };
         found.ok_or_else(|| NnError::BackendUnavailable {
             backend: self,
