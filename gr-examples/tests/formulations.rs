@@ -32,6 +32,9 @@ use num_dual::{DualNum, HyperDual64};
 mod dot;
 #[path = "common/fd.rs"]
 mod fd;
+#[path = "common/run.rs"]
+mod run;
+use run::gr;
 #[path = "../../gr-core/tests/wgsl/mod.rs"]
 mod wgsl;
 
@@ -555,15 +558,6 @@ fn shaders_validate_and_f64_exp_is_refused_with_the_reason() {
     check_wgsl(ScalarFieldPotential::INFO);
     assert!(GaussBonnet::INFO.wgsl_f64.is_err());
     assert!(Horndeski::INFO.wgsl_f64.is_ok());
-}
-
-/// Runs `gr ARGS...` in-process: the report, or the error chain.
-fn gr(args: &[&str]) -> Result<String, String> {
-    let cli = Cli::try_parse_from(std::iter::once("gr").chain(args.iter().copied()))
-        .map_err(|e| e.to_string())?;
-    let mut out = Vec::new();
-    cli::run(&cli, &mut out).map_err(|e| cli::error_report(&e))?;
-    Ok(String::from_utf8(out).unwrap())
 }
 
 #[test]

@@ -5,15 +5,17 @@
 
 use std::path::{Path, PathBuf};
 
-use clap::Parser;
 use gr_core::amr::Hierarchy;
 use gr_core::{plotfile, Boxes};
-use gr_examples::cli::{self, Cli};
 use gr_examples::sr::config::RunConfig;
 use gr_examples::sr::levels::{self, parity, Axis3, CoarseFrom, Source};
 use gr_examples::sr::model::{Mask, ModelConfig, SrModel};
 use gr_examples::sr::train::Trainer;
 use gr_examples::sr::SrError;
+
+#[path = "common/run.rs"]
+mod run;
+use run::gr;
 
 fn bbh(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -196,15 +198,6 @@ fn training_on_a_plotfile_lowers_the_constraint_loss_below_interpolation() {
         last < 0.9 * first && last < 0.9,
         "L_GR/baseline went from {first} to {last}"
     );
-}
-
-/// Runs `gr ARGS` in process; the report, or the error's report.
-fn gr(args: &[&str]) -> Result<String, String> {
-    let cli = Cli::try_parse_from(std::iter::once("gr").chain(args.iter().copied()))
-        .map_err(|e| e.to_string())?;
-    let mut out = Vec::new();
-    cli::run(&cli, &mut out).map_err(|e| cli::error_report(&e))?;
-    Ok(String::from_utf8(out).unwrap())
 }
 
 #[test]
