@@ -31,19 +31,14 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
-use gr::core::cpu;
 use gr::core::rng::SplitMix64;
 use gr::core::{Boxes, Chunk, OnLanes, PointKernel, Simd};
 use ndarray::Array5;
 
 mod common;
-use common::{best_of, gradient_buffer, kerr_boxes, loss_and_gradient, DX, LAMBDA};
+use common::{best_of, forward_only, gradient_buffer, kerr_boxes, loss_and_gradient, LAMBDA};
 /// (label, points per edge, boxes).
 const CASES: [(&str, usize, usize); 2] = [("12x16^3", 16, 12), ("1x64^3", 64, 1)];
-
-fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {
-    cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap()
-}
 
 fn criterion_benches(c: &mut Criterion) {
     for (label, n, nb) in CASES {

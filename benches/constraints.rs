@@ -9,14 +9,9 @@
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use gr::core::ccz4::{self, Ccz4Evolved, Ccz4Metric, Ricci};
-use gr::core::{cpu, PointKernel};
 
 mod common;
-use common::{kerr_boxes, DX, LAMBDA};
-
-fn kernel_only<K: PointKernel>(boxes: &gr::core::Boxes) -> ndarray::Array5<f64> {
-    cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap()
-}
+use common::{forward_only, kerr_boxes, DX};
 
 fn forward(c: &mut Criterion) {
     println!("{}", gr::core::simd::machine_line().unwrap());
@@ -26,10 +21,10 @@ fn forward(c: &mut Criterion) {
         let points = (nb * (n - 4).pow(3)) as u64;
         g.throughput(Throughput::Elements(points));
         g.bench_with_input(BenchmarkId::new("Metric", label), &boxes, |b, x| {
-            b.iter(|| kernel_only::<Ccz4Metric>(x))
+            b.iter(|| forward_only::<Ccz4Metric>(x))
         });
         g.bench_with_input(BenchmarkId::new("Evolved", label), &boxes, |b, x| {
-            b.iter(|| kernel_only::<Ccz4Evolved>(x))
+            b.iter(|| forward_only::<Ccz4Evolved>(x))
         });
         for ricci in [Ricci::Metric, Ricci::Evolved] {
             g.bench_with_input(

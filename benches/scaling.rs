@@ -11,10 +11,10 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use gr::core::ccz4::Ccz4Metric;
-use gr::core::{cpu, PointKernel};
+use gr::core::PointKernel;
 
 mod common;
-use common::{best_of, gradient_buffer, kerr_boxes, loss_and_gradient, DX, LAMBDA};
+use common::{best_of, forward_only, gradient_buffer, kerr_boxes, loss_and_gradient};
 
 /// Interior points per second, in millions.
 fn rate(points: usize, t: Duration) -> f64 {
@@ -74,7 +74,7 @@ fn main() {
         for pool in &pools {
             pool.install(|| {
                 let (tf, _) = best_of(reps, &mut || {
-                    black_box(cpu::forward::<Ccz4Metric>(black_box(&boxes), DX, &LAMBDA).unwrap());
+                    black_box(forward_only::<Ccz4Metric>(black_box(&boxes)));
                 });
                 let (tg, _) = best_of(reps, &mut || {
                     black_box(loss_and_gradient::<Ccz4Metric>(

@@ -31,6 +31,11 @@ pub fn kerr_boxes(n: usize, n_boxes: usize) -> Boxes {
         .boxes
 }
 
+/// The forward pass of `K` alone (the kernel, without the validation of a `Call`).
+pub fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {
+    cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap()
+}
+
 /// The loss `Σ out² / n`, and its gradient with respect to every value of `boxes` written to
 /// `grad` (a buffer kept from call to call, as a training loop keeps it), in one pass (the
 /// outputs computed by the adjoint itself, as `gr_core::loss` does).
