@@ -64,7 +64,7 @@ fn main() {
         (16, 100),
         (16, 1000),
     ];
-    let g = 2 * Ccz4Metric::INFO.order.ghost();
+    let g = 2 * Ccz4Metric::INFO.ghost();
     for (n, nb) in cases {
         let boxes = kerr_boxes(n, nb);
         let points = nb * (n - g).pow(3);

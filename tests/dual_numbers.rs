@@ -36,7 +36,7 @@ fn point_inputs<K: PointKernel>(p: [usize; 3]) -> (Vec<f64>, Vec<f64>, Vec<f64>)
         .iter()
         .map(|s| {
             apply(
-                &Stencil::d1(StencilOrder::Fourth, s.axis, dx).unwrap(),
+                &Stencil::of_d1(info.order, s, dx).unwrap(),
                 var(s.input),
             )
         })
@@ -46,7 +46,7 @@ fn point_inputs<K: PointKernel>(p: [usize; 3]) -> (Vec<f64>, Vec<f64>, Vec<f64>)
         .iter()
         .map(|s| {
             apply(
-                &Stencil::d2(StencilOrder::Fourth, s.a, s.b, dx).unwrap(),
+                &Stencil::of_d2(info.order, s, dx).unwrap(),
                 var(s.input),
             )
         })

@@ -40,7 +40,7 @@ pub fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {
 /// `grad` (a buffer kept from call to call, as a training loop keeps it), in one pass (the
 /// outputs computed by the adjoint itself, as `gr_core::loss` does).
 pub fn loss_and_gradient<K: PointKernel>(boxes: &Boxes, grad: &mut Array5<f64>) -> f64 {
-    let ni = boxes.n() - 2 * K::INFO.order.ghost();
+    let ni = boxes.n() - 2 * K::INFO.ghost();
     let n = (boxes.n_boxes() * K::INFO.outputs.len() * ni.pow(3)) as f64;
     let coeffs = vec![1.0 / n; K::INFO.outputs.len()];
     let squares =

@@ -83,7 +83,7 @@ pub use error::{GrError, Result};
 pub use handle::{Call, Kernel, Params};
 pub use initial_data::{Ccz4Point, Gauge, InitialData, MetricInitialData, Spacetime};
 pub use interp::Interp;
-pub use kernel::{D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder, WgslShaders};
+pub use kernel::{D1Kind, D1Slot, D2Slot, KernelInfo, PointKernel, StencilOrder, WgslShaders};
 pub use lanes::{Chunk, OnChunk, OnLanes};
 pub use levels::{LevelOptions, LevelOutputs, LevelRun};
 /// The array crate of the public API ([`Boxes::data`] is an [`ndarray::Array5`]), at the

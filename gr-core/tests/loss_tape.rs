@@ -224,7 +224,7 @@ fn gradient_matches_central_finite_differences() {
 /// stencil taps, on duals `data + ε v`.
 fn dual_loss<K: PointKernel>(boxes: &Boxes, v: &Array5<f64>, dx: f64) -> Dual64 {
     let info = &K::INFO;
-    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.order.ghost());
+    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.ghost());
     let ni = n - 2 * g;
     let var = |i: usize| boxes.var_index(info.inputs[i]).unwrap();
     let at = |b: usize, x: usize, p: [i32; 3]| {
@@ -234,11 +234,11 @@ fn dual_loss<K: PointKernel>(boxes: &Boxes, v: &Array5<f64>, dx: f64) -> Dual64 
     let stencils: Vec<(usize, Stencil)> = info
         .d1
         .iter()
-        .map(|d| (var(d.input), Stencil::d1(info.order, d.axis, dx).unwrap()))
+        .map(|d| (var(d.input), Stencil::of_d1(info.order, d, dx).unwrap()))
         .chain(
             info.d2
                 .iter()
-                .map(|d| (var(d.input), Stencil::d2(info.order, d.a, d.b, dx).unwrap())),
+                .map(|d| (var(d.input), Stencil::of_d2(info.order, d, dx).unwrap())),
         )
         .collect();
     let (mut sh, mut sm) = (Dual64::from(0.0), Dual64::from(0.0));

@@ -4,7 +4,7 @@
 
 use gr_core::cpu;
 use gr_core::{
-    Boxes, D1Slot, D2Slot, GrError, KernelInfo, PointKernel, Real, Stencil, StencilOrder,
+    Boxes, D1Kind, D1Slot, D2Slot, GrError, KernelInfo, PointKernel, Real, Stencil, StencilOrder,
 };
 use ndarray::{s, Array3, Array5, ArrayView5, ShapeBuilder};
 use num_dual::Dual64;
@@ -244,7 +244,7 @@ macro_rules! test_kernel {
                 outputs: &["o1", "o2"],
                 params: &["p"],
                 param_defaults: &[0.0],
-                d1: &[D1Slot { input: 1, axis: 0 }, D1Slot { input: 0, axis: 1 }],
+                d1: &[D1Slot { input: 1, axis: 0, kind: D1Kind::Centred }, D1Slot { input: 0, axis: 1, kind: D1Kind::Centred }],
                 d2: &[
                     D2Slot {
                         input: 0,
@@ -319,10 +319,10 @@ macro_rules! full_kernel {
                 params: &["p"],
                 param_defaults: &[0.0],
                 d1: &[
-                    D1Slot { input: 0, axis: 0 },
-                    D1Slot { input: 0, axis: 1 },
-                    D1Slot { input: 0, axis: 2 },
-                    D1Slot { input: 1, axis: 0 },
+                    D1Slot { input: 0, axis: 0, kind: D1Kind::Centred },
+                    D1Slot { input: 0, axis: 1, kind: D1Kind::Centred },
+                    D1Slot { input: 0, axis: 2, kind: D1Kind::Centred },
+                    D1Slot { input: 1, axis: 0, kind: D1Kind::Centred },
                 ],
                 d2: &[
                     D2Slot {
@@ -430,10 +430,10 @@ fn slot_stencils<K: PointKernel>(boxes: &Boxes, dx: f64) -> Vec<(usize, Stencil)
     let var = |input: usize| boxes.var_index(info.inputs[input]).unwrap();
     let mut v = Vec::new();
     for d in info.d1 {
-        v.push((var(d.input), Stencil::d1(info.order, d.axis, dx).unwrap()));
+        v.push((var(d.input), Stencil::of_d1(info.order, d, dx).unwrap()));
     }
     for d in info.d2 {
-        v.push((var(d.input), Stencil::d2(info.order, d.a, d.b, dx).unwrap()));
+        v.push((var(d.input), Stencil::of_d2(info.order, d, dx).unwrap()));
     }
     v
 }
@@ -459,7 +459,7 @@ fn slot_arrays(
 /// Naive forward: derivative arrays with `Stencil::apply`, then the kernel point by point.
 fn naive_forward<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Array5<f64> {
     let info = &K::INFO;
-    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.order.ghost());
+    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.ghost());
     let ni = n - 2 * g;
     let n1 = info.d1.len();
     let slots = slot_stencils::<K>(boxes, dx);
@@ -495,7 +495,7 @@ fn naive_adjoint<K: PointKernel>(
     out_bar: ArrayView5<f64>,
 ) -> Array5<f64> {
     let info = &K::INFO;
-    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.order.ghost());
+    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.ghost());
     let ni = n - 2 * g;
     let n1 = info.d1.len();
     let slots = slot_stencils::<K>(boxes, dx);
@@ -557,7 +557,7 @@ fn dual_jvp<K: PointKernel>(
     params: &[f64],
 ) -> Array5<f64> {
     let info = &K::INFO;
-    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.order.ghost());
+    let (nb, n, g) = (boxes.n_boxes(), boxes.n(), info.ghost());
     let ni = n - 2 * g;
     let n1 = info.d1.len();
     let slots = slot_stencils::<K>(boxes, dx);

@@ -390,7 +390,7 @@ fn conformal_and_adm_forms_of_rho_and_s_agree_pointwise() {
 fn errors<K: PointKernel>(state: &State, params: &[f64], level: u32) -> Vec<f64> {
     let r = 1usize << level;
     let dx = 0.05 / r as f64;
-    let g = K::INFO.order.ghost();
+    let g = K::INFO.ghost();
     let n = 13 * r + g + 1;
     let out = cpu::forward::<K>(&state.boxes(n, dx, ORIGIN), dx, params).unwrap();
     let mut err = vec![0.0_f64; K::INFO.outputs.len()];

@@ -62,6 +62,15 @@ pub enum Expr {
         target: Box<Expr>,
         span: Span,
     },
+    /// The advection derivative `advec(v) X` = v^k ∂_k X of a field, with one-sided
+    /// stencils chosen by the sign of each v^k.
+    Advec {
+        /// The vector field that advects.
+        vector: Ident,
+        /// The field advected (a field reference).
+        target: Box<Expr>,
+        span: Span,
+    },
     /// A function or built-in call, e.g. `sqrt(x)`, `ricci(Gamma)_ij`.
     Call {
         func: Ident,
@@ -84,7 +93,10 @@ impl Expr {
     /// A span to point at for errors about this expression (its first token).
     pub fn span(&self) -> Span {
         match self {
-            Expr::Num { span, .. } | Expr::Deriv { span, .. } | Expr::Neg(_, span) => *span,
+            Expr::Num { span, .. }
+            | Expr::Deriv { span, .. }
+            | Expr::Advec { span, .. }
+            | Expr::Neg(_, span) => *span,
             Expr::Ref { name, .. } | Expr::Call { func: name, .. } => name.span(),
             Expr::Add(a, _, _) | Expr::Mul(a, _) | Expr::Div(a, _, _) | Expr::Pow(a, _, _) => {
                 a.span()
@@ -124,17 +136,42 @@ pub struct FieldDecl {
     pub attrs: FieldAttrs,
 }
 
-/// An intermediate (`let`) or an output.
+/// What the left-hand side of an equation defines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Target {
+    /// An intermediate, `let name = ...;` (not an output).
+    Let,
+    /// An output, `Name = ...;`.
+    Output,
+    /// The time derivative of an evolved field, `dt X = ...;`: outputs named like the
+    /// field's components, with the kernel's dissipation added.
+    Evolution,
+}
+
+/// An intermediate (`let`), an output or an evolution equation (`dt`).
 #[derive(Clone, Debug)]
 pub struct Assign {
-    /// Name on the left-hand side.
+    /// Name on the left-hand side (the field's, for `dt`).
     pub name: Ident,
     /// Free indices on the left-hand side.
     pub idx: Vec<Idx>,
     /// The right-hand side.
     pub rhs: Expr,
-    /// `let` intermediates are not outputs.
-    pub is_let: bool,
+    /// What the equation defines.
+    pub target: Target,
+}
+
+/// `dissipation(sigma) except X, Y;`: Kreiss–Oliger dissipation, `sigma` times GRTeclyn's
+/// 7-point operator summed over the axes, added to every `dt` output but those of the
+/// fields listed after `except`.
+#[derive(Clone, Debug)]
+pub struct Dissipation {
+    /// The parameter that scales it.
+    pub sigma: Ident,
+    /// Fields whose `dt` outputs get none.
+    pub except: Vec<Ident>,
+    /// The `dissipation` keyword.
+    pub span: Span,
 }
 
 /// A user function `fn name(a, b) = expr;`: a scalar expression of its scalar arguments (and
@@ -156,6 +193,8 @@ pub enum Stmt {
     Assign(Assign),
     /// A user function.
     Fn(FnDef),
+    /// The dissipation of the `dt` outputs.
+    Dissipation(Dissipation),
 }
 
 /// A run-time parameter.

@@ -182,46 +182,28 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
                     format!("derivative of order {}: only first and second derivatives `d_i X`, `d_i d_j X` are supported", axes.len()),
                 ));
             }
-            let Expr::Ref { name, idx } = target.as_ref() else {
-                return Err(Error::new(
-                    *span,
-                    "derivative of an expression that is not a field: `d_i` applies only to a field declared in `fields { ... }` (take derivatives of the fields and combine them)",
-                ));
-            };
-            let decl = match scope.lookup(&name.to_string(), idx, name.span())? {
-                SymKind::Field { decl } => decl,
-                kind => {
-                    let what = match kind {
-                        SymKind::Scalar => "a parameter or constant",
-                        SymKind::Arg => "a function argument",
-                        _ => "an intermediate (`let`) or built-in",
-                    };
-                    return Err(Error::new(
-                        name.span(),
-                        format!("derivative of an expression that is not a field: `{name}` is {what}, not a field declared in `fields {{ ... }}`, and only fields can be differentiated (write the derivative out in terms of derivatives of fields)"),
-                    ));
-                }
-            };
-            if decl.len() != idx.len() {
-                return Err(rank_error(&name.to_string(), &decl, idx, name.span()));
-            }
-            if let Some((i, _)) = idx.iter().zip(&decl).find(|(i, d)| i.pos != **d) {
-                return Err(Error::new(
-                    i.span,
-                    format!("inside a derivative, `{name}` must be written with its declared index positions (index `{}` is declared {}): raise or lower outside the derivative", i.letter, pos_name(if i.pos == Pos::Up { Pos::Lo } else { Pos::Up })),
-                ));
-            }
-            let inner = combine(&[idx], scope)?;
-            if inner.len() != idx.len() {
-                return Err(Error::new(
-                    name.span(),
-                    "a trace inside a derivative is not supported: contract outside the derivative",
-                ));
-            }
-            free.insert(key(target), inner);
+            let idx = check_field_operand(&DERIVATIVE, target, *span, scope, free)?;
             let mut all = idx.clone();
             all.extend(axes.iter().copied());
             combine(&[&all], scope)?
+        }
+        Expr::Advec {
+            vector,
+            target,
+            span,
+        } => {
+            let v = vector.to_string();
+            let is_vector = matches!(
+                scope.lookup(&v, &[], vector.span()),
+                Ok(SymKind::Field { decl }) if decl == [Pos::Up]
+            );
+            if !is_vector {
+                return Err(Error::new(
+                    vector.span(),
+                    format!("advection by `{v}`, which is not a vector field: `advec(v) X` = v^k d_k X takes a field declared with one upper index, e.g. `shift^i`"),
+                ));
+            }
+            check_field_operand(&ADVECTION, target, *span, scope, free)?
         }
         Expr::Call { func, args, idx }
             if idx.is_empty()
@@ -310,6 +292,81 @@ pub fn check(e: &Expr, scope: &dyn Scope, free: &mut FreeMap) -> Result<Vec<Idx>
     };
     free.insert(key(e), f.clone());
     Ok(f)
+}
+
+/// How the errors of [`check_field_operand`] name an operator.
+struct Operator {
+    /// `derivative`.
+    what: &'static str,
+    /// How it is written, `` `d_i` ``.
+    op: &'static str,
+    /// What to take instead, `derivatives of the fields`.
+    of_fields: &'static str,
+    /// What happens to the operand, `differentiated`.
+    done: &'static str,
+}
+
+const DERIVATIVE: Operator = Operator {
+    what: "derivative",
+    op: "`d_i`",
+    of_fields: "derivatives of the fields",
+    done: "differentiated",
+};
+
+const ADVECTION: Operator = Operator {
+    what: "advection",
+    op: "`advec(v)`",
+    of_fields: "the advection of the fields",
+    done: "advected",
+};
+
+/// Checks the operand of a stencil operator (`d_i X`, `advec(v) X`): a declared field written
+/// with its declared index positions and no trace. Returns its indices.
+fn check_field_operand(
+    o: &Operator,
+    target: &Expr,
+    span: Span,
+    scope: &dyn Scope,
+    free: &mut FreeMap,
+) -> Result<Vec<Idx>> {
+    let Expr::Ref { name, idx } = target else {
+        return Err(Error::new(
+            span,
+            format!("{} of an expression that is not a field: {} applies only to a field declared in `fields {{ ... }}` (take {} and combine them)", o.what, o.op, o.of_fields),
+        ));
+    };
+    let decl = match scope.lookup(&name.to_string(), idx, name.span())? {
+        SymKind::Field { decl } => decl,
+        kind => {
+            let kind = match kind {
+                SymKind::Scalar => "a parameter or constant",
+                SymKind::Arg => "a function argument",
+                _ => "an intermediate (`let`) or built-in",
+            };
+            return Err(Error::new(
+                name.span(),
+                format!("{} of an expression that is not a field: `{name}` is {kind}, not a field declared in `fields {{ ... }}`, and only fields can be {} (write the {} out in terms of {})", o.what, o.done, o.what, o.of_fields.replace("the fields", "fields")),
+            ));
+        }
+    };
+    if decl.len() != idx.len() {
+        return Err(rank_error(&name.to_string(), &decl, idx, name.span()));
+    }
+    if let Some((i, _)) = idx.iter().zip(&decl).find(|(i, d)| i.pos != **d) {
+        return Err(Error::new(
+            i.span,
+            format!("inside a {}, `{name}` must be written with its declared index positions (index `{}` is declared {}): raise or lower outside the {}", o.what, i.letter, pos_name(if i.pos == Pos::Up { Pos::Lo } else { Pos::Up }), o.what),
+        ));
+    }
+    let inner = combine(&[idx], scope)?;
+    if inner.len() != idx.len() {
+        return Err(Error::new(
+            name.span(),
+            format!("a trace inside a {} is not supported: contract outside the {}", o.what, o.what),
+        ));
+    }
+    free.insert(key(target), inner);
+    Ok(idx.clone())
 }
 
 /// Checks `diff(expr, x)`: `x` must be a scalar name; the result has the free indices of

@@ -8,9 +8,22 @@ use std::rc::Rc;
 use proc_macro2::Span;
 use syn::{Error, Result};
 
-use crate::ast::{Expr, FieldDecl, FnDef, Idx, KernelDef, Pos, Stmt};
+use crate::ast::{Dissipation, Expr, FieldDecl, FnDef, Idx, KernelDef, Pos, Stmt, Target};
 use crate::check::{self, key, FreeMap, Scope, SymKind};
 use crate::dag::{Dag, Op, N};
+
+/// The 1-D stencil of a first-derivative slot (`gr_core::D1Kind`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum D1Kind {
+    /// The centred first derivative of the kernel's order.
+    Centred,
+    /// The one-sided derivative biased to +axis (advection where v^k > 0).
+    Upwind,
+    /// The one-sided derivative biased to −axis (advection where v^k ≤ 0).
+    Downwind,
+    /// The Kreiss–Oliger dissipation operator along the axis.
+    Dissipation,
+}
 use crate::functions::{self, F};
 use crate::geometry::{self, Conformal, GammaSource, Table};
 
@@ -35,27 +48,62 @@ pub struct Expansion {
     pub outputs: Vec<(String, N)>,
 }
 
-/// Checks and expands every statement of a kernel, in order.
+/// Checks and expands every statement of a kernel, in order; then adds the dissipation to
+/// the `dt` outputs.
 pub fn expand(def: &KernelDef) -> Result<Expansion> {
     let mut ex = Expander::new(def)?;
     let mut outputs: Vec<(String, N)> = Vec::new();
+    // The `dt` outputs: (field, index in `outputs` of its first component).
+    let mut evolved: Vec<(usize, usize)> = Vec::new();
+    let mut dissipation: Option<&Dissipation> = None;
     for st in &def.stmts {
         let st = match st {
             Stmt::Fn(f) => {
                 ex.function(f)?;
                 continue;
             }
+            Stmt::Dissipation(d) => {
+                if dissipation.is_some() {
+                    return Err(Error::new(
+                        d.span,
+                        "a second `dissipation(...)`: a kernel has one, for all its `dt` outputs",
+                    ));
+                }
+                dissipation = Some(d);
+                continue;
+            }
             Stmt::Assign(a) => a,
         };
-        let t = ex.statement(&st.name, &st.idx, &st.rhs, st.is_let)?;
-        if st.is_let {
-            continue;
-        }
-        let rank = st.idx.len();
+        let t = ex.statement(&st.name, &st.idx, &st.rhs, st.target)?;
+        let (names, comps) = match st.target {
+            Target::Let => continue,
+            Target::Output => {
+                let rank = st.idx.len();
+                let name = st.name.to_string();
+                let names: Vec<String> = (0..t.comps.len())
+                    .map(|k| format!("{name}{}", comp_suffix(rank, k)))
+                    .collect();
+                (names, t.comps)
+            }
+            Target::Evolution => {
+                let fi = ex.evolved_field(&st.name, &st.idx)?;
+                if evolved.iter().any(|&(f, _)| f == fi) {
+                    return Err(Error::new(
+                        st.name.span(),
+                        format!("`dt {}` is defined twice", st.name),
+                    ));
+                }
+                evolved.push((fi, outputs.len()));
+                let f = &ex.fields[fi];
+                // The stored components, in the field's order.
+                let comps = (0..t.comps.len())
+                    .filter(|&k| f.stored_index(k))
+                    .map(|k| t.comps[k])
+                    .collect();
+                (f.comp_names(), comps)
+            }
+        };
         let name = st.name.to_string();
-        let names: Vec<String> = (0..t.comps.len())
-            .map(|k| format!("{name}{}", comp_suffix(rank, k)))
-            .collect();
         if let Some(dup) = names.iter().find(|n| outputs.iter().any(|(o, _)| o == *n)) {
             let msg = if *dup == name {
                 format!("output `{name}` is defined twice")
@@ -64,13 +112,16 @@ pub fn expand(def: &KernelDef) -> Result<Expansion> {
             };
             return Err(Error::new(st.name.span(), msg));
         }
-        outputs.extend(names.into_iter().zip(t.comps));
+        outputs.extend(names.into_iter().zip(comps));
     }
     if outputs.is_empty() {
         return Err(Error::new(
             def.name.span(),
             "the kernel has no outputs: write at least one equation without `let`",
         ));
+    }
+    if let Some(d) = dissipation {
+        ex.add_dissipation(d, &evolved, &mut outputs)?;
     }
     Ok(Expansion { ex, outputs })
 }
@@ -104,6 +155,12 @@ impl Field {
         } else {
             vals.iter().fold(0u16, |acc, &v| acc * 3 + v as u16)
         }
+    }
+
+    /// Whether component `k` (row-major over all 3^rank index values) is stored: all of
+    /// them, or for a symmetric field those with `i <= j`.
+    pub fn stored_index(&self, k: usize) -> bool {
+        !self.decl.attrs.symmetric || k / 3 <= k % 3
     }
 
     /// Names of the stored components: `chi`, `Gamma1`, `h11`, `h12`, ...
@@ -156,8 +213,8 @@ pub struct Expander {
     pub dag: Dag,
     /// Declared fields.
     pub fields: Vec<Field>,
-    /// First-derivative slots: (input component, axis).
-    pub d1_slots: Vec<(u16, u8)>,
+    /// First-derivative slots: (input component, axis, stencil).
+    pub d1_slots: Vec<(u16, u8, D1Kind)>,
     /// Second-derivative slots: (input component, a, b) with a <= b.
     pub d2_slots: Vec<(u16, u8, u8)>,
     /// The Γ sources the kernel's Ricci tensors use, described for the metadata.
@@ -304,7 +361,7 @@ impl Expander {
         name: &proc_macro2::Ident,
         lhs: &[Idx],
         rhs: &Expr,
-        is_let: bool,
+        target: Target,
     ) -> Result<Table> {
         let mut free = FreeMap::new();
         let rf = check::check(rhs, self, &mut free)?;
@@ -323,7 +380,7 @@ impl Expander {
             comps.push(self.eval(rhs, &env)?);
         }
         let t = Table { pos, comps };
-        if is_let {
+        if target == Target::Let {
             self.declare(&name.to_string(), name.span())?;
             self.syms.insert(name.to_string(), Sym::Let(t.clone()));
         }
@@ -482,16 +539,125 @@ impl Expander {
         }
     }
 
-    /// A first-derivative slot node.
+    /// A first-derivative slot node: the centred first derivative.
     pub fn d1(&mut self, input: u16, axis: u8) -> N {
-        let s = match self.d1_slots.iter().position(|&x| x == (input, axis)) {
+        self.line(input, axis, D1Kind::Centred)
+    }
+
+    /// The node of the 1-D stencil `kind` of input `input` along `axis` (a first-derivative
+    /// slot).
+    fn line(&mut self, input: u16, axis: u8, kind: D1Kind) -> N {
+        let key = (input, axis, kind);
+        let s = match self.d1_slots.iter().position(|&x| x == key) {
             Some(s) => s,
             None => {
-                self.d1_slots.push((input, axis));
+                self.d1_slots.push(key);
                 self.d1_slots.len() - 1
             }
         };
         self.dag.leaf(Op::D1(s as u16))
+    }
+
+    /// `v^k ∂_k u[input]` with the one-sided stencils GRTeclyn's `advection_term` chooses:
+    /// along each axis the upwind one where `v^k > 0`, else the downwind one, as
+    /// `v⁺ · upwind + v⁻ · downwind` with `(v⁺, v⁻) = (v, 0)` or `(0, v)` (each product
+    /// exact, so the value is that of the chosen stencil times v). The choice is a step
+    /// function of v (zero derivative); at v = 0 the downwind stencil is chosen, so the
+    /// derivative with respect to v there is the downwind one.
+    fn advection(&mut self, vector: usize, input: u16) -> N {
+        let mut terms = Vec::with_capacity(6);
+        for k in 0..3u8 {
+            let v = self.field_comp(vector, &[k]);
+            let zero = self.dag.c(0.0);
+            let down = self.dag.call(F::builtin("ge01"), &[zero, v]);
+            let one = self.dag.c(1.0);
+            let up = self.dag.sub(one, down);
+            let (vp, vm) = (self.dag.mul(v, up), self.dag.mul(v, down));
+            let du = self.line(input, k, D1Kind::Upwind);
+            let dd = self.line(input, k, D1Kind::Downwind);
+            terms.push(self.dag.mul(vp, du));
+            terms.push(self.dag.mul(vm, dd));
+        }
+        self.dag.sum(&terms)
+    }
+
+    /// The field a `dt X` statement evolves, checking that its indices are the declared ones.
+    fn evolved_field(&self, name: &proc_macro2::Ident, idx: &[Idx]) -> Result<usize> {
+        let Some(Sym::Field(fi)) = self.syms.get(&name.to_string()) else {
+            return Err(Error::new(
+                name.span(),
+                format!("`dt {name}` of a name that is not a field: `dt X = ...;` gives the time derivative of a field declared in `fields {{ ... }}`"),
+            ));
+        };
+        let f = &self.fields[*fi];
+        if f.pos.len() != idx.len() || idx.iter().zip(&f.pos).any(|(i, p)| i.pos != *p) {
+            let decl: String = f
+                .pos
+                .iter()
+                .zip("ijk".chars())
+                .map(|(p, l)| format!("{}{l}", p.mark()))
+                .collect();
+            return Err(Error::new(
+                name.span(),
+                format!("`dt {name}` must be written with the field's declared indices, `dt {name}{decl}`"),
+            ));
+        }
+        Ok(*fi)
+    }
+
+    /// Adds `sigma · Σ_axes dissipation(X)` to the outputs of every `dt X` but those `d`
+    /// excepts (in the order x, y, z, each term added to the sum so far, as GRTeclyn's
+    /// `add_dissipation`).
+    fn add_dissipation(
+        &mut self,
+        d: &Dissipation,
+        evolved: &[(usize, usize)],
+        outputs: &mut [(String, N)],
+    ) -> Result<()> {
+        if evolved.is_empty() {
+            return Err(Error::new(
+                d.span,
+                "`dissipation(...)` without `dt` statements: dissipation is added to the time derivatives `dt X = ...;` of evolved fields",
+            ));
+        }
+        let sigma = match self.syms.get(&d.sigma.to_string()) {
+            Some(Sym::Param(p)) => self.dag.leaf(Op::Param(*p)),
+            _ => {
+                return Err(Error::new(
+                    d.sigma.span(),
+                    format!("the dissipation coefficient `{}` is not a parameter: declare it in `params {{ }}`", d.sigma),
+                ))
+            }
+        };
+        for e in &d.except {
+            let fi = match self.syms.get(&e.to_string()) {
+                Some(Sym::Field(fi)) => *fi,
+                _ => return Err(Error::new(e.span(), format!("`except {e}`: `{e}` is not a field"))),
+            };
+            if !evolved.iter().any(|&(f, _)| f == fi) {
+                return Err(Error::new(
+                    e.span(),
+                    format!("`except {e}`: the kernel has no `dt {e}` to leave without dissipation"),
+                ));
+            }
+        }
+        for &(fi, first) in evolved {
+            if d.except.iter().any(|e| *e == self.fields[fi].decl.name) {
+                continue;
+            }
+            let f = &self.fields[fi];
+            let inputs: Vec<u16> = (0..f.n_comps() as u16).map(|c| f.first + c).collect();
+            for (k, input) in inputs.into_iter().enumerate() {
+                let mut out = outputs[first + k].1;
+                for axis in 0..3 {
+                    let ko = self.line(input, axis, D1Kind::Dissipation);
+                    let t = self.dag.mul(sigma, ko);
+                    out = self.dag.add(out, t);
+                }
+                outputs[first + k].1 = out;
+            }
+        }
+        Ok(())
     }
 
     /// A second-derivative slot node (the order of the axes does not matter).
@@ -725,6 +891,24 @@ impl Expander {
                         self.eval_indexed(&t.pos, idx, env, &mut |_, vals| t.at(vals))?
                     }
                 }
+            }
+            Expr::Advec { vector, target, .. } => {
+                let (Some(Sym::Field(vi)), Expr::Ref { name, idx }) =
+                    (self.syms.get(&vector.to_string()), target.as_ref())
+                else {
+                    unreachable!("checked")
+                };
+                let vi = *vi;
+                let Some(Sym::Field(fi)) = self.syms.get(&name.to_string()) else {
+                    unreachable!("checked")
+                };
+                let fi = *fi;
+                let decl = self.fields[fi].pos.clone();
+                self.eval_indexed(&decl, idx, env, &mut |s, vals| {
+                    let f = &s.fields[fi];
+                    let input = f.first + f.comp(vals);
+                    s.advection(vi, input)
+                })?
             }
             Expr::Deriv { axes, target, .. } => {
                 let Expr::Ref { name, idx } = target.as_ref() else {

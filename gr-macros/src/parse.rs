@@ -8,7 +8,10 @@ use proc_macro2::{Delimiter, Ident, Span, TokenStream, TokenTree};
 use quote::{quote, ToTokens};
 use syn::{Error, Result};
 
-use crate::ast::{Assign, Expr, FieldAttrs, FieldDecl, FnDef, Idx, KernelDef, Param, Pos, Stmt};
+use crate::ast::{
+    Assign, Dissipation, Expr, FieldAttrs, FieldDecl, FnDef, Idx, KernelDef, Param, Pos, Stmt,
+    Target,
+};
 
 /// The letters that can be tensor indices.
 pub const INDEX_LETTERS: &str = "ijklmnpqrs";
@@ -348,8 +351,19 @@ fn parse_stmt(c: &mut Cursor) -> Result<Stmt> {
     if c.is_ident("fn") {
         return parse_fn(c).map(Stmt::Fn);
     }
-    let is_let = c.is_ident("let");
-    if is_let {
+    if c.is_ident("dissipation")
+        && matches!(c.peek2(), Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis)
+    {
+        return parse_dissipation(c).map(Stmt::Dissipation);
+    }
+    let target = if c.is_ident("let") {
+        Target::Let
+    } else if c.is_ident("dt") && matches!(c.peek2(), Some(TokenTree::Ident(_))) {
+        Target::Evolution
+    } else {
+        Target::Output
+    };
+    if target != Target::Output {
         c.next();
     }
     let (name, idx) = parse_indexed_name(c)?;
@@ -359,8 +373,41 @@ fn parse_stmt(c: &mut Cursor) -> Result<Stmt> {
         name,
         idx,
         rhs,
-        is_let,
+        target,
     }))
+}
+
+/// Parses `dissipation(sigma);` or `dissipation(sigma) except X, Y;`.
+fn parse_dissipation(c: &mut Cursor) -> Result<Dissipation> {
+    let kw = c.ident("`dissipation`")?;
+    let (inner, end) = c.group(Delimiter::Parenthesis, "`(sigma)` after `dissipation`")?;
+    let mut a = Cursor::new(inner, end);
+    let sigma = scalar_name(&mut a, "dissipation parameter")?;
+    if !a.at_end() {
+        return Err(Error::new(
+            a.span(),
+            "`dissipation` takes one parameter, e.g. `dissipation(sigma);`",
+        ));
+    }
+    let mut except = Vec::new();
+    if c.is_ident("except") {
+        c.next();
+        loop {
+            except.push(bare_name(c, "a field after `except`")?);
+            if !c.eat_punct(',') {
+                break;
+            }
+        }
+    }
+    c.expect_punct(
+        ';',
+        "after `dissipation(sigma)` (or its `except` list of field names)",
+    )?;
+    Ok(Dissipation {
+        sigma,
+        except,
+        span: kw.span(),
+    })
 }
 
 /// Parses the expression after `=` up to and including the `;` that ends the statement of
@@ -429,6 +476,21 @@ fn scalar_name(c: &mut Cursor, what: &str) -> Result<Ident> {
         return Err(Error::new(
             id.span(),
             format!("`{s}` has indices, but {what}s are scalars: write a name without `_ij` or `^i` (index letters are {INDEX_LETTERS})"),
+        ));
+    }
+    Ok(id)
+}
+
+/// A name written without indices where the grammar takes a name alone (`advec(shift)`,
+/// `except Theta`): `what` says what it names.
+fn bare_name(c: &mut Cursor, what: &str) -> Result<Ident> {
+    let id = c.ident(what)?;
+    let s = id.to_string();
+    let (stem, suffix) = split_lower(&s);
+    if !suffix.is_empty() || c.is_punct('^') {
+        return Err(Error::new(
+            id.span(),
+            format!("write {what} as its name alone, without indices (`{stem}`)"),
         ));
     }
     Ok(id)
@@ -625,8 +687,39 @@ fn parse_atom(c: &mut Cursor) -> Result<Expr> {
                     },
                 });
             }
-            if matches!(c.peek2(), Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis)
-            {
+            let paren_next = matches!(c.peek2(), Some(TokenTree::Group(g)) if g.delimiter() == Delimiter::Parenthesis);
+            if s == "dissipation" && paren_next {
+                return Err(Error::new(
+                    id.span(),
+                    "`dissipation(sigma)` is not an expression: write it as a statement of its own, `dissipation(sigma);`, and it adds Kreiss–Oliger dissipation to every `dt` output",
+                ));
+            }
+            if s == "advec" && paren_next {
+                c.next();
+                let (inner, end) =
+                    c.group(Delimiter::Parenthesis, "`(vector)` after `advec`")?;
+                let mut a = Cursor::new(inner, end);
+                let vector = bare_name(&mut a, "the advecting vector field")?;
+                if !a.at_end() {
+                    return Err(Error::new(
+                        a.span(),
+                        "`advec` takes the name of one vector field, e.g. `advec(shift) K`",
+                    ));
+                }
+                if !starts_atom(c) {
+                    return Err(Error::new(
+                        c.span(),
+                        "expected the advected field after `advec(vector)`, e.g. `advec(shift) K`",
+                    ));
+                }
+                let target = parse_atom(c)?;
+                return Ok(Expr::Advec {
+                    vector,
+                    target: Box::new(target),
+                    span,
+                });
+            }
+            if paren_next {
                 c.next();
                 let (args_ts, aend) = c.group(Delimiter::Parenthesis, "arguments")?;
                 let mut a = Cursor::new(args_ts, aend);

@@ -283,7 +283,7 @@ impl Loss {
         check_boxes(boxes.n_boxes())?;
         // Boxes without an interior are rejected by the kernel (hence the `max(1)`, which
         // only keeps the coefficients finite until then).
-        let ghost = self.call.kernel().info().order.ghost();
+        let ghost = self.call.kernel().info().ghost();
         let ni = boxes.n().saturating_sub(2 * ghost);
         let points = ni * ni * ni;
         let n = match reduction {

@@ -13,13 +13,44 @@ use crate::stencil::check_dx;
 // The stencil order of `KernelInfo::order`, defined with the stencils.
 pub use crate::stencil::StencilOrder;
 
-/// A first derivative the kernel reads: `d_axis u[input]`.
+/// The one-dimensional stencil of a [`D1Slot`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum D1Kind {
+    /// The centred first derivative of the kernel's [`StencilOrder`].
+    #[default]
+    Centred,
+    /// The 4th-order first derivative biased to `+axis` (offsets −1..=3), which advection
+    /// by a shift component `β > 0` uses (GRTeclyn's "upwind" stencil).
+    Upwind,
+    /// The 4th-order first derivative biased to `−axis` (offsets −3..=1), which advection
+    /// by `β ≤ 0` uses (GRTeclyn's "downwind" stencil).
+    Downwind,
+    /// The Kreiss–Oliger dissipation operator along `axis`, `(f₋₃ − 6f₋₂ + 15f₋₁ − 20f₀ +
+    /// 15f₊₁ − 6f₊₂ + f₊₃)/(64Δx)` (GRTeclyn's `dissipation_term`).
+    Dissipation,
+}
+
+impl D1Kind {
+    /// Ghost points each side that the stencil reads (the centred one: its order's).
+    #[must_use]
+    pub const fn ghost(self, order: StencilOrder) -> usize {
+        match self {
+            D1Kind::Centred => order.ghost(),
+            D1Kind::Upwind | D1Kind::Downwind | D1Kind::Dissipation => 3,
+        }
+    }
+}
+
+/// A one-dimensional stencil the kernel reads, scaled by `1/dx`: the first derivative
+/// `d_axis u[input]` (centred, or one-sided for advection) or the dissipation operator.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct D1Slot {
     /// Index into [`KernelInfo::inputs`].
     pub input: usize,
     /// Spatial axis, 0 = x, 1 = y, 2 = z.
     pub axis: usize,
+    /// Which stencil.
+    pub kind: D1Kind,
 }
 
 /// A second derivative the kernel reads: `d_a d_b u[input]` with `a <= b`.
@@ -66,6 +97,24 @@ pub struct KernelInfo {
     /// The kernel's WGSL compute shaders in `f32`, or why they do not exist (e.g. a
     /// hand-written kernel).
     pub wgsl_f32: Result<WgslShaders, &'static str>,
+}
+
+impl KernelInfo {
+    /// Ghost points each side of a box's interior that the kernel's stencils read: its
+    /// order's, or 3 where it reads a one-sided or dissipation stencil.
+    #[must_use]
+    pub const fn ghost(&self) -> usize {
+        let mut g = self.order.ghost();
+        let mut k = 0;
+        while k < self.d1.len() {
+            let gk = self.d1[k].kind.ghost(self.order);
+            if gk > g {
+                g = gk;
+            }
+            k += 1;
+        }
+        g
+    }
 }
 
 /// WGSL compute shaders of a kernel, generated from the same DAG as its Rust code. The
@@ -134,7 +183,7 @@ pub(crate) fn check_boxes(info: &KernelInfo, boxes: &Boxes) -> Result<Vec<usize>
         });
     }
     let (n, nv) = (s[2], s[1]);
-    let g = info.order.ghost();
+    let g = info.ghost();
     if n <= 2 * g {
         return Err(GrError::Shape {
             what: format!(

@@ -84,7 +84,7 @@ impl Call {
                 available: h.vars.join(", "),
             });
         }
-        let g = info.order.ghost();
+        let g = info.ghost();
         let mut out_levels = Vec::with_capacity(levels.len());
         let mut runs = Vec::with_capacity(levels.len());
         for &l in levels {

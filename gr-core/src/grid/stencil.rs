@@ -11,6 +11,15 @@
 //! | `d_i d_i f` | `(−f₋₂ + 16f₋₁ − 30f₀ + 16f₊₁ − f₊₂)/(12Δx²)` | `(2f₋₃ − 27f₋₂ + 270f₋₁ − 490f₀ + 270f₊₁ − 27f₊₂ + 2f₊₃)/(180Δx²)` |
 //! | `d_i d_j f`, `i ≠ j` | outer product of the `d_i` stencil with itself (16 taps) | likewise (36 taps) |
 //!
+//! and, for advection and dissipation (GRTeclyn's `FourthOrderDerivatives::advection_term` and
+//! `dissipation_term`, 3 ghost points whatever the order):
+//!
+//! | kind | stencil |
+//! |---|---|
+//! | upwind `d_i f` (β > 0) | `(−3f₋₁ − 10f₀ + 18f₊₁ − 6f₊₂ + f₊₃)/(12Δx)` |
+//! | downwind `d_i f` (β ≤ 0) | `(−f₋₃ + 6f₋₂ − 18f₋₁ + 10f₀ + 3f₊₁)/(12Δx)` |
+//! | dissipation along `i` | `(f₋₃ − 6f₋₂ + 15f₋₁ − 20f₀ + 15f₊₁ − 6f₊₂ + f₊₃)/(64Δx)` |
+//!
 //! A stencil is `scale · Σ_taps w · f[p + offset]` with dimensionless weights `w` (each one the
 //! correctly rounded value of its rational number) and `scale` = `1/Δx` or `1/Δx²`.
 //!
@@ -21,6 +30,7 @@
 use ndarray::{ArrayView3, ArrayViewMut3};
 
 use crate::error::{GrError, Result};
+use crate::kernel::{D1Kind, D1Slot, D2Slot};
 
 /// Order of accuracy of the centred finite-difference stencils a kernel uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -64,6 +74,22 @@ const D2_6: (&[(i32, i32)], i32) = (
     180,
 );
 
+/// The one-sided first derivatives and the dissipation operator.
+const UPWIND: (&[(i32, i32)], i32) = (&[(-1, -3), (0, -10), (1, 18), (2, -6), (3, 1)], 12);
+const DOWNWIND: (&[(i32, i32)], i32) = (&[(-3, -1), (-2, 6), (-1, -18), (0, 10), (1, 3)], 12);
+const DISSIPATION: (&[(i32, i32)], i32) = (
+    &[
+        (-3, 1),
+        (-2, -6),
+        (-1, 15),
+        (0, -20),
+        (1, 15),
+        (2, -6),
+        (3, 1),
+    ],
+    64,
+);
+
 /// The same 1-D stencils in the folded form the CPU executor evaluates: `d1` weights `w_k`
 /// of `f[+k] − f[−k]` for k = 1..=P, and for the pure second derivative the centre weight
 /// and the weights of `f[+k] + f[−k]` (P = ghost width). The mixed derivative is the first
@@ -96,12 +122,13 @@ impl<const P: usize> Folded<P> {
     }
 }
 
-/// A centred finite-difference stencil: `scale · Σ w · f[p + offset]` over its taps.
+/// A finite-difference stencil: `scale · Σ w · f[p + offset]` over its taps.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Stencil {
     order: StencilOrder,
     taps: Vec<([i32; 3], f64)>,
     scale: f64,
+    ghost: usize,
 }
 
 fn check_axis(name: &str, axis: usize) -> Result<()> {
@@ -134,6 +161,54 @@ fn unit(axis: usize, k: i32) -> [i32; 3] {
 }
 
 impl Stencil {
+    fn new(order: StencilOrder, taps: Vec<([i32; 3], f64)>, scale: f64) -> Self {
+        let ghost = taps
+            .iter()
+            .flat_map(|(o, _)| o.iter().map(|k| k.unsigned_abs() as usize))
+            .max()
+            .unwrap_or(0);
+        Stencil {
+            order,
+            taps,
+            scale,
+            ghost,
+        }
+    }
+
+    /// The 1-D stencil `w` (integer numerators by offset, common denominator) along `axis`,
+    /// scaled by `1/dx`.
+    fn line(order: StencilOrder, (w, den): (&[(i32, i32)], i32), axis: usize, dx: f64) -> Self {
+        let taps = w
+            .iter()
+            .map(|&(k, n)| (unit(axis, k), f64::from(n) / f64::from(den)))
+            .collect();
+        Stencil::new(order, taps, 1.0 / dx)
+    }
+
+    /// The stencil of a kernel's first-derivative slot ([`D1Kind`]) for grid spacing `dx`.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] if the axis is `> 2` or `dx` is not finite and positive.
+    pub fn of_d1(order: StencilOrder, slot: &D1Slot, dx: f64) -> Result<Self> {
+        check_axis("axis", slot.axis)?;
+        check_dx(dx)?;
+        let w = match slot.kind {
+            D1Kind::Centred => return Stencil::d1(order, slot.axis, dx),
+            D1Kind::Upwind => UPWIND,
+            D1Kind::Downwind => DOWNWIND,
+            D1Kind::Dissipation => DISSIPATION,
+        };
+        Ok(Stencil::line(order, w, slot.axis, dx))
+    }
+
+    /// The stencil of a kernel's second-derivative slot for grid spacing `dx`.
+    ///
+    /// # Errors
+    /// As [`Stencil::d2`].
+    pub fn of_d2(order: StencilOrder, slot: &D2Slot, dx: f64) -> Result<Self> {
+        Stencil::d2(order, slot.a, slot.b, dx)
+    }
+
     /// The first derivative `d_axis` (`axis` 0 = x, 1 = y, 2 = z) for grid spacing `dx`.
     ///
     /// # Errors
@@ -141,19 +216,11 @@ impl Stencil {
     pub fn d1(order: StencilOrder, axis: usize, dx: f64) -> Result<Self> {
         check_axis("axis", axis)?;
         check_dx(dx)?;
-        let (w, den) = match order {
+        let w = match order {
             StencilOrder::Fourth => D1_4,
             StencilOrder::Sixth => D1_6,
         };
-        let taps = w
-            .iter()
-            .map(|&(k, n)| (unit(axis, k), f64::from(n) / f64::from(den)))
-            .collect();
-        Ok(Stencil {
-            order,
-            taps,
-            scale: 1.0 / dx,
-        })
+        Ok(Stencil::line(order, w, axis, dx))
     }
 
     /// The second derivative `d_a d_b` for grid spacing `dx`: the pure second-derivative
@@ -191,11 +258,7 @@ impl Stencil {
             }
             taps
         };
-        Ok(Stencil {
-            order,
-            taps,
-            scale: 1.0 / (dx * dx),
-        })
+        Ok(Stencil::new(order, taps, 1.0 / (dx * dx)))
     }
 
     /// The stencil order.
@@ -204,10 +267,11 @@ impl Stencil {
         self.order
     }
 
-    /// Ghost width: points each side of the interior that the stencil reads.
+    /// Ghost width: points each side of the interior that the stencil reads (the largest
+    /// offset of a tap along any axis).
     #[must_use]
     pub fn ghost(&self) -> usize {
-        self.order.ghost()
+        self.ghost
     }
 
     /// The taps `(offset (x, y, z), dimensionless weight)`; zero weights are left out.

@@ -246,7 +246,7 @@ impl StateArgs {
     /// points included, and `--fill-from-coarse`.
     #[must_use]
     pub fn level_options(&self, call: &Call) -> LevelOptions {
-        let g = call.kernel().info().order.ghost();
+        let g = call.kernel().info().ghost();
         LevelOptions {
             box_interior: self.box_size.saturating_sub(2 * g).max(1),
             fill: if self.fill_from_coarse {

@@ -70,7 +70,7 @@ impl SchwarzschildArgs {
     /// # Errors
     /// [`GrError::InvalidParameter`] if the layout is invalid (e.g. too large).
     pub fn layout(&self) -> gr_core::Result<BoxLayout> {
-        let ghost = ccz4::kernel(Ricci::Metric).info().order.ghost();
+        let ghost = ccz4::kernel(Ricci::Metric).info().ghost();
         let half = 0.5 * self.dx * (self.box_size.saturating_sub(1)) as f64;
         let c = self.centre;
         let origin = [c[0] + 2.0 * self.mass, c[1] - half, c[2] - half];

@@ -214,7 +214,7 @@ pub fn run_levels(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
     let (h, levels) = args.state.read_levels()?;
     let call = args.state.call(device, true)?;
     let opts = args.state.level_options(&call);
-    let g = call.kernel().info().order.ghost();
+    let g = call.kernel().info().ghost();
     let inputs = call.kernel().info().inputs;
     let loss = Loss::new(call).map_err(compute_err)?;
     writeln!(

@@ -150,7 +150,7 @@ pub fn matter_interior(boxes: &Boxes, dx: f64, m: f64) -> Result<Array5<f64>> {
 /// As [`matter_interior`].
 pub fn matter_sources(boxes: &Boxes, dx: f64, m: f64) -> Result<Boxes> {
     let interior = matter_interior(boxes, dx, m)?;
-    let g = ScalarFieldMatter::INFO.order.ghost();
+    let g = ScalarFieldMatter::INFO.ghost();
     let (nb, n) = (boxes.n_boxes(), boxes.n());
     let mut matter = Array5::<f64>::zeros((nb, MATTER_VARS.len(), n, n, n));
     matter

@@ -225,9 +225,10 @@ pub fn kernel(
     let out_names = outputs.iter().map(|o| &o.0);
     let params = def.params.iter().map(|p| p.name.to_string());
     let defaults = def.params.iter().map(|p| lit(p.default));
-    let d1 = ex.d1_slots.iter().map(|&(i, a)| {
+    let d1 = ex.d1_slots.iter().map(|&(i, a, kind)| {
         let (i, a) = (int(i.into()), int(a.into()));
-        quote!(#krate::D1Slot { input: #i, axis: #a })
+        let kind = format_ident!("{kind:?}");
+        quote!(#krate::D1Slot { input: #i, axis: #a, kind: #krate::D1Kind::#kind })
     });
     let d2 = ex.d2_slots.iter().map(|&(i, a, b)| {
         let (i, a, b) = (int(i.into()), int(a.into()), int(b.into()));

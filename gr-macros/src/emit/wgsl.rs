@@ -21,6 +21,7 @@ use std::fmt::Write;
 
 use super::{schedule, Value};
 use crate::dag::{Dag, Op, N};
+use crate::expand::D1Kind;
 use crate::functions::Kind;
 
 /// Floating-point type of a shader.
@@ -112,8 +113,8 @@ impl Wgsl {
 pub struct Layout<'a> {
     /// Number of input components.
     pub n_in: usize,
-    /// First-derivative slots (input, axis).
-    pub d1: &'a [(u16, u8)],
+    /// First-derivative slots (input, axis, stencil).
+    pub d1: &'a [(u16, u8, D1Kind)],
     /// Second-derivative slots (input, a, b).
     pub d2: &'a [(u16, u8, u8)],
     /// Number of parameters.

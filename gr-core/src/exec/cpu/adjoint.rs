@@ -539,7 +539,7 @@ impl Task<'_> {
 mod tests {
     use super::*;
     use crate::cpu::{forward, squares_and_gradient_into};
-    use crate::kernel::{D1Slot, D2Slot, KernelInfo, StencilOrder};
+    use crate::kernel::{D1Kind, D1Slot, D2Slot, KernelInfo, StencilOrder};
     use crate::real::Real;
     use crate::stencil::Stencil;
 
@@ -554,7 +554,7 @@ mod tests {
             outputs: &["o"],
             params: &[],
             param_defaults: &[],
-            d1: &[D1Slot { input: 1, axis: 0 }, D1Slot { input: 0, axis: 2 }],
+            d1: &[D1Slot { input: 1, axis: 0, kind: D1Kind::Centred }, D1Slot { input: 0, axis: 2, kind: D1Kind::Centred }],
             d2: &[
                 D2Slot {
                     input: 0,
@@ -632,10 +632,10 @@ mod tests {
         for b in 0..boxes.n_boxes() {
             let field = |input: usize| boxes.data.slice(ndarray::s![b, var(input), .., .., ..]);
             let stencils: Vec<(usize, Stencil)> = (info.d1.iter())
-                .map(|d| (d.input, Stencil::d1(info.order, d.axis, dx).unwrap()))
+                .map(|d| (d.input, Stencil::of_d1(info.order, d, dx).unwrap()))
                 .chain(
                     (info.d2.iter())
-                        .map(|d| (d.input, Stencil::d2(info.order, d.a, d.b, dx).unwrap())),
+                        .map(|d| (d.input, Stencil::of_d2(info.order, d, dx).unwrap())),
                 )
                 .collect();
             let der: Vec<ndarray::Array3<f64>> = stencils
@@ -646,7 +646,7 @@ mod tests {
                     d
                 })
                 .collect();
-            let g = info.order.ghost();
+            let g = info.ghost();
             let mut bars = vec![ndarray::Array3::zeros([ni; 3]); stencils.len()];
             for (x, y, z) in ndarray::indices([ni; 3]) {
                 let u = [0, 1].map(|i| field(i)[[x + g, y + g, z + g]]);
@@ -718,7 +718,7 @@ mod tests {
     #[test]
     fn eight_lanes_give_the_values_of_one_point_at_a_time() {
         fn case<const SIXTH: bool>(n: usize) {
-            let ni = n - 2 * Mix::<SIXTH>::INFO.order.ghost();
+            let ni = n - 2 * Mix::<SIXTH>::INFO.ghost();
             let boxes = Boxes::new(
                 pseudo_random([2, 3, n, n, n], 5 + n as u64),
                 vec!["b".into(), "x".into(), "a".into()],
@@ -745,7 +745,7 @@ mod tests {
     /// Every block size, down to one row (less than the 2g rows a block recomputes), gives the
     /// same gradient bit for bit, with SIMD lanes and in the scalar fallback.
     fn check<const SIXTH: bool>(n: usize) {
-        let g = Mix::<SIXTH>::INFO.order.ghost();
+        let g = Mix::<SIXTH>::INFO.ghost();
         let ni = n - 2 * g;
         let boxes = Boxes::new(
             pseudo_random([2, 3, n, n, n], 1 + n as u64),

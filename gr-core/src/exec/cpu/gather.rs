@@ -56,14 +56,15 @@ pub(super) struct Gather {
     /// to a multiple of [`MAX_LANES`].
     pub(super) seg: usize,
     /// The gather taps of every variable and gridpoint row `y`: entry `var · N + y` holds
-    /// three ranges of [`Gather::taps`], `(offset, weight)` each, of the taps of the slots
-    /// reading `var` whose source row `y − sy` is interior: the [`AlongX::Centre`],
-    /// [`AlongX::D1`] and [`AlongX::D2`] ones. Each of the three lists of a variable is
-    /// ordered by `sy`, so the ranges of rows `ya < yb` span those of the rows between them.
-    /// Interior plane `qx` sums `Σ c · slab[f + offset]` over each range into `C`, `P` and
-    /// `Q`, and adds `C` to gridpoint `(qx + g, y, z)` and `w₁(ox) · P + w₂(ox) · Q` to
-    /// gridpoint `(qx + g + ox, y, z)` for `ox ≠ 0`.
-    rows: Vec<[std::ops::Range<usize>; 3]>,
+    /// ranges of [`Gather::taps`], `(offset, weight)` each, of the taps of the slots reading
+    /// `var` whose source row `y − sy` is interior: the [`AlongX::Centre`], [`AlongX::D1`] and
+    /// [`AlongX::D2`] ones, then the [`AlongX::Shift`] ones of each shift `sx` (empty for
+    /// `sx = g`, and for all but the one-sided and dissipation stencils along x). Each list
+    /// of a variable is ordered by `sy`, so the ranges of rows `ya < yb` span those of the
+    /// rows between them. Interior plane `qx` sums `Σ c · slab[f + offset]` over each range
+    /// into `C`, `P`, `Q` and `X_sx`, and adds `C` to gridpoint `(qx + g, y, z)` and
+    /// `w₁(ox) · P + w₂(ox) · Q + X_sx` to gridpoint `(qx + sx, y, z)` for `sx = ox + g ≠ g`.
+    rows: Vec<[std::ops::Range<usize>; KINDS]>,
     /// See [`Gather::rows`].
     taps: Vec<(usize, f64)>,
 }
@@ -77,6 +78,10 @@ const ONE_PASS_BYTES: usize = 4 << 20;
 /// Gridpoint rows per pass of the gather where one pass per x-plane would need too large a
 /// slab.
 const PASS_ROWS: usize = 16;
+
+/// The tap lists of [`Gather::rows`]: [`AlongX::Centre`], [`AlongX::D1`], [`AlongX::D2`],
+/// and [`AlongX::Shift`] of each shift.
+const KINDS: usize = 3 + MAX_SHIFTS;
 
 /// Chunks of [`Chunk::W`] points that the gather sums at once, one accumulator each.
 const GATHER_CHUNKS: usize = 8;
@@ -101,7 +106,12 @@ impl Gather {
         let seg = seg_of(stored);
         let mut rows = Vec::with_capacity(plan.nv * n);
         let mut taps = Vec::new();
-        let kinds = [AlongX::Centre, AlongX::D1, AlongX::D2];
+        let kinds: [AlongX; KINDS] = std::array::from_fn(|k| match k {
+            0 => AlongX::Centre,
+            1 => AlongX::D1,
+            2 => AlongX::D2,
+            k => AlongX::Shift(k - 3),
+        });
         for vt in &plan.var_taps {
             let by_kind = kinds.map(|k| {
                 let mut list: Vec<&GatherTap> = vt.iter().filter(|t| t.along_x == k).collect();
@@ -217,13 +227,11 @@ impl Task<'_> {
             for &(c, [ya, yb]) in &groups {
                 let f0 = c * S::W;
                 // The taps of the rows the group spans.
-                let [ca, pa, qa] = &gt.rows[var * n + ya];
-                let [cb, pb, qb] = &gt.rows[var * n + yb];
-                let taps = |a: &std::ops::Range<usize>, b: &std::ops::Range<usize>| {
-                    &gt.taps[a.start..b.end]
-                };
+                let (ra, rb) = (&gt.rows[var * n + ya], &gt.rows[var * n + yb]);
+                let taps = |k: usize| &gt.taps[ra[k].start..rb[k].end];
                 let group = Group {
-                    taps: [taps(ca, cb), taps(pa, pb), taps(qa, qb)],
+                    taps: [taps(0), taps(1), taps(2)],
+                    shifted: std::array::from_fn(|sx| taps(3 + sx)),
                     g,
                     plane: n2,
                     profiles: &profiles,
@@ -256,6 +264,8 @@ impl Task<'_> {
 struct Group<'a, S> {
     /// The `C`, `P` and `Q` taps of the rows the group spans.
     taps: [&'a [(usize, f64)]; 3],
+    /// The `X_sx` taps of the rows the group spans, by shift `sx`.
+    shifted: [&'a [(usize, f64)]; MAX_SHIFTS],
     /// Ghost width.
     g: usize,
     /// Values per gridpoint plane, `N²`.
@@ -270,7 +280,8 @@ impl<S: Chunk> Group<'_, S> {
     /// lanes) from the slab values at `base + f`, and adds them to the planes of `dst`, which
     /// starts at the pass's first gridpoint of plane `qx`: `C` to plane `qx + g`,
     /// `w₁(sx) · P + w₂(sx) · Q` to plane `qx + sx` for `sx ≠ g`, and stores them to plane
-    /// `qx + 2g` (its first values; lanes an earlier chunk stored get the same values).
+    /// `qx + 2g` (its first values; lanes an earlier chunk stored get the same values),
+    /// then adds `X_sx` to plane `qx + sx`.
     /// `Q` (of `d_x d_x`: at most one tap unless the kernel reads that derivative twice) is
     /// read again for each plane.
     ///
@@ -303,7 +314,7 @@ impl<S: Chunk> Group<'_, S> {
         // (the slab's bounds are checked again in `gather_group` and `load_unchecked`, and
         // those of `dst` just above, in debug builds).
         let sum = |taps: &[(usize, f64)]| unsafe { gather_group::<S, WHOLE>(slab, taps, at) };
-        let mut add = |sx: usize, i: usize, v: S| {
+        let add = |dst: &mut [f64], sx: usize, i: usize, v: S| {
             let f = sx * self.plane + start(i);
             // SAFETY: f + W <= dst.len() (guaranteed by the caller, sx <= 2g).
             let d = unsafe { dst.get_unchecked_mut(f..f + S::W) };
@@ -316,7 +327,7 @@ impl<S: Chunk> Group<'_, S> {
         let [centre, pt, qt] = self.taps;
         if !centre.is_empty() {
             for (i, v) in sum(centre).into_iter().enumerate() {
-                add(g, i, v);
+                add(dst, g, i, v);
             }
         }
         let p = sum(pt);
@@ -326,7 +337,7 @@ impl<S: Chunk> Group<'_, S> {
                 for sx in (0..2 * g).filter(|&sx| sx != g) {
                     let w = w1[sx];
                     for (i, &p) in p.iter().enumerate() {
-                        add(sx, i, p.mul_add(w, q(sx, i)));
+                        add(dst, sx, i, p.mul_add(w, q(sx, i)));
                     }
                 }
                 let (sx, w) = (2 * g, w1[2 * g]);
@@ -355,6 +366,14 @@ impl<S: Chunk> Group<'_, S> {
             _ => {
                 let q = sum(qt);
                 spread!(|sx: usize, i: usize| q[i] * w2[sx])
+            }
+        }
+        // After the spread, which stored plane `qx + 2g`.
+        for (sx, taps) in self.shifted.iter().enumerate() {
+            if !taps.is_empty() {
+                for (i, v) in sum(taps).into_iter().enumerate() {
+                    add(dst, sx, i, v);
+                }
             }
         }
     }

@@ -4,7 +4,7 @@
 
 use crate::boxes::Boxes;
 use crate::error::{GrError, Result};
-use crate::kernel::{check_boxes, check_call, PointKernel, StencilOrder};
+use crate::kernel::{check_boxes, check_call, D1Kind, PointKernel, StencilOrder};
 use crate::lanes::OnLanes;
 use crate::simd::Simd;
 use crate::stencil::{Folded, Stencil};
@@ -23,6 +23,9 @@ enum SlotKind {
     Pure(usize),
     /// Mixed second derivative: the first derivative along both axes.
     Mixed(usize, usize),
+    /// Any other 1-D stencil along the axis of stride `s` (one-sided, dissipation): the
+    /// weight of offset `k − 3` at `k`, zero where the stencil has no tap.
+    Line(usize, [f64; MAX_SHIFTS]),
 }
 
 /// The x-profile of a [`GatherTap`]: which weights along x multiply it.
@@ -34,6 +37,9 @@ pub(super) enum AlongX {
     D1,
     /// The pure second-derivative weights `w₂(ox)`, ox ≠ 0 (slots `d_x d_x`).
     D2,
+    /// None: a tap at x-offset `ox = sx − g ≠ 0` of a stencil that does not factor along x
+    /// (the one-sided and dissipation stencils along x), with its weight complete.
+    Shift(usize),
 }
 
 /// A factor of a slot's stencil in the adjoint's gather: the taps of slot `slot` at in-plane
@@ -112,7 +118,7 @@ impl Plan {
         check_call::<K>(dx, params)?;
         let input_var = check_boxes(info, boxes)?;
         let (n, nv) = (boxes.n(), boxes.vars.len());
-        let g = info.order.ghost();
+        let g = info.ghost();
         let n3 = n * n * n;
         let centre = g * (n * n + n + 1);
         let u_var: Vec<usize> = input_var.iter().map(|&v| v * n3).collect();
@@ -134,12 +140,21 @@ impl Plan {
         // axis of its other first derivative (mixed derivatives `d_x d_b`).
         let mut stencils = Vec::with_capacity(info.d1.len() + info.d2.len());
         for d in info.d1 {
-            let st = Stencil::d1(info.order, d.axis, dx).map_err(meta)?;
-            let x = (d.axis == 0).then_some((AlongX::D1, None));
-            stencils.push((check_input(d.input)?, st, SlotKind::D1(stride(d.axis)), x));
+            let st = Stencil::of_d1(info.order, d, dx).map_err(meta)?;
+            let (kind, x) = if d.kind == D1Kind::Centred {
+                let x = (d.axis == 0).then_some((AlongX::D1, None));
+                (SlotKind::D1(stride(d.axis)), x)
+            } else {
+                let mut w = [0.0; MAX_SHIFTS];
+                for &(o, c) in st.taps() {
+                    w[(o[d.axis.min(2)] + 3) as usize] = c;
+                }
+                (SlotKind::Line(stride(d.axis), w), None)
+            };
+            stencils.push((check_input(d.input)?, st, kind, x));
         }
         for d in info.d2 {
-            let st = Stencil::d2(info.order, d.a, d.b, dx).map_err(meta)?;
+            let st = Stencil::of_d2(info.order, d, dx).map_err(meta)?;
             let (kind, x) = if d.a == d.b {
                 let x = (d.a == 0).then_some((AlongX::D2, None));
                 (SlotKind::Pure(stride(d.a)), x)
@@ -160,14 +175,19 @@ impl Plan {
                 // |o| <= g on every axis, so the shifted offsets are in 0..=2g.
                 let sh = o.map(|k| (k + g as i32) as usize);
                 max_tap = max_tap.max(var * n3 + sh[0] * n * n + sh[1] * n + sh[2]);
-                if o[0] == 0 {
-                    var_taps[var].push(GatherTap {
-                        slot: s,
-                        along_x: AlongX::Centre,
-                        yz: [sh[1], sh[2]],
-                        weight: w * st.scale(),
-                    });
-                }
+                // The taps off the plane x = 0 of a stencil that factors along x are in its
+                // profile (below).
+                let along_x = match (o[0], x) {
+                    (0, _) => AlongX::Centre,
+                    (_, None) => AlongX::Shift(sh[0]),
+                    (_, Some(_)) => continue,
+                };
+                var_taps[var].push(GatherTap {
+                    slot: s,
+                    along_x,
+                    yz: [sh[1], sh[2]],
+                    weight: w * st.scale(),
+                });
             }
             match x {
                 None => {}
@@ -255,15 +275,16 @@ impl Plan {
             // SAFETY: b <= max_offset, checked above.
             *u = unsafe { load_unchecked(db, b + pi) };
         }
-        match self.g {
+        match self.order.ghost() {
             2 => self.eval_slots::<S, 2>(db, pi, der),
             _ => self.eval_slots::<S, 3>(db, pi, der),
         }
     }
 
     /// Every derivative slot at interior point offset `pi`, in the folded form of the
-    /// stencils ([`Folded`]: antisymmetric pairs for first derivatives, symmetric pairs for
-    /// pure second derivatives, the first derivative twice for mixed ones).
+    /// centred stencils ([`Folded`], `P` the order's ghost width: antisymmetric pairs for
+    /// first derivatives, symmetric pairs for pure second derivatives, the first derivative
+    /// twice for mixed ones), the other 1-D stencils tap by tap.
     #[inline(always)]
     fn eval_slots<S: Chunk, const P: usize>(&self, db: &[f64], pi: usize, der: &mut [S]) {
         let w = Folded::<P>::new(self.order);
@@ -296,6 +317,16 @@ impl Plan {
                     for k in 0..P {
                         let o = (k + 1) * sb;
                         acc = (d1(c + o, sa) - d1(c - o, sa)).mul_add(S::from_f64(w.d1[k]), acc);
+                    }
+                    acc
+                }
+                SlotKind::Line(s, w) => {
+                    // Offsets −3..=3 (the plan's ghost width is 3 for these stencils).
+                    let mut acc = S::from_f64(0.0);
+                    for (k, &w) in w.iter().enumerate() {
+                        if w != 0.0 {
+                            acc = ld(c + k * s - 3 * s).mul_add(S::from_f64(w), acc);
+                        }
                     }
                     acc
                 }

@@ -65,7 +65,7 @@ impl Job {
         let input_var = check_boxes(info, boxes)?;
         let s = boxes.data.shape();
         let (nb, nv, n) = (s[0], s[1], s[2]);
-        let g = info.order.ghost();
+        let g = info.ghost();
         let n_in = info.inputs.len();
         let meta_err = |why: String| GrError::InvalidParameter {
             name: format!("metadata of kernel {}", info.name),
@@ -73,10 +73,10 @@ impl Job {
         };
         let mut stencils = Vec::with_capacity(info.d1.len() + info.d2.len());
         for d in info.d1 {
-            stencils.push((d.input, Stencil::d1(info.order, d.axis, dx)));
+            stencils.push((d.input, Stencil::of_d1(info.order, d, dx)));
         }
         for d in info.d2 {
-            stencils.push((d.input, Stencil::d2(info.order, d.a, d.b, dx)));
+            stencils.push((d.input, Stencil::of_d2(info.order, d, dx)));
         }
         let mut imeta_tail: Vec<u32> = (0..n_in as u32).collect();
         let mut fmeta: Vec<f64> = params.to_vec();
