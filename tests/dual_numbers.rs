@@ -34,22 +34,12 @@ fn point_inputs<K: PointKernel>(p: [usize; 3]) -> (Vec<f64>, Vec<f64>, Vec<f64>)
     let d1 = info
         .d1
         .iter()
-        .map(|s| {
-            apply(
-                &Stencil::of_d1(info.order, s, dx).unwrap(),
-                var(s.input),
-            )
-        })
+        .map(|s| apply(&Stencil::of_d1(info.order, s, dx).unwrap(), var(s.input)))
         .collect();
     let d2 = info
         .d2
         .iter()
-        .map(|s| {
-            apply(
-                &Stencil::of_d2(info.order, s, dx).unwrap(),
-                var(s.input),
-            )
-        })
+        .map(|s| apply(&Stencil::of_d2(info.order, s, dx).unwrap(), var(s.input)))
         .collect();
     (u, d1, d2)
 }

@@ -74,7 +74,7 @@ pub use grid::{amr, boxes, interp, stencil, tiles, validate};
 #[cfg(feature = "hdf5")]
 pub use io::chombo;
 pub use io::{grtl, npy, plotfile};
-pub use physics::{ccz4, initial_data};
+pub use physics::{ccz4, ccz4_rhs, initial_data};
 
 pub use amr::{Centering, Hierarchy, IndexBox, Level, Patch};
 pub use boxes::{Boxes, CCZ4_VARS};

@@ -244,7 +244,18 @@ macro_rules! test_kernel {
                 outputs: &["o1", "o2"],
                 params: &["p"],
                 param_defaults: &[0.0],
-                d1: &[D1Slot { input: 1, axis: 0, kind: D1Kind::Centred }, D1Slot { input: 0, axis: 1, kind: D1Kind::Centred }],
+                d1: &[
+                    D1Slot {
+                        input: 1,
+                        axis: 0,
+                        kind: D1Kind::Centred,
+                    },
+                    D1Slot {
+                        input: 0,
+                        axis: 1,
+                        kind: D1Kind::Centred,
+                    },
+                ],
                 d2: &[
                     D2Slot {
                         input: 0,
@@ -319,10 +330,26 @@ macro_rules! full_kernel {
                 params: &["p"],
                 param_defaults: &[0.0],
                 d1: &[
-                    D1Slot { input: 0, axis: 0, kind: D1Kind::Centred },
-                    D1Slot { input: 0, axis: 1, kind: D1Kind::Centred },
-                    D1Slot { input: 0, axis: 2, kind: D1Kind::Centred },
-                    D1Slot { input: 1, axis: 0, kind: D1Kind::Centred },
+                    D1Slot {
+                        input: 0,
+                        axis: 0,
+                        kind: D1Kind::Centred,
+                    },
+                    D1Slot {
+                        input: 0,
+                        axis: 1,
+                        kind: D1Kind::Centred,
+                    },
+                    D1Slot {
+                        input: 0,
+                        axis: 2,
+                        kind: D1Kind::Centred,
+                    },
+                    D1Slot {
+                        input: 1,
+                        axis: 0,
+                        kind: D1Kind::Centred,
+                    },
                 ],
                 d2: &[
                     D2Slot {

@@ -362,7 +362,10 @@ fn check_field_operand(
     if inner.len() != idx.len() {
         return Err(Error::new(
             name.span(),
-            format!("a trace inside a {} is not supported: contract outside the {}", o.what, o.what),
+            format!(
+                "a trace inside a {} is not supported: contract outside the {}",
+                o.what, o.what
+            ),
         ));
     }
     free.insert(key(target), inner);

@@ -632,12 +632,19 @@ impl Expander {
         for e in &d.except {
             let fi = match self.syms.get(&e.to_string()) {
                 Some(Sym::Field(fi)) => *fi,
-                _ => return Err(Error::new(e.span(), format!("`except {e}`: `{e}` is not a field"))),
+                _ => {
+                    return Err(Error::new(
+                        e.span(),
+                        format!("`except {e}`: `{e}` is not a field"),
+                    ))
+                }
             };
             if !evolved.iter().any(|&(f, _)| f == fi) {
                 return Err(Error::new(
                     e.span(),
-                    format!("`except {e}`: the kernel has no `dt {e}` to leave without dissipation"),
+                    format!(
+                        "`except {e}`: the kernel has no `dt {e}` to leave without dissipation"
+                    ),
                 ));
             }
         }

@@ -154,6 +154,32 @@ pub const FUNCTIONS: &[Function] = &[
         },
     },
     Function {
+        name: "pow",
+        callable: true,
+        arity: 2,
+        componentwise: false,
+        kind: Kind::Op {
+            rust: "powf",
+            wgsl: |a, _, _| format!("pow({}, {})", a[0], a[1]),
+            wgsl_f64: false,
+            flops: 1,
+            fold: |x| x[0].powf(x[1]),
+            // d(a^b) = b a^(b−1) da + ln(a) a^b db
+            chain: Some(|d, n, a, k, s| {
+                let g = if k == 0 {
+                    let one = d.c(1.0);
+                    let bm1 = d.sub(a[1], one);
+                    let p = d.call(F::builtin("pow"), &[a[0], bm1]);
+                    d.mul(a[1], p)
+                } else {
+                    let l = d.call(F::builtin("ln"), &[a[0]]);
+                    d.mul(n, l)
+                };
+                d.mul(s, g)
+            }),
+        },
+    },
+    Function {
         name: "tanh",
         callable: true,
         arity: 1,

@@ -32,6 +32,19 @@ pub fn split_lower(s: &str) -> (&str, &str) {
     (s, "")
 }
 
+/// The tokens of `ts`, with the invisible groups that `macro_rules!` wraps its fragments in
+/// (a `$z:literal` passed on) replaced by their contents.
+fn flatten_invisible(ts: TokenStream, out: &mut Vec<TokenTree>) {
+    for t in ts {
+        match t {
+            TokenTree::Group(g) if g.delimiter() == Delimiter::None => {
+                flatten_invisible(g.stream(), out);
+            }
+            t => out.push(t),
+        }
+    }
+}
+
 struct Cursor {
     toks: Vec<TokenTree>,
     pos: usize,
@@ -40,8 +53,10 @@ struct Cursor {
 
 impl Cursor {
     fn new(ts: TokenStream, end_span: Span) -> Self {
+        let mut toks = Vec::new();
+        flatten_invisible(ts, &mut toks);
         Cursor {
-            toks: ts.into_iter().collect(),
+            toks,
             pos: 0,
             end_span,
         }
@@ -696,8 +711,7 @@ fn parse_atom(c: &mut Cursor) -> Result<Expr> {
             }
             if s == "advec" && paren_next {
                 c.next();
-                let (inner, end) =
-                    c.group(Delimiter::Parenthesis, "`(vector)` after `advec`")?;
+                let (inner, end) = c.group(Delimiter::Parenthesis, "`(vector)` after `advec`")?;
                 let mut a = Cursor::new(inner, end);
                 let vector = bare_name(&mut a, "the advecting vector field")?;
                 if !a.at_end() {

@@ -237,6 +237,14 @@ impl<V: Vector> Real for Lanes<V> {
         self.map(f64::ln)
     }
     #[inline(always)]
+    fn powf(self, e: Self) -> Self {
+        let (mut a, e) = (self.to_array(), e.to_array());
+        for (v, e) in a[..V::WIDTH].iter_mut().zip(e) {
+            *v = v.powf(e);
+        }
+        Lanes(V::load(&a))
+    }
+    #[inline(always)]
     fn tanh(self) -> Self {
         self.map(f64::tanh)
     }

@@ -35,6 +35,8 @@ pub trait Real:
     fn exp(self) -> Self;
     /// The natural logarithm.
     fn ln(self) -> Self;
+    /// `self` to the power `e` (`f64::powf`).
+    fn powf(self, e: Self) -> Self;
     /// The hyperbolic tangent.
     fn tanh(self) -> Self;
     /// Sign: 1 for positive, −1 for negative, 0 for zero (the subgradient used for `abs`).
@@ -75,6 +77,10 @@ impl Real for f64 {
     #[inline(always)]
     fn ln(self) -> Self {
         f64::ln(self)
+    }
+    #[inline(always)]
+    fn powf(self, e: Self) -> Self {
+        f64::powf(self, e)
     }
     #[inline(always)]
     fn tanh(self) -> Self {
@@ -134,6 +140,10 @@ impl Real for num_dual::Dual64 {
     #[inline(always)]
     fn ln(self) -> Self {
         num_dual::DualNum::ln(&self)
+    }
+    #[inline(always)]
+    fn powf(self, e: Self) -> Self {
+        num_dual::DualNum::powd(&self, e)
     }
     #[inline(always)]
     fn tanh(self) -> Self {

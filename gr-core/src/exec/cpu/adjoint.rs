@@ -554,7 +554,18 @@ mod tests {
             outputs: &["o"],
             params: &[],
             param_defaults: &[],
-            d1: &[D1Slot { input: 1, axis: 0, kind: D1Kind::Centred }, D1Slot { input: 0, axis: 2, kind: D1Kind::Centred }],
+            d1: &[
+                D1Slot {
+                    input: 1,
+                    axis: 0,
+                    kind: D1Kind::Centred,
+                },
+                D1Slot {
+                    input: 0,
+                    axis: 2,
+                    kind: D1Kind::Centred,
+                },
+            ],
             d2: &[
                 D2Slot {
                     input: 0,
@@ -634,8 +645,7 @@ mod tests {
             let stencils: Vec<(usize, Stencil)> = (info.d1.iter())
                 .map(|d| (d.input, Stencil::of_d1(info.order, d, dx).unwrap()))
                 .chain(
-                    (info.d2.iter())
-                        .map(|d| (d.input, Stencil::of_d2(info.order, d, dx).unwrap())),
+                    (info.d2.iter()).map(|d| (d.input, Stencil::of_d2(info.order, d, dx).unwrap())),
                 )
                 .collect();
             let der: Vec<ndarray::Array3<f64>> = stencils

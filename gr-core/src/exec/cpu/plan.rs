@@ -321,11 +321,15 @@ impl Plan {
                     acc
                 }
                 SlotKind::Line(s, w) => {
-                    // Offsets −3..=3 (the plan's ghost width is 3 for these stencils).
+                    // Offsets −3..=3 (the plan's ghost width is 3 for these stencils). As
+                    // GRTeclyn writes them: each product rounded, summed from the left (no
+                    // FMA), so that a right-hand side that is dissipation alone (BSSN's Θ, a
+                    // sum that cancels to 1e-5 of its terms) agrees with GRTeclyn's to the
+                    // rounding of its own size.
                     let mut acc = S::from_f64(0.0);
                     for (k, &w) in w.iter().enumerate() {
                         if w != 0.0 {
-                            acc = ld(c + k * s - 3 * s).mul_add(S::from_f64(w), acc);
+                            acc += ld(c + k * s - 3 * s) * S::from_f64(w);
                         }
                     }
                     acc
