@@ -229,6 +229,135 @@ fn stencil_transposes_pass_dot_tests() {
     }
 }
 
+/// The advection and dissipation stencils along `axis` (GRTeclyn's), by name.
+fn line_stencils(axis: usize, dx: f64) -> Vec<(&'static str, Stencil)> {
+    [
+        ("upwind", D1Kind::Upwind),
+        ("downwind", D1Kind::Downwind),
+        ("dissipation", D1Kind::Dissipation),
+    ]
+    .into_iter()
+    .map(|(name, kind)| {
+        let slot = D1Slot {
+            input: 0,
+            axis,
+            kind,
+        };
+        (
+            name,
+            Stencil::of_d1(StencilOrder::Fourth, &slot, dx).unwrap(),
+        )
+    })
+    .collect()
+}
+
+#[test]
+fn advection_and_dissipation_stencils_on_polynomials() {
+    // One-sided first derivatives: exact to degree 4. Dissipation (f₋₃ − 6f₋₂ + 15f₋₁ − 20f₀
+    // + 15f₊₁ − 6f₊₂ + f₊₃)/(64Δx) = Δx⁵/64 · f⁽⁶⁾: zero to degree 5, 720Δx⁵/64 on x⁶.
+    let (n, dx) = (13usize, 0.2);
+    let origin = -1.13;
+    let ni = n - 6;
+    let coord = |i: usize| origin + dx * i as f64;
+    for axis in 0..3 {
+        for e in 0..=6 {
+            let f = Array3::from_shape_fn((n, n, n), |p| {
+                let i = [p.0, p.1, p.2][axis];
+                coord(i).powi(e)
+            });
+            for (name, st) in line_stencils(axis, dx) {
+                assert_eq!(st.ghost(), 3, "{name}");
+                let mut out = Array3::zeros((ni, ni, ni));
+                st.apply(f.view(), out.view_mut()).unwrap();
+                for (p, &v) in out.indexed_iter() {
+                    let x = coord([p.0, p.1, p.2][axis] + 3);
+                    let exact = match name {
+                        "dissipation" if e == 6 => 720.0 * dx.powi(5) / 64.0,
+                        "dissipation" => 0.0,
+                        _ if e == 0 => 0.0,
+                        _ => f64::from(e) * x.powi(e - 1),
+                    };
+                    if name == "dissipation" || e <= 4 {
+                        let err = (v - exact).abs();
+                        assert!(err < 1e-12, "{name} along {axis} of x^{e}: error {err:e}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn one_sided_stencils_converge_at_fourth_order() {
+    // f = sin(x) cos(2y) e^{1.5 z} on [0, 1]^3.
+    let f = |x: f64, y: f64, z: f64| x.sin() * (2.0 * y).cos() * (1.5 * z).exp();
+    let df = |axis: usize, x: f64, y: f64, z: f64| match axis {
+        0 => x.cos() * (2.0 * y).cos() * (1.5 * z).exp(),
+        1 => -2.0 * x.sin() * (2.0 * y).sin() * (1.5 * z).exp(),
+        _ => 1.5 * f(x, y, z),
+    };
+    let errors = |m: usize, axis: usize| {
+        let dx = 1.0 / m as f64;
+        let n = m + 7;
+        let at = |i: usize| (i as f64 - 3.0) * dx;
+        let field = Array3::from_shape_fn((n, n, n), |(i, j, k)| f(at(i), at(j), at(k)));
+        line_stencils(axis, dx)
+            .into_iter()
+            .map(|(name, st)| {
+                let mut out = Array3::zeros((m + 1, m + 1, m + 1));
+                st.apply(field.view(), out.view_mut()).unwrap();
+                let exact = |(i, j, k): (usize, usize, usize)| {
+                    let (x, y, z) = (at(i + 3), at(j + 3), at(k + 3));
+                    if name == "dissipation" {
+                        0.0
+                    } else {
+                        df(axis, x, y, z)
+                    }
+                };
+                let e = out
+                    .indexed_iter()
+                    .map(|(p, v)| (v - exact(p)).abs())
+                    .fold(0.0, f64::max);
+                (name, e)
+            })
+            .collect::<Vec<_>>()
+    };
+    for axis in 0..3 {
+        for ((name, e0), (_, e1)) in errors(16, axis).into_iter().zip(errors(32, axis)) {
+            let p = (e0 / e1).log2();
+            let expected = if name == "dissipation" { 5.0 } else { 4.0 };
+            eprintln!("{name} along {axis}: {e0:.3e} -> {e1:.3e}, order {p:.3}");
+            assert!(
+                (p - expected).abs() < 0.2,
+                "{name} along {axis}: measured order {p} (errors {e0:e}, {e1:e})"
+            );
+        }
+    }
+}
+
+#[test]
+fn advection_and_dissipation_transposes_pass_dot_tests() {
+    let mut rng = Rng(43);
+    let shape = (12, 13, 14);
+    let ishape = (shape.0 - 6, shape.1 - 6, shape.2 - 6);
+    for axis in 0..3 {
+        for (name, st) in line_stencils(axis, 0.37) {
+            let v = rng.array3(shape);
+            let w = rng.array3(ishape);
+            let mut av = Array3::zeros(ishape);
+            st.apply(v.view(), av.view_mut()).unwrap();
+            let mut atw = Array3::zeros(shape);
+            st.apply_transposed(w.view(), atw.view_mut()).unwrap();
+            let (lhs, rhs) = ((&av * &w).sum(), (&v * &atw).sum());
+            let rel = (lhs - rhs).abs() / rhs.abs();
+            assert!(
+                rel < 1e-12,
+                "{name} along {axis}: <Av,w> = {lhs}, <v,A^T w> = {rhs}"
+            );
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // (c) A hand-written kernel
 
@@ -465,6 +594,13 @@ fn slot_stencils<K: PointKernel>(boxes: &Boxes, dx: f64) -> Vec<(usize, Stencil)
     v
 }
 
+/// The part of a box of `n` points that a stencil of ghost width `sg` reads for the interior
+/// of `ni` points (the kernel's ghost width may be larger than the stencil's).
+fn stencil_range(n: usize, ni: usize, sg: usize) -> std::ops::Range<usize> {
+    let off = (n - ni) / 2 - sg;
+    off..n - off
+}
+
 /// Derivative arrays (interior) of every slot of box `b` of `data`.
 fn slot_arrays(
     slots: &[(usize, Stencil)],
@@ -472,12 +608,17 @@ fn slot_arrays(
     b: usize,
     ni: usize,
 ) -> Vec<Array3<f64>> {
+    let n = data.shape()[2];
     slots
         .iter()
         .map(|(var, st)| {
+            let r = stencil_range(n, ni, st.ghost());
             let mut d = Array3::zeros((ni, ni, ni));
-            st.apply(data.slice(s![b, *var, .., .., ..]), d.view_mut())
-                .unwrap();
+            st.apply(
+                data.slice(s![b, *var, r.clone(), r.clone(), r]),
+                d.view_mut(),
+            )
+            .unwrap();
             d
         })
         .collect()
@@ -569,8 +710,12 @@ fn naive_adjoint<K: PointKernel>(
             }
         }
         for ((var, st), bar) in slots.iter().zip(&bars) {
-            st.apply_transposed(bar.view(), grad.slice_mut(s![b, *var, .., .., ..]))
-                .unwrap();
+            let r = stencil_range(n, ni, st.ghost());
+            st.apply_transposed(
+                bar.view(),
+                grad.slice_mut(s![b, *var, r.clone(), r.clone(), r]),
+            )
+            .unwrap();
         }
     }
     grad
@@ -622,14 +767,26 @@ fn dual_jvp<K: PointKernel>(
 
 fn check_forward_and_adjoint<K: PointKernel>(n: usize, seed: u64) {
     let mut rng = Rng(seed);
-    let dx = 0.13;
-    let nb = 3;
-    let boxes = toy_boxes(&mut rng, nb, n);
+    let boxes = toy_boxes(&mut rng, 3, n);
+    check_kernel::<K>(&boxes, 0.13, &P, &mut rng);
     let ni = interior(K::INFO.order, n);
+    let w = rng.array5([3, 2, ni, ni, ni], -1.0, 1.0);
+    let grad = cpu::adjoint::<K>(&boxes, 0.13, &P, w.view()).unwrap();
+    assert!(
+        grad.slice(s![.., 1, .., .., ..]).iter().all(|&x| x == 0.0),
+        "unused variable must get a zero gradient"
+    );
+}
 
-    let fast = cpu::forward::<K>(&boxes, dx, &P).unwrap();
-    let naive = naive_forward::<K>(&boxes, dx, &P);
-    assert_eq!(fast.shape(), &[nb, 2, ni, ni, ni]);
+/// The executor's forward and adjoint of `K` on `boxes` against the naive loops, a dot test
+/// against forward-mode duals, and the duals against central finite differences of the
+/// executor.
+fn check_kernel<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64], rng: &mut Rng) {
+    let (nb, n, no) = (boxes.n_boxes(), boxes.n(), K::INFO.outputs.len());
+    let ni = n - 2 * K::INFO.ghost();
+    let fast = cpu::forward::<K>(boxes, dx, params).unwrap();
+    let naive = naive_forward::<K>(boxes, dx, params);
+    assert_eq!(fast.shape(), &[nb, no, ni, ni, ni]);
     let ef = rel_err(&fast, &naive);
     assert!(
         ef < 1e-14,
@@ -637,9 +794,9 @@ fn check_forward_and_adjoint<K: PointKernel>(n: usize, seed: u64) {
         K::INFO.name
     );
 
-    let w = rng.array5([nb, 2, ni, ni, ni], -1.0, 1.0);
-    let grad = cpu::adjoint::<K>(&boxes, dx, &P, w.view()).unwrap();
-    let grad_naive = naive_adjoint::<K>(&boxes, dx, &P, w.view());
+    let w = rng.array5([nb, no, ni, ni, ni], -1.0, 1.0);
+    let grad = cpu::adjoint::<K>(boxes, dx, params, w.view()).unwrap();
+    let grad_naive = naive_adjoint::<K>(boxes, dx, params, w.view());
     assert_eq!(grad.shape(), boxes.data.shape());
     let ea = rel_err(&grad, &grad_naive);
     assert!(
@@ -647,14 +804,10 @@ fn check_forward_and_adjoint<K: PointKernel>(n: usize, seed: u64) {
         "{} N={n}: adjoint vs naive {ea:e}",
         K::INFO.name
     );
-    assert!(
-        grad.slice(s![.., 1, .., .., ..]).iter().all(|&x| x == 0.0),
-        "unused variable must get a zero gradient"
-    );
 
     // Dot test of the whole executor against forward-mode duals: <J v, w> = <v, J^T w>.
-    let v = rng.array5([nb, 3, n, n, n], -1.0, 1.0);
-    let jv = dual_jvp::<K>(&boxes, &v, dx, &P);
+    let v = rng.array5([nb, boxes.vars.len(), n, n, n], -1.0, 1.0);
+    let jv = dual_jvp::<K>(boxes, &v, dx, params);
     let lhs = (&jv * &w).sum();
     let rhs = (&v * &grad).sum();
     let rel = (lhs - rhs).abs() / rhs.abs();
@@ -668,7 +821,7 @@ fn check_forward_and_adjoint<K: PointKernel>(n: usize, seed: u64) {
     let h = 1e-6;
     let shifted = |sgn: f64| {
         let b = Boxes::new(&boxes.data + &(&v * (sgn * h)), boxes.vars.clone()).unwrap();
-        cpu::forward::<K>(&b, dx, &P).unwrap()
+        cpu::forward::<K>(&b, dx, params).unwrap()
     };
     let fd = (shifted(1.0) - shifted(-1.0)) / (2.0 * h);
     let efd = rel_err(&fd, &jv);
@@ -687,6 +840,51 @@ fn check_forward_and_adjoint<K: PointKernel>(n: usize, seed: u64) {
 fn executor_matches_naive_loops_and_duals() {
     check_forward_and_adjoint::<Toy4>(12, 1);
     check_forward_and_adjoint::<Toy6>(14, 2);
+}
+
+gr_core::constraint! {
+    /// Advection of a scalar and of a vector by `v`, with dissipation (every kind of 1-D
+    /// stencil, along every axis, in one kernel).
+    pub struct AdvectToy;
+    order 4;
+    fields { a, v^i, w^i }
+    params { p = 1.7, sigma = 0.4 }
+    dissipation(sigma) except v;
+    dt a = advec(v) a + p a d_k v^k;
+    dt v^i = advec(v) w^i - a v^i;
+    dt w^i = advec(w) a w^i + a d_k v^i v^k;
+}
+
+#[test]
+fn advection_and_dissipation_kernels_match_naive_loops_and_duals() {
+    assert_eq!(AdvectToy::INFO.ghost(), 3);
+    assert_eq!(
+        AdvectToy::INFO.outputs,
+        ["a", "v1", "v2", "v3", "w1", "w2", "w3"]
+    );
+    let mut rng = Rng(60);
+    // Interior 10 (chunks), 15 (overlapping last chunk), 3 (one point at a time); the
+    // advecting vectors change sign all over the boxes.
+    for n in [16, 21, 9] {
+        let data = rng.array5([2, 7, n, n, n], -1.0, 1.0);
+        let vars = ["a", "v1", "v2", "v3", "w1", "w2", "w3"].map(String::from);
+        let boxes = Boxes::new(data, vars.to_vec()).unwrap();
+        check_kernel::<AdvectToy>(&boxes, 0.21, &[1.7, 0.4], &mut rng);
+    }
+}
+
+#[test]
+fn ccz4_and_bssn_rhs_kernels_match_naive_loops_and_duals() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/data/random_state/random_state.dat"
+    );
+    let boxes = gr_core::grtl::read(std::path::Path::new(path), 16).unwrap();
+    let mut rng = Rng(61);
+    let params = |info: &KernelInfo| info.param_defaults.to_vec();
+    use gr_core::ccz4_rhs::{BssnRhs, Ccz4Rhs};
+    check_kernel::<Ccz4Rhs>(&boxes, 0.0625, &params(&Ccz4Rhs::INFO), &mut rng);
+    check_kernel::<BssnRhs>(&boxes, 0.0625, &params(&BssnRhs::INFO), &mut rng);
 }
 
 // ---------------------------------------------------------------------------------------------
