@@ -212,3 +212,128 @@ fn sixth_order_kernel_converges_at_sixth_order() {
         );
     }
 }
+
+/// A spinning (not boosted) Kerr black hole: stationary in Kerr–Schild coordinates.
+fn spinning_kerr_box(dx: f64, n: usize) -> Boxes {
+    sample(KerrSchild::kerr(1.0, 0.6).unwrap(), dx, n)
+}
+
+/// The gauge source terms off (`lapse_coeff`, `lapse_advec_coeff`, `shift_advec_coeff`,
+/// `shift_Gamma_coeff` = 0): with B = 0 the lapse, shift and B^i do not change but by
+/// dissipation.
+const FROZEN_GAUGE: [(&str, f64); 4] = [
+    ("lapse_coeff", 0.0),
+    ("lapse_advec_coeff", 0.0),
+    ("shift_advec_coeff", 0.0),
+    ("shift_Gamma_coeff", 0.0),
+];
+
+/// Per variable, max |rhs − exact| at the points common to dx = 1/8 … 1/64 (the interior of
+/// the coarsest box), for the right-hand side of `formulation` with [`FROZEN_GAUGE`] on the
+/// boxes `make` samples; `exact` gives ∂_t of the solution on a level's interior (`None`: 0).
+fn rhs_errors(
+    make: &dyn Fn(f64, usize) -> Boxes,
+    exact: Option<&dyn Fn(f64, usize) -> Array5<f64>>,
+    formulation: gr::core::ccz4_rhs::Formulation,
+) -> Vec<Vec<f64>> {
+    let mut maxima = vec![Vec::new(); gr::core::CCZ4_VARS.len()];
+    for k in 0..4 {
+        let (n, dx) = ((8usize << k) + 1, 1.0 / f64::from(8u32 << k));
+        let mut r = gr::core::ccz4_rhs::rhs(&make(dx, n), dx, formulation, &FROZEN_GAUGE).unwrap();
+        if let Some(exact) = exact {
+            r -= &exact(dx, n);
+        }
+        // The interior of the coarsest box: full-box indices 3..=5 there, 2^k (i + 3) here.
+        let idx: Vec<usize> = (0..3).map(|i| (1 << k) * (i + 3) - 3).collect();
+        for (v, m) in maxima.iter_mut().enumerate() {
+            let mut x: f64 = 0.0;
+            for &i in &idx {
+                for &j in &idx {
+                    for &l in &idx {
+                        x = x.max(r[[0, v, i, j, l]].abs());
+                    }
+                }
+            }
+            m.push(x);
+        }
+    }
+    maxima
+}
+
+/// Checks that the errors of each variable in `vars` fall at least at 4th order between the
+/// finer levels (the dissipation-only ones at 5th), or are exactly zero at every level.
+fn check_orders(what: &str, maxima: &[Vec<f64>], vars: &[&str]) {
+    for (name, m) in gr::core::CCZ4_VARS.iter().zip(maxima) {
+        let orders: Vec<f64> = m.windows(2).map(|w| order(w[0], w[1])).collect();
+        let shown: Vec<String> = m.iter().map(|x| format!("{x:.2e}")).collect();
+        eprintln!("{what} {name}: max error {shown:?} orders {orders:.3?}");
+        if !vars.contains(name) || m.iter().all(|&x| x == 0.0) {
+            continue;
+        }
+        for o in &orders[1..] {
+            assert!(
+                (3.7..=5.3).contains(o),
+                "{what} rhs of {name}: measured order {o} outside [3.7, 5.3] ({shown:?})"
+            );
+        }
+    }
+}
+
+/// The CCZ4 and BSSN right-hand sides on a stationary black hole in its own stationary gauge
+/// (Kerr–Schild lapse and shift, B = 0, [`FROZEN_GAUGE`], so ∂_t = 0 exactly for all 25
+/// variables): every right-hand side falls at 4th order (the lapse's, shift's and B's, which
+/// are their dissipation alone at GRTeclyn's default σ = 0.1, at 5th).
+#[test]
+fn rhs_of_stationary_black_holes_converges_at_fourth_order() {
+    use gr::core::ccz4_rhs::Formulation;
+    for (what, make) in [
+        (
+            "Schwarzschild",
+            schwarzschild_box as fn(f64, usize) -> Boxes,
+        ),
+        ("spinning Kerr", spinning_kerr_box),
+    ] {
+        for f in [Formulation::Ccz4, Formulation::Bssn] {
+            let m = rhs_errors(&make, None, f);
+            check_orders(&format!("{what} {f:?}"), &m, &gr::core::CCZ4_VARS);
+        }
+    }
+}
+
+/// A boosted black hole moves: its data are u(t, x) = u(0, x − v t), so the exact ∂_t u =
+/// −v^k ∂_k u, here by 4th-order differences of the sampled data in time (samples shifted by
+/// ±v δ, ±2 v δ, δ = 1e-3: errors ~1e-13, far below the finest level's). The right-hand sides
+/// of the 18 geometric variables (χ, h_ij, K, A_ij, Θ, Γ^i) converge to it at 4th order; the
+/// gauge variables follow their own equations, not the boost.
+#[test]
+fn rhs_of_a_boosted_black_hole_converges_to_its_motion() {
+    use gr::core::ccz4_rhs::Formulation;
+    let st = || {
+        KerrSchild::builder(1.0)
+            .spin(0.6)
+            .velocity([0.3, -0.1, 0.2])
+            .build()
+            .unwrap()
+    };
+    let v = st().boost().velocity();
+    let at = |dx: f64, n: usize, shift: f64| {
+        let data = MetricInitialData::new(st(), Gauge::Metric);
+        let o = [2.0 - v[0] * shift, -0.5 - v[1] * shift, 0.25 - v[2] * shift];
+        let layout = BoxLayout::single(o, dx, n);
+        sample_boxes(&data, &layout, &Excision::none())
+            .unwrap()
+            .boxes
+    };
+    let delta = 1e-3;
+    let exact = |dx: f64, n: usize| {
+        let u = |s: f64| at(dx, n, s * delta).data;
+        let dt = (8.0 * (u(1.0) - u(-1.0)) - (u(2.0) - u(-2.0))) / (12.0 * delta);
+        dt.slice(s![.., .., 3..n - 3, 3..n - 3, 3..n - 3])
+            .to_owned()
+    };
+    let geometric = &gr::core::CCZ4_VARS[..18];
+    for f in [Formulation::Ccz4, Formulation::Bssn] {
+        let m = rhs_errors(&|dx, n| at(dx, n, 0.0), Some(&exact), f);
+        check_orders(&format!("boosted Kerr {f:?}"), &m, geometric);
+    }
+}
