@@ -55,14 +55,30 @@
 //!   (components `Out1..3`). All outputs of a kernel share their intermediates.
 //! - Expressions: numbers (`2/3` is a rational constant), sums, products by juxtaposition or
 //!   `*`, division by scalars, integer powers `K^2`, parentheses, the built-in functions
-//!   `sqrt`, `exp`, `ln`, `tanh`, `abs` (of each component of a tensor), `max(a, b)`,
-//!   `min(a, b)` (the table of [`functions`]), the constant `pi`; Einstein summation over an
+//!   `sqrt`, `exp`, `ln`, `pow(a, b)` (a real power, `f64::powf`), `tanh`, `abs` (of each
+//!   component of a tensor), `max(a, b)`, `min(a, b)` (the table of [`functions`]), the
+//!   constant `pi`; Einstein summation over an
 //!   index written twice (one up and one down, or, with a metric, twice at the same height);
 //!   indices written at another height than declared are moved with the metric. The metric
 //!   that moves indices is the declared `(metric)` field, in a conformal decomposition the
 //!   conformal h_ij, not the physical γ_ij. Constants are folded at compile time, and one that
 //!   is not finite (`1/0`, `ln(0)`, `exp(1000)`) is an error.
 //! - Derivatives of fields: `d_i X`, `d_i d_j X` (4th- or 6th-order centred stencils).
+//! - Evolution equations: `dt X = expr;` defines the time derivative of the field `X`,
+//!   written with its declared indices (`dt h_ij`, `dt Gamma^i`): its outputs are named like
+//!   the field's stored components (`h11, h12, ...`: 6 for a symmetric field). A kernel may mix
+//!   them with ordinary outputs.
+//! - Advection: `advec(v) X` = v^k ∂_k X for a vector field `v^i` and a field `X`, with
+//!   GRTeclyn's 4th-order one-sided stencils (`FourthOrderDerivatives::advection_term`):
+//!   along each axis the one biased to +k where v^k > 0, else the one biased to −k. Both are
+//!   computed and the product with v^k selects one (exactly); the choice has zero derivative,
+//!   and at v^k = 0 the second is chosen (so is its cotangent).
+//! - Dissipation: the statement `dissipation(sigma);` (a parameter) adds σ times GRTeclyn's
+//!   Kreiss–Oliger operator (`add_dissipation`, 7 points per axis, summed over the axes) to
+//!   every `dt` output; `dissipation(sigma) except Theta, B;` leaves those fields' out.
+//! - Ghosts: centred stencils need the order's ghost points (2 or 3); the one-sided and
+//!   dissipation stencils need 3 (`KernelInfo::ghost`), and the executors check the boxes have
+//!   them.
 //! - Built-ins (need the metric, and for Ricci the conformal factor): `chris_kij` = Γ̃_kij
 //!   (so `chris^k_ij` = Γ̃^k_ij), `chris_contracted^k` = Γ̃^k, `ricci(G)_ij` and
 //!   `ricci_scalar(G)` where `G` says which Γ^i the Ricci tensor uses: the name of an evolved
