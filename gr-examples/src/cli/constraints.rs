@@ -151,7 +151,7 @@ pub struct StateArgs {
 }
 
 /// Parses `NAME=VALUE` of `--param`.
-fn parse_param(s: &str) -> std::result::Result<(String, f64), String> {
+pub(crate) fn parse_param(s: &str) -> std::result::Result<(String, f64), String> {
     let (name, value) = s
         .split_once('=')
         .ok_or_else(|| format!("`{s}` is not NAME=VALUE"))?;

@@ -13,6 +13,9 @@
 //! * `gr demo` ([`demo`]): both of the above in one go;
 //! * `gr convert IN OUT` ([`convert`]): between GRTL box files, AMReX plotfiles and Chombo
 //!   HDF5 files;
+//! * `gr rhs INPUT.dat --dx DX ...` ([`rhs`]): the CCZ4 or BSSN right-hand side (the time
+//!   derivatives of the 25 variables, GRTeclyn's equations) at every interior point, as a
+//!   `.npy` file;
 //! * `gr interpolate INPUT.dat --factor F -o OUT.npy ...` ([`interpolate`]): the boxes of a
 //!   GRTL file on a grid 2 or 4 times finer (PyInterpX's least-squares stencils or 4-point
 //!   Lagrange), as a `.npy` file.
@@ -28,6 +31,7 @@ pub mod files;
 pub mod generate;
 pub mod interpolate;
 pub mod loss;
+pub mod rhs;
 pub mod sr;
 
 use std::error::Error as StdError;
@@ -80,6 +84,14 @@ pub enum Command {
     /// (boxes, N, N, N, 25), axes (box, x, y, z, variable).
     #[command(after_long_help = loss::OUTPUT_HELP)]
     Loss(loss::LossArgs),
+    /// Compute the CCZ4 (or BSSN) right-hand side of a GRTL box file.
+    ///
+    /// Reads and checks INPUT as `gr constraints` does, and evaluates GRTeclyn's evolution
+    /// equations with the moving-puncture gauge, advection and Kreiss-Oliger dissipation at
+    /// the interior points of every box (3 ghost points per face); prints per variable the
+    /// max |rhs| and the rms, and writes the values with -o.
+    #[command(after_long_help = rhs::OUTPUT_HELP)]
+    Rhs(rhs::RhsArgs),
     /// Generate analytic initial data as a GRTL box file.
     #[command(subcommand)]
     Generate(generate::GenerateCommand),
@@ -119,8 +131,9 @@ pub enum CliError {
         #[source]
         source: GrError,
     },
-    /// The input data cannot be used for the constraints.
-    #[error("{path} is not a valid CCZ4 state for the constraints")]
+    /// The input data are not a CCZ4 state (non-finite values, χ ≤ 0, h_ij not positive
+    /// definite).
+    #[error("{path} is not a valid CCZ4 state")]
     InvalidState {
         /// The input file.
         path: PathBuf,
@@ -131,6 +144,15 @@ pub enum CliError {
     /// The constraint kernel failed (bad parameters or shapes).
     #[error("cannot compute the constraints of {path}")]
     Compute {
+        /// The input file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: GrError,
+    },
+    /// The right-hand-side kernel failed (bad parameters or shapes).
+    #[error("cannot compute the right-hand side of {path}")]
+    Rhs {
         /// The input file.
         path: PathBuf,
         /// Why.
@@ -196,6 +218,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
     match &cli.command {
         Command::Constraints(args) => constraints::run(args, out),
         Command::Loss(args) => loss::run(args, out),
+        Command::Rhs(args) => rhs::run(args, out).map(drop),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
         Command::Interpolate(args) => interpolate::run(args, out),
