@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use gr::core::ccz4::{Ccz4Evolved, Ccz4Metric};
 use gr::core::rng::SplitMix64;
-use gr::core::{grtl, PointKernel, Stencil, StencilOrder};
+use gr::core::{grtl, PointKernel, Stencil};
 use num_dual::Dual64;
 
 /// Inputs of kernel `K` at full-box point `p` of box 0 of the random state (stencils applied

@@ -31,20 +31,22 @@ pub fn kerr_boxes(n: usize, n_boxes: usize) -> Boxes {
         .boxes
 }
 
-/// The forward pass of `K` alone (the kernel, without the validation of a `Call`).
+/// The forward pass of `K` alone (the kernel, without the validation of a `Call`), with
+/// its default parameters.
 pub fn forward_only<K: PointKernel>(boxes: &Boxes) -> Array5<f64> {
-    cpu::forward::<K>(boxes, DX, &LAMBDA).unwrap()
+    cpu::forward::<K>(boxes, DX, K::INFO.param_defaults).unwrap()
 }
 
-/// The loss `Σ out² / n`, and its gradient with respect to every value of `boxes` written to
+/// The loss `Σ out² / n` (default parameters), and its gradient with respect to every value of `boxes` written to
 /// `grad` (a buffer kept from call to call, as a training loop keeps it), in one pass (the
 /// outputs computed by the adjoint itself, as `gr_core::loss` does).
 pub fn loss_and_gradient<K: PointKernel>(boxes: &Boxes, grad: &mut Array5<f64>) -> f64 {
     let ni = boxes.n() - 2 * K::INFO.ghost();
     let n = (boxes.n_boxes() * K::INFO.outputs.len() * ni.pow(3)) as f64;
     let coeffs = vec![1.0 / n; K::INFO.outputs.len()];
+    let p = K::INFO.param_defaults;
     let squares =
-        cpu::squares_and_gradient_into::<K>(boxes, DX, &LAMBDA, &coeffs, grad.view_mut()).unwrap();
+        cpu::squares_and_gradient_into::<K>(boxes, DX, p, &coeffs, grad.view_mut()).unwrap();
     squares.sum() / n
 }
 
