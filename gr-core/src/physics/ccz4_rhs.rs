@@ -29,22 +29,23 @@ pub enum Formulation {
 /// Declares a CCZ4 right-hand-side kernel: the 25 `dt` equations of the CCZ4 (`formulation
 /// ccz4;`) or BSSN (`formulation bssn;`) system with the moving-puncture gauge, written once
 /// here, plus what a theory adds (GRTeclyn's `MatterCCZ4RHS`): extra `fields` and `params`,
-/// `statements` (user functions, `let`s) that the added `terms` use, terms added to the
-/// right-hand sides of K, Θ, Ã_ij and Γ̂^i (the Γ̂^i term enters B^i too, as in GRTeclyn), and
-/// `evolve`, the `dt` equations of the matter fields. Every `dt` output gets the dissipation
+/// terms added to the right-hand sides of K, Θ, Ã_ij and Γ̂^i (the Γ̂^i term enters B^i too, as
+/// in GRTeclyn), `evolve`, the `dt` equations of the matter fields, and last the statements
+/// (user functions, `let`s) that the terms use. The terms may use `ccz4`, 1 in CCZ4 and 0 in
+/// BSSN (a constant: what it multiplies folds away). Every `dt` output gets the dissipation
 /// `sigma`. The inputs are, in order, the 25 CCZ4 variables in GRTL order, then `fields`; the
-/// outputs their right-hand sides, CCZ4 first.
+/// outputs their right-hand sides, CCZ4 first, then those of `evolve`.
 ///
 /// ```
 /// gr_core::ccz4_rhs! {
-///     /// CCZ4 with a cosmological-constant-like density `rho` that does not evolve.
+///     /// CCZ4 with a density `rho` that does not evolve.
 ///     pub struct Dusty;
 ///     formulation ccz4;
 ///     fields { rho } params { G_Newton = 1 }
-///     statements {}
-///     terms { K { + 4 pi G_Newton lapse (-3 rho) } Theta { - 8 pi G_Newton lapse rho }
+///     terms { K { + 4 pi G_Newton lapse * (S - 3 rho) } Theta { - 8 pi G_Newton lapse rho ccz4 }
 ///             A { } Gamma { } }
 ///     evolve {}
+///     let S = 0 rho;
 /// }
 /// # use gr_core::PointKernel;
 /// # assert_eq!(Dusty::INFO.outputs.len(), 25);
@@ -60,9 +61,9 @@ macro_rules! ccz4_rhs {
     // `$z` = 1 (CCZ4) or 0 (BSSN): the terms it multiplies fold away at compile time.
     (@z $z:literal; $(# $attr:tt)* pub struct $name:ident;
      fields { $($fields:tt)* } params { $($params:tt)* }
-     statements { $($statements:tt)* }
      terms { K { $($k:tt)* } Theta { $($theta:tt)* } A { $($a:tt)* } Gamma { $($gamma:tt)* } }
-     evolve { $($evolve:tt)* }) => {
+     evolve { $($evolve:tt)* }
+     $($statements:tt)*) => {
         $crate::constraint! {
             $(# $attr)*
             pub struct $name;
@@ -78,6 +79,7 @@ macro_rules! ccz4_rhs {
                 sigma = 0.1, cosmological_constant = 0, $($params)*
             }
             dissipation(sigma);
+            let ccz4 = $z;
             $($statements)*
             // Z^i / χ = (Γ̂^i − Γ̃^i) / 2 (0 in BSSN).
             let Zc^i = $z/2 (Gamma^i - chris_contracted^i);
@@ -137,7 +139,7 @@ crate::ccz4_rhs! {
     /// defaults.
     pub struct Ccz4Rhs;
     formulation ccz4;
-    fields {} params {} statements {}
+    fields {} params {}
     terms { K {} Theta {} A {} Gamma {} }
     evolve {}
 }
@@ -147,7 +149,7 @@ crate::ccz4_rhs! {
     /// `formulation = 1`; the κ parameters have no effect).
     pub struct BssnRhs;
     formulation bssn;
-    fields {} params {} statements {}
+    fields {} params {}
     terms { K {} Theta {} A {} Gamma {} }
     evolve {}
 }

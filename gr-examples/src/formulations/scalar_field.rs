@@ -19,13 +19,15 @@
 //!
 //! # How the pieces fit
 //!
-//! ρ and S_i are written once (`scalar_field_kernel!`) and go into three generated
+//! ρ and S_i are written once (`scalar_field_kernel!`) and go into the generated
 //! [`gr_core::PointKernel`]s: [`ScalarField`] and [`ScalarFieldEvolved`] compose them with the
 //! GR part of [`gr_core::ccz4_constraints!`] into one fused constraint kernel per Ricci
 //! variant ([`constraints`], [`kernel`]); [`ScalarFieldMatter`] outputs them, for codes that
 //! keep the matter as grid variables: [`matter_sources`] stores them as `rho`, `S1..S3`
 //! (zero on the ghost layers, which no kernel of the same stencil width reads), the form in
-//! which [`gr_core::ccz4::constraints_with_matter`] reads matter.
+//! which [`gr_core::ccz4::constraints_with_matter`] reads matter. [`ScalarFieldRhs`] and
+//! [`ScalarFieldBssnRhs`] put them (with S_ij and S) into the CCZ4 right-hand side of
+//! [`gr_core::ccz4_rhs!`], with the field's own evolution equations.
 
 use gr_core::ccz4::Ricci;
 use gr_core::{cpu, Boxes, GrError, Kernel, PointKernel, Result};
@@ -101,6 +103,71 @@ gr_core::constraint! {
     fn V(phi) = 1/2 m^2 phi^2;
     V = V(phi);
     dVdphi = diff(V(phi), phi);
+}
+
+/// The scalar field's right-hand-side kernel `$name` in formulation `$formulation`
+/// (GRTeclyn's `MatterCCZ4RHS<ScalarField<Potential>>`): the CCZ4 equations of
+/// [`gr_core::ccz4_rhs!`] with the matter terms of `add_emtensor_rhs` (ρ, S_i, S_ij, S of the
+/// field: K ∋ 4πGα(S − 3ρ) in CCZ4, 4πGα(S + ρ) in BSSN; Θ ∋ −8πGαρ in CCZ4; Ã_ij ∋
+/// −8πGχα S_ij^TF; Γ̂^i and B^i ∋ −16πGα h^ij S_j) and the field's own equations
+/// (`matter_rhs_excl_potential` and the potential):
+///
+/// ```text
+/// ∂_tφ = αΠ + β^k∂_kφ
+/// ∂_tΠ = αKΠ + β^k∂_kΠ + h^ij(−½∂_jχ α∂_iφ + χα∂_i∂_jφ + χ∂_iα∂_jφ) − χα h^ij Γ̃^k_ij ∂_kφ − αV′(φ)
+/// ```
+macro_rules! scalar_field_rhs {
+    ($(#[$doc:meta])* $name:ident, $formulation:ident) => {
+        scalar_field_kernel! {
+            gr_core::ccz4_rhs! {
+                $(#[$doc])*
+                pub struct $name;
+                formulation $formulation;
+                fields { phi, Pi }
+                params { G_Newton = 1, m = 0 }
+                terms {
+                    K { + 4 pi G_Newton lapse * (trace_S + rho - 4 ccz4 rho) }
+                    Theta { - 8 pi G_Newton lapse rho ccz4 }
+                    A { - 8 pi G_Newton chi lapse * (Stress_ij - 1/3 h_ij h^kl Stress_kl) }
+                    Gamma { - 16 pi G_Newton lapse h^ij S_j }
+                }
+                evolve {
+                    dt phi = lapse Pi + advec(shift) phi;
+                    dt Pi = lapse K Pi + advec(shift) Pi
+                        + h^ij * (-1/2 d_j chi lapse d_i phi + chi lapse d_i d_j phi
+                                  + chi d_i lapse d_j phi)
+                        - chi lapse h^ij chris^k_ij d_k phi
+                        - lapse diff(V(phi), phi);
+                }
+            }
+            // S_ij (`Stress_ij`: `S_i` is the momentum density) and its trace S.
+            let Stress_ij = -1/2 h_ij V_t / chi + d_i phi d_j phi - h_ij V(phi) / chi;
+            let trace_S = chi h^ij Stress_ij;
+        }
+    };
+}
+
+scalar_field_rhs!(
+    /// The CCZ4 right-hand side with the scalar field as matter (27 outputs: the 25 CCZ4
+    /// variables, then `phi`, `Pi`). Parameters: those of [`gr_core::ccz4_rhs::Ccz4Rhs`], then
+    /// `G_Newton`, `m`.
+    ScalarFieldRhs,
+    ccz4
+);
+scalar_field_rhs!(
+    /// [`ScalarFieldRhs`] in the BSSN formulation.
+    ScalarFieldBssnRhs,
+    bssn
+);
+
+/// The handle of the scalar field's right-hand-side kernel of a formulation
+/// ([`ScalarFieldRhs`] or [`ScalarFieldBssnRhs`]).
+#[must_use]
+pub const fn rhs_kernel(formulation: gr_core::ccz4_rhs::Formulation) -> Kernel {
+    match formulation {
+        gr_core::ccz4_rhs::Formulation::Ccz4 => Kernel::of::<ScalarFieldRhs>(),
+        gr_core::ccz4_rhs::Formulation::Bssn => Kernel::of::<ScalarFieldBssnRhs>(),
+    }
 }
 
 /// The grid variables of the scalar field, in the order a GRTL file written by GRChombo's
