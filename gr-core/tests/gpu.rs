@@ -20,6 +20,10 @@
 //!   cancellation of the ~10³ products of the Ricci tensor and by the second-derivative
 //!   stencils (1/dx² = 256 times differences of values of order 1). The tolerances are 1e-4
 //!   and 1e-5.
+//!
+//! The `f64` shaders compute `exp`, `ln`, `pow` and `tanh` with the generator's polyfills (naga 30
+//! has no correct `f64` transcendentals): [`transcendental_polyfills_within_2_ulp_of_libm`]
+//! compares them with the CPU's libm over every binade and the special values, in ulps.
 
 use std::path::{Path, PathBuf};
 
@@ -30,6 +34,17 @@ use gr_core::rng::SplitMix64;
 use gr_core::tape::Tape;
 use gr_core::{cpu, grtl, npy, Boxes, Device, GrError, PointKernel, Precision};
 use ndarray::{s, Array5};
+
+gr_core::constraint! {
+    /// The transcendental functions of the DSL, each of its own inputs.
+    pub struct Transcendentals;
+    order 4;
+    fields { xexp, xln, xtanh, base, expo }
+    E = exp(xexp);
+    L = ln(xln);
+    T = tanh(xtanh);
+    P = pow(base, expo);
+}
 
 const DX: f64 = 1.0 / 16.0;
 const F64_TOL: f64 = 1e-13;
@@ -304,4 +319,354 @@ fn bad_input_gives_the_cpu_errors() {
         .forward::<Ccz4Metric>(&none, DX, &[0.0], Precision::F64)
         .unwrap();
     assert_eq!(out.shape(), &[0, 4, 12, 12, 12]);
+}
+
+/// A positive double with its exponent uniform in `lo..=hi` (subnormals below -1022) and a
+/// random significand.
+fn binade(rng: &mut SplitMix64, lo: i32, hi: i32) -> f64 {
+    let e = lo + rng.below((hi - lo + 1) as usize) as i32;
+    let bits = rng.next_u64();
+    if e < -1022 {
+        let lead = 1_u64 << (e + 1074);
+        f64::from_bits(lead | (bits & (lead - 1)))
+    } else {
+        f64::from_bits(((e + 1023) as u64) << 52 | (bits & ((1 << 52) - 1)))
+    }
+}
+
+/// ±1 at random.
+fn sign(rng: &mut SplitMix64) -> f64 {
+    if rng.next_u64() & 1 == 0 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+/// `x` and its neighbours `x ± 1 ulp`.
+fn around(x: f64) -> [f64; 3] {
+    [x, x.next_up(), x.next_down()]
+}
+
+/// The distance of `got` from `want` in ulps (the number of doubles between them): 0 for two
+/// NaNs, infinite for a NaN against a number or zeros of opposite signs.
+fn ulps(got: f64, want: f64) -> f64 {
+    if got.is_nan() || want.is_nan() {
+        return if got.is_nan() && want.is_nan() {
+            0.0
+        } else {
+            f64::INFINITY
+        };
+    }
+    if got == 0.0 && want == 0.0 && got.is_sign_negative() != want.is_sign_negative() {
+        return f64::INFINITY;
+    }
+    // The doubles in order as integers: -0 and +0 both map to 0.
+    let ord = |x: f64| {
+        let b = x.to_bits() as i64;
+        if b < 0 {
+            i64::MIN - b
+        } else {
+            b
+        }
+    };
+    (i128::from(ord(got)) - i128::from(ord(want))).unsigned_abs() as f64
+}
+
+/// Inputs of `E = exp(xexp)`: the special values, multiples of ln 2 (results near powers of
+/// two, subnormal ones too) and integers, then half uniform on the finite range, half of
+/// random binade and sign.
+fn exp_inputs(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
+    let mut v = vec![
+        0.0,
+        -0.0,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        f64::MAX,
+        -f64::MAX,
+    ];
+    for x in [
+        709.782712893384,   // largest finite result
+        -745.1332191019411, // smallest subnormal result
+        -708.3964185322641, // smallest normal result
+        3.725290298461914e-9,
+        0.3465735912322998, // 0.5 ln 2
+        1.0397205352783203, // 1.5 ln 2
+        f64::MIN_POSITIVE,
+        5e-324,
+    ] {
+        v.extend(around(x));
+        v.extend(around(-x));
+    }
+    v.extend((-1075..=1024).map(|k| f64::from(k) * std::f64::consts::LN_2));
+    v.extend((-745..=709).map(f64::from));
+    while v.len() < n {
+        v.push(if rng.next_u64() & 1 == 0 {
+            rng.uniform(-746.0, 710.0)
+        } else {
+            sign(rng) * binade(rng, -1074, 9)
+        });
+    }
+    v
+}
+
+/// Inputs of `L = ln(xln)`: the special values (negative ones too), every power of two with its
+/// neighbours, then positive doubles of random binade, near 1, and in [1/2, 2).
+fn ln_inputs(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
+    let mut v = vec![
+        0.0,
+        -0.0,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        -1.0,
+        -5e-324,
+    ];
+    v.extend([
+        f64::MAX,
+        -f64::MAX,
+        f64::MIN_POSITIVE,
+        std::f64::consts::E,
+        3.0,
+    ]);
+    v.extend(around(1.0));
+    v.extend(around(std::f64::consts::SQRT_2));
+    v.extend((-1074..=1023).flat_map(|k| around(2f64.powi(k))));
+    while v.len() < n {
+        v.push(match rng.below(4) {
+            0 | 1 => binade(rng, -1074, 1023),
+            2 => 1.0 + sign(rng) * binade(rng, -53, -2),
+            _ => rng.uniform(0.5, 2.0),
+        });
+    }
+    v
+}
+
+/// Inputs of `T = tanh(xtanh)`: the special values and the thresholds, then half uniform in
+/// (-22, 22), half of random binade and sign.
+fn tanh_inputs(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
+    let mut v = vec![
+        0.0,
+        -0.0,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        f64::MAX,
+        -f64::MAX,
+    ];
+    for x in [22.0, 7.450580596923828e-9, 1.0, 0.5493061443340549, 5e-324] {
+        v.extend(around(x));
+        v.extend(around(-x));
+    }
+    while v.len() < n {
+        v.push(if rng.next_u64() & 1 == 0 {
+            rng.uniform(-22.0, 22.0)
+        } else {
+            sign(rng) * binade(rng, -1074, 1023)
+        });
+    }
+    v
+}
+
+/// Inputs of `P = pow(base, expo)`: every pair of special bases and exponents (zeros, infinities,
+/// NaN, ±1, odd and even integers, halves, huge), then results over the whole range, negative
+/// bases with integer exponents, bases within 2^-20 of 1 with huge exponents, and small
+/// exponents.
+fn pow_inputs(n: usize, rng: &mut SplitMix64) -> (Vec<f64>, Vec<f64>) {
+    let bases = [
+        0.0,
+        -0.0,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        1.0,
+        -1.0,
+        2.0,
+        -2.0,
+        0.5,
+        -0.5,
+        3.0,
+        -3.0,
+        1.0 + f64::EPSILON,
+        1.0 - f64::EPSILON / 2.0,
+        -1.0 - f64::EPSILON,
+        5e-324,
+        -5e-324,
+        f64::MIN_POSITIVE,
+        f64::MAX,
+        -f64::MAX,
+        10.0,
+        0.1,
+        1e-300,
+        -1e300,
+    ];
+    let odd = 4503599627370497.0; // 2^52 + 1
+    let exponents = [
+        0.0,
+        -0.0,
+        1.0,
+        -1.0,
+        2.0,
+        -2.0,
+        3.0,
+        -3.0,
+        0.5,
+        -0.5,
+        1.5,
+        -1.5,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        1075.0,
+        -1075.0,
+        1024.0,
+        -1024.0,
+        1e300,
+        -1e300,
+        9007199254740992.0,
+        9007199254740994.0,
+        odd,
+        -odd,
+        2147483649.0,
+        3.7e19,
+        0.1,
+        -1074.5,
+    ];
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for &x in &bases {
+        for &y in &exponents {
+            a.push(x);
+            b.push(y);
+        }
+    }
+    while a.len() < n {
+        let (x, y) = match rng.below(5) {
+            0 | 1 => {
+                let x = if rng.next_u64() & 1 == 0 {
+                    binade(rng, -1074, 1023)
+                } else {
+                    1.0 + sign(rng) * binade(rng, -40, -2)
+                };
+                (x, rng.uniform(-746.0, 710.0) / x.ln())
+            }
+            2 => (
+                -binade(rng, -20, 20),
+                (rng.below(601) as f64 - 300.0).copysign(sign(rng)),
+            ),
+            3 => (
+                1.0 + sign(rng) * (rng.below(1 << 20) as f64) * f64::EPSILON,
+                sign(rng) * rng.uniform(2147483648.0, 9.2e18),
+            ),
+            _ => (binade(rng, -1074, 1023), rng.uniform(-5.0, 5.0)),
+        };
+        a.push(x);
+        b.push(y);
+    }
+    (a, b)
+}
+
+/// The `f64` shaders' `exp`, `ln`, `tanh` and `pow` (the generator's polyfills) against the
+/// CPU executor's, which are libm's: within 2 ulps at every input, special values included
+/// (NaN for NaN, signed zeros and infinities). Measured on lavapipe: exp, ln, pow 1 ulp, tanh
+/// 2 (the polyfill is within 0.52 ulp of the exact tanh, glibc's tanh up to 2.1 ulp off it).
+#[test]
+fn transcendental_polyfills_within_2_ulp_of_libm() {
+    let c = ctx();
+    let (nb, ni) = (2, 64);
+    let n = nb * ni * ni * ni;
+    let mut rng = SplitMix64(0x5EED);
+    let (base, expo) = pow_inputs(n, &mut rng);
+    let inputs = [
+        exp_inputs(n, &mut rng),
+        ln_inputs(n, &mut rng),
+        tanh_inputs(n, &mut rng),
+        base,
+        expo,
+    ];
+    let info = Transcendentals::INFO;
+    let g = info.ghost();
+    let mut data = Array5::from_elem((nb, inputs.len(), ni + 2 * g, ni + 2 * g, ni + 2 * g), 1.0);
+    for (k, values) in inputs.iter().enumerate() {
+        assert_eq!(values.len(), n, "{}", info.inputs[k]);
+        let mut interior = data.slice_mut(s![.., k, g..g + ni, g..g + ni, g..g + ni]);
+        for (d, &x) in interior.iter_mut().zip(values) {
+            *d = x;
+        }
+    }
+    let vars = info.inputs.iter().map(|v| v.to_string()).collect();
+    let boxes = Boxes::new(data, vars).unwrap();
+    let cpu = cpu::forward::<Transcendentals>(&boxes, DX, &[]).unwrap();
+    let gpu = c
+        .forward::<Transcendentals>(&boxes, DX, &[], Precision::F64)
+        .unwrap();
+    let mut failures = Vec::new();
+    for (k, name) in ["exp", "ln", "tanh", "pow"].into_iter().enumerate() {
+        let args = |i: usize| {
+            let a: Vec<String> = match k {
+                3 => vec![inputs[3][i], inputs[4][i]],
+                _ => vec![inputs[k][i]],
+            }
+            .iter()
+            .map(|x| format!("{x:e}"))
+            .collect();
+            a.join(", ")
+        };
+        let (want, got) = (
+            cpu.slice(s![.., k, .., .., ..]),
+            gpu.slice(s![.., k, .., .., ..]),
+        );
+        let mut counts = [0_usize; 3];
+        let mut worst = (0.0, 0);
+        for (i, (&w, &g)) in want.iter().zip(got.iter()).enumerate() {
+            let u = ulps(g, w);
+            counts[(u as usize).min(2)] += 1;
+            if u > worst.0 {
+                worst = (u, i);
+            }
+        }
+        let (u, i) = worst;
+        println!(
+            "{name}: max {u} ulp at {name}({}) = {:e} (libm {:e}); {} exact, {} within 1 ulp",
+            args(i),
+            got.iter().nth(i).unwrap(),
+            want.iter().nth(i).unwrap(),
+            counts[0],
+            counts[1]
+        );
+        if u > 2.0 {
+            failures.push(format!("{name}({}): {u} ulp", args(i)));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}
+
+/// The adjoint shaders of the polyfills (the derivative of `pow` calls `pow` and `ln`) run and
+/// match the CPU's on moderate inputs.
+#[test]
+fn transcendental_adjoint_f64_matches_cpu() {
+    let c = ctx();
+    let mut rng = SplitMix64(11);
+    let n = 12;
+    let ranges = [
+        (-5.0, 5.0),
+        (0.1, 10.0),
+        (-3.0, 3.0),
+        (0.1, 10.0),
+        (-3.0, 3.0),
+    ];
+    let mut data = Array5::zeros((2, ranges.len(), n, n, n));
+    for (k, &(lo, hi)) in ranges.iter().enumerate() {
+        data.slice_mut(s![.., k, .., .., ..])
+            .mapv_inplace(|_| rng.uniform(lo, hi));
+    }
+    let vars = Transcendentals::INFO
+        .inputs
+        .iter()
+        .map(|v| v.to_string())
+        .collect();
+    let boxes = Boxes::new(data, vars).unwrap();
+    let e = adjoint_error::<Transcendentals>(c, &boxes, &[], Precision::F64);
+    println!("transcendentals adjoint f64: max |gpu - cpu| / max |cpu| = {e:e}");
+    assert!(e <= F64_TOL, "{e:e}");
 }

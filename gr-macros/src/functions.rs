@@ -1,9 +1,11 @@
 //! The DSL's built-in scalar functions, in one table: for each its name, arity, the method of
-//! `gr_core::Real` the Rust code calls, its WGSL spelling, whether WGSL has a correct `f64`
-//! version, its constant folding and its derivative rule. The checker, the expander, the
-//! DAG, the adjoint and both emitters read this table, so a new function is one entry.
+//! `gr_core::Real` the Rust code calls, its WGSL spelling, the polyfill of the `f64` shaders
+//! where WGSL's own `f64` function is wrong, its constant folding and its derivative rule.
+//! The checker, the expander, the DAG, the adjoint and both emitters read this table, so a
+//! new function is one entry.
 
 use crate::dag::{Dag, N};
+use crate::emit::wgsl_math::{self, Polyfill};
 
 /// Writes a call in WGSL: `(arguments, zero, one)` (the constants in the shader's precision).
 pub type WgslSpelling = fn(&[String], &str, &str) -> String;
@@ -18,11 +20,12 @@ pub enum Kind {
     Op {
         /// The method of `gr_core::Real` the Rust code calls (`Real::sqrt(x)`).
         rust: &'static str,
-        /// Its WGSL spelling.
+        /// Its WGSL spelling (of the `f32` shaders only, where `wgsl_f64` is set).
         wgsl: WgslSpelling,
-        /// Whether WGSL has a correct `f64` version (naga 30 emits invalid SPIR-V for the
-        /// `f64` transcendentals).
-        wgsl_f64: bool,
+        /// The function the `f64` shaders call instead, where WGSL's own is wrong in `f64`
+        /// (naga 30 emits invalid SPIR-V for the `f64` transcendentals); `None`: `wgsl` is
+        /// right in both precisions.
+        wgsl_f64: Option<&'static Polyfill>,
         /// Floating-point operations counted for one call.
         flops: usize,
         /// Its value on constant arguments.
@@ -98,7 +101,7 @@ pub const FUNCTIONS: &[Function] = &[
         kind: Kind::Op {
             rust: "sqrt",
             wgsl: |a, _, _| unary("sqrt", a),
-            wgsl_f64: true,
+            wgsl_f64: None,
             flops: 1,
             fold: |x| x[0].sqrt(),
             // d√a = da / (2√a)
@@ -116,7 +119,7 @@ pub const FUNCTIONS: &[Function] = &[
         kind: Kind::Op {
             rust: "abs",
             wgsl: |a, _, _| unary("abs", a),
-            wgsl_f64: true,
+            wgsl_f64: None,
             flops: 0,
             fold: |x| x[0].abs(),
             chain: Some(|d, _, a, _, s| {
@@ -133,7 +136,7 @@ pub const FUNCTIONS: &[Function] = &[
         kind: Kind::Op {
             rust: "exp",
             wgsl: |a, _, _| unary("exp", a),
-            wgsl_f64: false,
+            wgsl_f64: Some(&wgsl_math::EXP),
             flops: 1,
             fold: |x| x[0].exp(),
             chain: Some(|d, n, _, _, s| d.mul(s, n)),
@@ -147,7 +150,7 @@ pub const FUNCTIONS: &[Function] = &[
         kind: Kind::Op {
             rust: "ln",
             wgsl: |a, _, _| unary("log", a),
-            wgsl_f64: false,
+            wgsl_f64: Some(&wgsl_math::LOG),
             flops: 1,
             fold: |x| x[0].ln(),
             chain: Some(|d, _, a, _, s| d.div(s, a[0])),
@@ -161,7 +164,7 @@ pub const FUNCTIONS: &[Function] = &[
         kind: Kind::Op {
             rust: "powf",
             wgsl: |a, _, _| format!("pow({}, {})", a[0], a[1]),
-            wgsl_f64: false,
+            wgsl_f64: Some(&wgsl_math::POW),
             flops: 1,
             fold: |x| x[0].powf(x[1]),
             // d(a^b) = b a^(b−1) da + ln(a) a^b db
@@ -189,7 +192,7 @@ pub const FUNCTIONS: &[Function] = &[
             // Clamped: some drivers compute tanh through exp, which overflows in f32 (and
             // tanh(±20) is ±1 in f32 already).
             wgsl: |a, _, _| format!("tanh(clamp({}, -20.0, 20.0))", a[0]),
-            wgsl_f64: false,
+            wgsl_f64: Some(&wgsl_math::TANH),
             flops: 1,
             fold: |x| x[0].tanh(),
             // d tanh(a) = (1 − tanh²(a)) da
@@ -210,7 +213,7 @@ pub const FUNCTIONS: &[Function] = &[
             rust: "max",
             // The CPU semantics exactly: `a` when a >= b (also for NaN comparisons).
             wgsl: |a, _, _| format!("select({}, {}, {} >= {})", a[1], a[0], a[0], a[1]),
-            wgsl_f64: true,
+            wgsl_f64: None,
             flops: 1,
             fold: |x| x[0].max(x[1]),
             chain: Some(|d, _, a, k, s| {
@@ -249,7 +252,7 @@ pub const FUNCTIONS: &[Function] = &[
                     x = a[0]
                 )
             },
-            wgsl_f64: true,
+            wgsl_f64: None,
             flops: 0,
             fold: |x| {
                 if x[0] > 0.0 {
@@ -271,7 +274,7 @@ pub const FUNCTIONS: &[Function] = &[
         kind: Kind::Op {
             rust: "ge01",
             wgsl: |a, zero, one| format!("select({zero}, {one}, {} >= {})", a[0], a[1]),
-            wgsl_f64: true,
+            wgsl_f64: None,
             flops: 0,
             fold: |x| if x[0] >= x[1] { 1.0 } else { 0.0 },
             chain: None,

@@ -6,6 +6,7 @@
 
 pub mod rust;
 pub mod wgsl;
+pub mod wgsl_math;
 
 use crate::dag::{Dag, Op, N};
 use crate::functions::{Kind, F};

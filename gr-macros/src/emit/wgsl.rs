@@ -16,9 +16,13 @@
 //!
 //! Dispatch: one invocation per point, workgroups of 64, `id = gid.x + gid.y · 64 · nwg.x`.
 //! The stencil taps come from the host (`gr_core::Stencil`), so the weights are defined once.
+//!
+//! In `f64` the transcendental functions are the polyfills of [`wgsl_math`], written after the
+//! bindings of the shaders that call them.
 
 use std::fmt::Write;
 
+use super::wgsl_math::{self, Polyfill};
 use super::{schedule, Value};
 use crate::dag::{Dag, Op, N};
 use crate::expand::D1Kind;
@@ -27,7 +31,7 @@ use crate::functions::Kind;
 /// Floating-point type of a shader.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub enum Precision {
-    /// `f64` (needs `SHADER_F64`; no transcendental functions in naga 30).
+    /// `f64` (needs `SHADER_F64`; the transcendental functions are polyfills).
     F64,
     /// `f32`.
     F32,
@@ -70,12 +74,14 @@ impl Wgsl {
         }
     }
 
-    /// The statements computing every sink, `(target, node)`, one per line.
-    fn code(&self, dag: &Dag, sinks: &[(String, N)]) -> String {
+    /// The statements computing every sink, `(target, node)`, one per line, and the
+    /// polyfills they call.
+    fn code(&self, dag: &Dag, sinks: &[(String, N)]) -> (String, Vec<&'static Polyfill>) {
         let nodes: Vec<N> = sinks.iter().map(|s| s.1).collect();
         let v = |x: N| format!("v{x}");
         let neg = |x: N, n: bool| if n { format!("-{}", v(x)) } else { v(x) };
         let mut code = String::new();
+        let mut polyfills = Vec::new();
         for step in schedule(dag, &nodes).steps {
             let expr = match &step.value {
                 Value::Fma {
@@ -93,11 +99,17 @@ impl Wgsl {
                 Value::Recip(a) => format!("{} / {}", self.lit(1.0), v(*a)),
                 Value::Neg(a) => format!("-{}", v(*a)),
                 Value::Call(f, args) => {
-                    let Kind::Op { wgsl, .. } = f.spec().kind else {
+                    let Kind::Op { wgsl, wgsl_f64, .. } = f.spec().kind else {
                         unreachable!("a lowered function has no node of its own")
                     };
                     let args: Vec<String> = args.iter().map(|&a| v(a)).collect();
-                    wgsl(&args, &self.lit(0.0), &self.lit(1.0))
+                    match wgsl_f64.filter(|_| self.0 == Precision::F64) {
+                        Some(p) => {
+                            polyfills.push(p);
+                            format!("{}({})", p.name, args.join(", "))
+                        }
+                        None => wgsl(&args, &self.lit(0.0), &self.lit(1.0)),
+                    }
                 }
             };
             let _ = writeln!(code, "let v{} = {expr};", step.node);
@@ -105,7 +117,7 @@ impl Wgsl {
                 let _ = writeln!(code, "{} = v{};", sinks[k].0, step.node);
             }
         }
-        code
+        (code, polyfills)
     }
 }
 
@@ -144,9 +156,8 @@ impl Layout<'_> {
     }
 }
 
-/// Why the DAG part reachable from `roots` has no shader in precision `p`, if it has none:
-/// it uses a function that WGSL lacks in `f64` (naga 30 emits invalid SPIR-V for the `f64`
-/// transcendentals), or a constant out of the precision's range.
+/// Why the DAG part reachable from `roots` has no shader in precision `p`, if it has none: a
+/// constant out of the precision's range.
 pub fn obstacle(p: Precision, dag: &Dag, roots: &[N]) -> Option<String> {
     let mut seen = vec![false; dag.ops.len()];
     let mut stack: Vec<N> = roots.to_vec();
@@ -155,29 +166,18 @@ pub fn obstacle(p: Precision, dag: &Dag, roots: &[N]) -> Option<String> {
             continue;
         }
         let op = dag.ops[x as usize];
-        match op {
-            Op::F1(f, _) | Op::F2(f, ..) if p == Precision::F64 => {
-                if let Kind::Op {
-                    wgsl_f64: false, ..
-                } = f.spec().kind
-                {
-                    return Some(format!("uses `{}`, which WGSL has no correct f64 version of (naga 30 emits invalid SPIR-V for f64 transcendentals): run it on the CPU, or in f32 on the GPU", f.spec().name));
-                }
+        if let Op::Const(b) = op {
+            let v = f64::from_bits(b);
+            let finite = match p {
+                Precision::F64 => v.is_finite(),
+                Precision::F32 => (v as f32).is_finite(),
+            };
+            if !finite {
+                return Some(format!(
+                    "has the constant {v:e}, which is out of the range of {}: run it on the CPU",
+                    p.ty()
+                ));
             }
-            Op::Const(b) => {
-                let v = f64::from_bits(b);
-                let finite = match p {
-                    Precision::F64 => v.is_finite(),
-                    Precision::F32 => (v as f32).is_finite(),
-                };
-                if !finite {
-                    return Some(format!(
-                        "has the constant {v:e}, which is out of the range of {}: run it on the CPU",
-                        p.ty()
-                    ));
-                }
-            }
-            _ => {}
         }
         stack.extend(op.args());
     }
@@ -254,19 +254,22 @@ const ENTRY: &str = "@compute @workgroup_size(64)\nfn main(@builtin(global_invoc
 /// The forward shader: one invocation per interior point.
 pub fn forward(p: Precision, l: &Layout, name: &str, dag: &Dag, outputs: &[N]) -> String {
     let t = p.ty();
-    let mut s = header(p, l, "forward", name);
-    let _ = writeln!(
-        s,
-        "@group(0) @binding(3) var<storage, read_write> out: array<{t}>;\n"
-    );
-    s.push_str(ENTRY);
-    s.push_str(&point_prologue(p, l, true));
     let sinks: Vec<(String, N)> = outputs
         .iter()
         .enumerate()
         .map(|(k, &o)| (format!("out[(b * {}u + {k}u) * ni3 + r]", l.n_out), o))
         .collect();
-    s.push_str(&indent(&Wgsl(p).code(dag, &sinks)));
+    let (code, polyfills) = Wgsl(p).code(dag, &sinks);
+    let mut s = header(p, l, "forward", name);
+    let _ = writeln!(
+        s,
+        "@group(0) @binding(3) var<storage, read_write> out: array<{t}>;"
+    );
+    s.push_str(&wgsl_math::prelude(&polyfills));
+    s.push('\n');
+    s.push_str(ENTRY);
+    s.push_str(&point_prologue(p, l, true));
+    s.push_str(&indent(&code));
     s.push_str("}\n");
     s
 }
@@ -283,20 +286,6 @@ pub fn adjoint(
     d2: &[Option<N>],
 ) -> String {
     let t = p.ty();
-    let mut s = header(p, l, "pointwise adjoint", name);
-    let _ = writeln!(
-        s,
-        "@group(0) @binding(3) var<storage, read> out_bar: array<{t}>;\n@group(0) @binding(4) var<storage, read_write> grad: array<{t}>;\n@group(0) @binding(5) var<storage, read_write> slot_bar: array<{t}>;\n"
-    );
-    s.push_str(ENTRY);
-    s.push_str(&point_prologue(p, l, true));
-    for k in 0..l.n_out {
-        let _ = writeln!(
-            s,
-            "    let ob{k} = out_bar[(b * {}u + {k}u) * ni3 + r];",
-            l.n_out
-        );
-    }
     let mut sinks = Vec::new();
     let mut zeros = String::new();
     for (k, r) in u.iter().enumerate() {
@@ -313,7 +302,24 @@ pub fn adjoint(
             }
         }
     }
-    s.push_str(&indent(&Wgsl(p).code(dag, &sinks)));
+    let (code, polyfills) = Wgsl(p).code(dag, &sinks);
+    let mut s = header(p, l, "pointwise adjoint", name);
+    let _ = writeln!(
+        s,
+        "@group(0) @binding(3) var<storage, read> out_bar: array<{t}>;\n@group(0) @binding(4) var<storage, read_write> grad: array<{t}>;\n@group(0) @binding(5) var<storage, read_write> slot_bar: array<{t}>;"
+    );
+    s.push_str(&wgsl_math::prelude(&polyfills));
+    s.push('\n');
+    s.push_str(ENTRY);
+    s.push_str(&point_prologue(p, l, true));
+    for k in 0..l.n_out {
+        let _ = writeln!(
+            s,
+            "    let ob{k} = out_bar[(b * {}u + {k}u) * ni3 + r];",
+            l.n_out
+        );
+    }
+    s.push_str(&indent(&code));
     s.push_str(&zeros);
     s.push_str("}\n");
     s
