@@ -535,29 +535,19 @@ fn check_wgsl(info: KernelInfo) {
         info.forward_ops,
         info.adjoint_ops
     );
-    let f32 = info
-        .wgsl_f32
-        .unwrap_or_else(|e| panic!("{}: no f32 shaders: {e}", info.name));
-    wgsl::validate_set(info.name, "f32", &f32, false);
-    match info.wgsl_f64 {
-        Ok(s) => wgsl::validate_set(info.name, "f64", &s, true),
-        // The cutoff's exp: WGSL has no correct f64 exp in naga 30.
-        Err(e) => assert!(
-            e.contains("uses `exp`") && e.contains("in f32 on the GPU"),
-            "{}: {e}",
-            info.name
-        ),
+    for (prec, shaders, f64) in [("f32", info.wgsl_f32, false), ("f64", info.wgsl_f64, true)] {
+        let s = shaders.unwrap_or_else(|e| panic!("{}: no {prec} shaders: {e}", info.name));
+        wgsl::validate_set(info.name, prec, &s, f64);
     }
 }
 
+/// Both precisions, the Gauss–Bonnet cutoff's `exp` too (a polyfill in f64).
 #[test]
-fn shaders_validate_and_f64_exp_is_refused_with_the_reason() {
+fn shaders_validate_in_both_precisions() {
     check_wgsl(GaussBonnet::INFO);
     check_wgsl(GaussBonnetMatter::INFO);
     check_wgsl(Horndeski::INFO);
     check_wgsl(ScalarFieldPotential::INFO);
-    assert!(GaussBonnet::INFO.wgsl_f64.is_err());
-    assert!(Horndeski::INFO.wgsl_f64.is_ok());
 }
 
 #[test]

@@ -69,8 +69,8 @@ fn the_dump_directory_is_declared_to_rustc() {
 fn tanh_is_a_built_in_function() {
     let c = code("pub struct Kern; fields { K } X = tanh(K);");
     assert!(c.contains("Real :: tanh"), "{c}");
-    // WGSL has no correct f64 tanh in naga 30: no f64 shaders, but f32 ones.
-    assert!(c.contains("uses `tanh`"), "{c}");
+    // The f64 shaders call the polyfill (naga 30 has no correct f64 tanh), the f32 ones WGSL's.
+    assert!(c.contains("gr_tanh("), "{c}");
     assert!(c.contains("tanh(clamp("), "{c}");
 }
 

@@ -32,8 +32,8 @@
 //!   ∂∂γ (no conformal decomposition): the oracle of the conformal form.
 //!
 //! Parameters of all three, in this order: `G_Newton, lambda_GB, beta_GB, cutoff_GB,
-//! factor_GB, g2, m`. The cutoff's `exp` has no f64 WGSL version (naga 30): the kernels'
-//! `INFO.wgsl_f64` is an error that says so, their f32 shaders exist.
+//! factor_GB, g2, m`. In the f64 shaders the cutoff's `exp` is the generator's polyfill (naga
+//! 30 has no correct f64 `exp`).
 
 use gr_core::constraint;
 
