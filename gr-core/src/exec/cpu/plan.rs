@@ -23,9 +23,15 @@ enum SlotKind {
     Pure(usize),
     /// Mixed second derivative: the first derivative along both axes.
     Mixed(usize, usize),
-    /// Any other 1-D stencil along the axis of stride `s` (one-sided, dissipation): the
-    /// weight of offset `k − 3` at `k`, zero where the stencil has no tap.
-    Line(usize, [f64; MAX_SHIFTS]),
+    /// Any other 1-D stencil along the axis of stride `stride` (one-sided, dissipation): its
+    /// first `len` taps `(k, w)`, the weight `w` of offset `k − 3`; `fused` sums them by FMA,
+    /// else each product is rounded before it is added.
+    Line {
+        stride: usize,
+        taps: [(usize, f64); MAX_SHIFTS],
+        len: usize,
+        fused: bool,
+    },
 }
 
 /// The x-profile of a [`GatherTap`]: which weights along x multiply it.
@@ -145,11 +151,18 @@ impl Plan {
                 let x = (d.axis == 0).then_some((AlongX::D1, None));
                 (SlotKind::D1(stride(d.axis)), x)
             } else {
-                let mut w = [0.0; MAX_SHIFTS];
-                for &(o, c) in st.taps() {
-                    w[(o[d.axis.min(2)] + 3) as usize] = c;
+                let mut taps = [(0, 0.0); MAX_SHIFTS];
+                for (t, &(o, c)) in taps.iter_mut().zip(st.taps()) {
+                    *t = ((o[d.axis.min(2)] + 3) as usize, c);
                 }
-                (SlotKind::Line(stride(d.axis), w), None)
+                let line = SlotKind::Line {
+                    stride: stride(d.axis),
+                    taps,
+                    len: st.taps().len().min(MAX_SHIFTS),
+                    // The dissipation as GRTeclyn sums it (see `eval_slots`).
+                    fused: d.kind != D1Kind::Dissipation,
+                };
+                (line, None)
             };
             stencils.push((check_input(d.input)?, st, kind, x));
         }
@@ -320,17 +333,25 @@ impl Plan {
                     }
                     acc
                 }
-                SlotKind::Line(s, w) => {
-                    // Offsets −3..=3 (the plan's ghost width is 3 for these stencils). As
-                    // GRTeclyn writes them: each product rounded, summed from the left (no
-                    // FMA), so that a right-hand side that is dissipation alone (BSSN's Θ, a
-                    // sum that cancels to 1e-5 of its terms) agrees with GRTeclyn's to the
-                    // rounding of its own size.
+                SlotKind::Line {
+                    stride,
+                    ref taps,
+                    len,
+                    fused,
+                } => {
+                    // Offsets −3..=3 (the plan's ghost width is 3 for these stencils). The
+                    // dissipation is summed as GRTeclyn writes it: each product rounded, from
+                    // the left (no FMA), so that a right-hand side that is dissipation alone
+                    // (BSSN's Θ, a sum that cancels to 1e-5 of its terms) agrees with
+                    // GRTeclyn's to the rounding of its own size.
                     let mut acc = S::from_f64(0.0);
-                    for (k, &w) in w.iter().enumerate() {
-                        if w != 0.0 {
-                            acc += ld(c + k * s - 3 * s) * S::from_f64(w);
-                        }
+                    for &(k, w) in &taps[..len] {
+                        let x = ld(c + k * stride - 3 * stride);
+                        acc = if fused {
+                            x.mul_add(S::from_f64(w), acc)
+                        } else {
+                            acc + x * S::from_f64(w)
+                        };
                     }
                     acc
                 }
