@@ -373,19 +373,22 @@ fn ulps(got: f64, want: f64) -> f64 {
     (i128::from(ord(got)) - i128::from(ord(want))).unsigned_abs() as f64
 }
 
+/// The special values every function is checked at.
+const SPECIAL: [f64; 7] = [
+    0.0,
+    -0.0,
+    f64::INFINITY,
+    f64::NEG_INFINITY,
+    f64::NAN,
+    f64::MAX,
+    -f64::MAX,
+];
+
 /// Inputs of `E = exp(xexp)`: the special values, multiples of ln 2 (results near powers of
 /// two, subnormal ones too) and integers, then half uniform on the finite range, half of
 /// random binade and sign.
 fn exp_inputs(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
-    let mut v = vec![
-        0.0,
-        -0.0,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::NAN,
-        f64::MAX,
-        -f64::MAX,
-    ];
+    let mut v = SPECIAL.to_vec();
     for x in [
         709.782712893384,   // largest finite result
         -745.1332191019411, // smallest subnormal result
@@ -446,15 +449,7 @@ fn ln_inputs(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
 /// Inputs of `T = tanh(xtanh)`: the special values and the thresholds, then half uniform in
 /// (-22, 22), half of random binade and sign.
 fn tanh_inputs(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
-    let mut v = vec![
-        0.0,
-        -0.0,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::NAN,
-        f64::MAX,
-        -f64::MAX,
-    ];
+    let mut v = SPECIAL.to_vec();
     for x in [22.0, 7.450580596923828e-9, 1.0, 0.5493061443340549, 5e-324] {
         v.extend(around(x));
         v.extend(around(-x));

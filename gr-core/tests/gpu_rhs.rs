@@ -115,32 +115,25 @@ fn advection_dissipation_and_pow_on_the_gpu_match_the_cpu() {
     );
 }
 
-#[test]
-#[ignore = "lavapipe compiles the whole-kernel shaders in minutes: run with --ignored"]
-fn rhs_f64_on_the_gpu_matches_the_cpu() {
+/// The whole CCZ4 and BSSN kernels in `prec`: forward and adjoint within `tol` of the CPU's.
+fn whole_kernels(prec: Precision, tol: f64) {
     let b = random_state();
-    for (ef, ev, ea) in [
-        errors::<Ccz4Rhs>(&b, Precision::F64),
-        errors::<BssnRhs>(&b, Precision::F64),
-    ] {
+    for (ef, ev, ea) in [errors::<Ccz4Rhs>(&b, prec), errors::<BssnRhs>(&b, prec)] {
         assert!(
-            ef <= 1e-13 && ea <= 1e-13,
-            "f64: forward {ef:e} ({ev:e}), adjoint {ea:e}"
+            ef <= tol && ea <= tol,
+            "{prec}: forward {ef:e} ({ev:e}), adjoint {ea:e}"
         );
     }
 }
 
 #[test]
 #[ignore = "lavapipe compiles the whole-kernel shaders in minutes: run with --ignored"]
+fn rhs_f64_on_the_gpu_matches_the_cpu() {
+    whole_kernels(Precision::F64, 1e-13);
+}
+
+#[test]
+#[ignore = "lavapipe compiles the whole-kernel shaders in minutes: run with --ignored"]
 fn rhs_f32_on_the_gpu_is_within_its_rounding() {
-    let b = random_state();
-    for (ef, ev, ea) in [
-        errors::<Ccz4Rhs>(&b, Precision::F32),
-        errors::<BssnRhs>(&b, Precision::F32),
-    ] {
-        assert!(
-            ef <= 1e-5 && ea <= 1e-5,
-            "f32: forward {ef:e} ({ev:e}), adjoint {ea:e}"
-        );
-    }
+    whole_kernels(Precision::F32, 1e-5);
 }

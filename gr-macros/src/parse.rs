@@ -395,15 +395,12 @@ fn parse_stmt(c: &mut Cursor) -> Result<Stmt> {
 /// Parses `dissipation(sigma);` or `dissipation(sigma) except X, Y;`.
 fn parse_dissipation(c: &mut Cursor) -> Result<Dissipation> {
     let kw = c.ident("`dissipation`")?;
-    let (inner, end) = c.group(Delimiter::Parenthesis, "`(sigma)` after `dissipation`")?;
-    let mut a = Cursor::new(inner, end);
-    let sigma = scalar_name(&mut a, "dissipation parameter")?;
-    if !a.at_end() {
-        return Err(Error::new(
-            a.span(),
-            "`dissipation` takes one parameter, e.g. `dissipation(sigma);`",
-        ));
-    }
+    let sigma = name_in_parens(
+        c,
+        "`(sigma)` after `dissipation`",
+        "the dissipation parameter",
+        "`dissipation` takes one parameter, e.g. `dissipation(sigma);`",
+    )?;
     let mut except = Vec::new();
     if c.is_ident("except") {
         c.next();
@@ -509,6 +506,18 @@ fn bare_name(c: &mut Cursor, what: &str) -> Result<Ident> {
         ));
     }
     Ok(id)
+}
+
+/// The one name in the parentheses that come next (`(sigma)`, `(shift)`): `group` says what
+/// the parentheses are, `what` what the name names, `one` the error for more than a name.
+fn name_in_parens(c: &mut Cursor, group: &str, what: &str, one: &str) -> Result<Ident> {
+    let (inner, end) = c.group(Delimiter::Parenthesis, group)?;
+    let mut a = Cursor::new(inner, end);
+    let name = bare_name(&mut a, what)?;
+    if !a.at_end() {
+        return Err(Error::new(a.span(), one));
+    }
+    Ok(name)
 }
 
 /// Parses `fn name(a, b) = expr;` (after the `fn` keyword is seen).
@@ -711,15 +720,12 @@ fn parse_atom(c: &mut Cursor) -> Result<Expr> {
             }
             if s == "advec" && paren_next {
                 c.next();
-                let (inner, end) = c.group(Delimiter::Parenthesis, "`(vector)` after `advec`")?;
-                let mut a = Cursor::new(inner, end);
-                let vector = bare_name(&mut a, "the advecting vector field")?;
-                if !a.at_end() {
-                    return Err(Error::new(
-                        a.span(),
-                        "`advec` takes the name of one vector field, e.g. `advec(shift) K`",
-                    ));
-                }
+                let vector = name_in_parens(
+                    c,
+                    "`(vector)` after `advec`",
+                    "the advecting vector field",
+                    "`advec` takes the name of one vector field, e.g. `advec(shift) K`",
+                )?;
                 if !starts_atom(c) {
                     return Err(Error::new(
                         c.span(),

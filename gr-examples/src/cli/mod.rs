@@ -287,15 +287,26 @@ pub(crate) fn positive_f64(s: &str) -> std::result::Result<f64, String> {
 /// Parses a box size: points per edge, ghosts included, at least 5 (the constraints need 2
 /// ghost points on each face and at least one interior point).
 pub(crate) fn box_size(s: &str) -> std::result::Result<usize, String> {
+    box_size_with_ghosts(s, 2, "the constraints")
+}
+
+/// Parses a box size with at least one interior point for a kernel (`what`) that needs
+/// `ghosts` ghost points on each face.
+pub(crate) fn box_size_with_ghosts(
+    s: &str,
+    ghosts: usize,
+    what: &str,
+) -> std::result::Result<usize, String> {
     let n: usize = s
         .trim()
         .parse()
         .map_err(|_| format!("`{s}` is not a positive integer"))?;
-    if n >= 5 {
+    let min = 2 * ghosts + 1;
+    if n >= min {
         Ok(n)
     } else {
         Err(format!(
-            "{n} points per edge leave no interior point: the constraints need 2 ghost points on each face, so at least 5"
+            "{n} points per edge leave no interior point: {what} need {ghosts} ghost points on each face, so at least {min}"
         ))
     }
 }

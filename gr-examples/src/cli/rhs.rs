@@ -80,17 +80,7 @@ pub struct RhsArgs {
 /// Parses a box size for the right-hand side: at least 7 points per edge (3 ghost points on
 /// each face and one interior point).
 fn rhs_box_size(s: &str) -> std::result::Result<usize, String> {
-    let n: usize = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a positive integer"))?;
-    if n >= 7 {
-        Ok(n)
-    } else {
-        Err(format!(
-            "{n} points per edge leave no interior point: the right-hand side needs 3 ghost points on each face, so at least 7"
-        ))
-    }
+    super::box_size_with_ghosts(s, 3, "the right-hand side's stencils")
 }
 
 /// What `gr rhs` computed, with [`fmt::Display`] as the summary.
