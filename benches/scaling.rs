@@ -1,5 +1,6 @@
-//! How the CCZ4 constraint kernels scale: grid points per second of the forward pass and of the
-//! loss with its gradient (metric Ricci), for one box of 16³, 32³, 64³ and 128³ and for 1 to
+//! How the CCZ4 kernels scale, the constraints (metric Ricci) and the right-hand side: grid
+//! points per second of the forward pass and of the loss with its gradient, for one box of
+//! 16³, 32³, 64³ and 128³ and for 1 to
 //! 1000 boxes of 16³, on 1 and on 2 threads, side by side in one run, with the bytes per
 //! interior point that each holds (input and result). Flat rows mean the blocking works: the
 //! work per point does not grow with the box or with the number of boxes.
@@ -11,7 +12,8 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use gr::core::ccz4::Ccz4Metric;
-use gr::core::PointKernel;
+use gr::core::ccz4_rhs::Ccz4Rhs;
+use gr::core::{Boxes, PointKernel};
 
 mod common;
 use common::{best_of, forward_only, gradient_buffer, kerr_boxes, loss_and_gradient};
@@ -40,12 +42,10 @@ fn main() {
                 .unwrap()
         })
         .collect();
+    println!("M interior points/s (best of {reps}); bytes per interior point: input + result");
     println!(
-        "Ccz4Metric, M interior points/s (best of {reps}); bytes per interior point: input + \
-         result"
-    );
-    println!(
-        "{:<14} {:>9} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}",
+        "{:<11} {:<14} {:>9} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}",
+        "kernel",
         "case",
         "points",
         "fwd 1 thr",
@@ -64,39 +64,43 @@ fn main() {
         (16, 100),
         (16, 1000),
     ];
-    let g = 2 * Ccz4Metric::INFO.ghost();
     for (n, nb) in cases {
         let boxes = kerr_boxes(n, nb);
-        let points = nb * (n - g).pow(3);
-        let mut grad = gradient_buffer(&boxes);
-        let mut fwd = Vec::new();
-        let mut grd = Vec::new();
-        for pool in &pools {
-            pool.install(|| {
-                let (tf, _) = best_of(reps, &mut || {
-                    black_box(forward_only::<Ccz4Metric>(black_box(&boxes)));
-                });
-                let (tg, _) = best_of(reps, &mut || {
-                    black_box(loss_and_gradient::<Ccz4Metric>(
-                        black_box(&boxes),
-                        &mut grad,
-                    ));
-                });
-                fwd.push(rate(points, tf));
-                grd.push(rate(points, tg));
-            });
-        }
-        let input = boxes.data.len() * 8;
-        let output = points * Ccz4Metric::INFO.outputs.len() * 8;
-        println!(
-            "{:<14} {points:>9} {:>10.2} {:>10.2} {:>10.2} {:>10.2} {:>9.0} {:>9.0}",
-            format!("{nb} x {n}^3"),
-            fwd[0],
-            fwd[1],
-            grd[0],
-            grd[1],
-            (input + output) as f64 / points as f64,
-            (2 * input) as f64 / points as f64,
-        );
+        row::<Ccz4Metric>(&boxes, &pools, reps);
+        row::<Ccz4Rhs>(&boxes, &pools, reps);
     }
+}
+
+/// One row of the table: `K` on `boxes`, forward and loss + gradient on each pool.
+fn row<K: PointKernel>(boxes: &Boxes, pools: &[rayon::ThreadPool], reps: usize) {
+    let (n, nb) = (boxes.n(), boxes.n_boxes());
+    let points = nb * (n - 2 * K::INFO.ghost()).pow(3);
+    let mut grad = gradient_buffer(boxes);
+    let mut fwd = Vec::new();
+    let mut grd = Vec::new();
+    for pool in pools {
+        pool.install(|| {
+            let (tf, _) = best_of(reps, &mut || {
+                black_box(forward_only::<K>(black_box(boxes)));
+            });
+            let (tg, _) = best_of(reps, &mut || {
+                black_box(loss_and_gradient::<K>(black_box(boxes), &mut grad));
+            });
+            fwd.push(rate(points, tf));
+            grd.push(rate(points, tg));
+        });
+    }
+    let input = boxes.data.len() * 8;
+    let output = points * K::INFO.outputs.len() * 8;
+    println!(
+        "{:<11} {:<14} {points:>9} {:>10.2} {:>10.2} {:>10.2} {:>10.2} {:>9.0} {:>9.0}",
+        K::INFO.name,
+        format!("{nb} x {n}^3"),
+        fwd[0],
+        fwd[1],
+        grd[0],
+        grd[1],
+        (input + output) as f64 / points as f64,
+        (2 * input) as f64 / points as f64,
+    );
 }
