@@ -218,7 +218,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
     match &cli.command {
         Command::Constraints(args) => constraints::run(args, out),
         Command::Loss(args) => loss::run(args, out),
-        Command::Rhs(args) => rhs::run(args, out).map(drop),
+        Command::Rhs(args) => rhs::run(args, out),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
         Command::Interpolate(args) => interpolate::run(args, out),

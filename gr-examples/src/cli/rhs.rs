@@ -7,10 +7,12 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use gr_core::ccz4_rhs::{rhs_kernel, Formulation};
-use gr_core::{npy, Call, CCZ4_VARS};
+use gr_core::tiles::Fill;
+use gr_core::{npy, Call, GrError, LevelOptions, CCZ4_VARS};
 use ndarray::{Array5, Axis};
 
 use super::constraints::read_state;
+use super::files::{parse_rename, read_hierarchy, select_levels, write_hierarchy, Format};
 use super::{CliError, Result};
 
 /// The description of the equations and of the output, shown by `--help`.
@@ -30,6 +32,12 @@ h11, h12, h13, h22, h23, h33, K, A11, ..., A33, Theta, Gamma1..3, lapse, shift1.
 right-hand side at the interior points of every box (interior index i is box index i+3: the
 one-sided and dissipation stencils need 3 ghost points on each face). This is the layout of
 GRTeclyn's reference files rhs/random_state_rhs_{ccz4,bssn}.npy.
+
+A plotfile folder or an HDF5 file as INPUT: every level (or --level L) is cut into boxes of
+--box-size^3 points and the right-hand side is written with -o on the same levels and patches
+(a plotfile folder, or an HDF5 file when OUT ends in .h5/.hdf5), variables rhs_chi, rhs_h11,
+..., rhs_B3, NaN at the cells whose stencils reach beyond the level's data (or, with
+--fill-from-coarse, filled from the coarser level); grid spacing from the file.
 
 Summary (stdout): per variable the max |rhs| and the rms over all boxes, then the line
   kernel: <points> points in <seconds> s = <rate> points/s
@@ -57,12 +65,26 @@ impl From<FormulationArg> for Formulation {
 /// The arguments of `gr rhs`.
 #[derive(Clone, Debug, Args)]
 pub struct RhsArgs {
-    /// The state: a GRTL box file (.dat: raw float64, 25 CCZ4 variables per point).
+    /// The state: a GRTL box file (.dat: raw float64, 25 CCZ4 variables per point), an AMReX
+    /// plotfile folder (GRTeclyn) or a Chombo HDF5 file (.h5, .hdf5).
     #[arg(value_name = "INPUT")]
     pub input: PathBuf,
-    /// Grid spacing (the same along x, y and z).
+    /// The input's format [default: from the path, as `gr constraints`].
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+    /// Grid spacing of a GRTL box file (the same along x, y and z); plotfiles and HDF5 files
+    /// give their own per level.
     #[arg(long, value_name = "DX", value_parser = super::positive_f64)]
-    pub dx: f64,
+    pub dx: Option<f64>,
+    /// A level of a plotfile or HDF5 file (repeatable) [default: every level].
+    #[arg(long = "level", value_name = "L")]
+    pub levels: Vec<usize>,
+    /// A variable of the file under another name, NAME=OURNAME (repeatable).
+    #[arg(long = "var", value_name = "NAME=OURNAME", value_parser = parse_rename)]
+    pub renames: Vec<(String, String)>,
+    /// Fill the points a box needs beyond a level's patches from the next coarser level.
+    #[arg(long)]
+    pub fill_from_coarse: bool,
     /// Points per box edge N, ghost points included.
     #[arg(long, value_name = "N", default_value_t = 16, value_parser = rhs_box_size)]
     pub box_size: usize,
@@ -72,8 +94,10 @@ pub struct RhsArgs {
     /// A parameter, NAME=VALUE (repeatable), e.g. `--param sigma=0.3`.
     #[arg(long = "param", value_name = "NAME=VALUE", value_parser = super::constraints::parse_param)]
     pub params: Vec<(String, f64)>,
-    /// Write the right-hand side to this .npy file, shape (boxes, N-6, N-6, N-6, 25).
-    #[arg(short = 'o', long = "out", value_name = "OUT.npy")]
+    /// Write the right-hand side: for a GRTL box file to this .npy file, shape (boxes, N-6,
+    /// N-6, N-6, 25); for a plotfile or HDF5 input on its levels' patches, as a plotfile
+    /// folder or an HDF5 file (.h5, .hdf5).
+    #[arg(short = 'o', long = "out", value_name = "OUT")]
     pub out: Option<PathBuf>,
 }
 
@@ -158,25 +182,51 @@ impl fmt::Display for RhsReport {
 }
 
 /// Runs `gr rhs`: reads and validates the input (as `gr constraints` does), computes the
-/// right-hand side on the interior of every box, writes it with `-o`, and the summary to
-/// `out`.
+/// right-hand side on the interior of every box (of a box file, or of the boxes the levels of
+/// a plotfile or HDF5 file are cut into), writes it with `-o`, and the summary to `out`.
 ///
 /// # Errors
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Rhs`] (an unknown parameter,
 /// boxes too small), [`CliError::Write`] or [`CliError::Report`].
-pub fn run(args: &RhsArgs, out: &mut dyn Write) -> Result<RhsReport> {
+pub fn run(args: &RhsArgs, out: &mut dyn Write) -> Result<()> {
+    match Format::resolve(args.format, &args.input) {
+        Format::Dat => run_boxes(args, out).map(drop),
+        Format::Plotfile | Format::Hdf5 => run_levels(args, out),
+    }
+}
+
+/// The kernel call of `--formulation` and `--param`.
+fn call(args: &RhsArgs) -> Result<Call> {
+    let mut call: Call = rhs_kernel(args.formulation.into()).call();
+    for (name, value) in &args.params {
+        call = call.param(name, *value).map_err(|source| CliError::Rhs {
+            path: args.input.clone(),
+            source,
+        })?;
+    }
+    Ok(call)
+}
+
+/// `gr rhs` on a GRTL box file (see [`run`]).
+///
+/// # Errors
+/// As [`run`], and [`CliError::Usage`] without `--dx`.
+pub fn run_boxes(args: &RhsArgs, out: &mut dyn Write) -> Result<RhsReport> {
     let err = |source| CliError::Rhs {
         path: args.input.clone(),
         source,
     };
-    let mut call: Call = rhs_kernel(args.formulation.into()).call();
-    for (name, value) in &args.params {
-        call = call.param(name, *value).map_err(err)?;
-    }
+    let call = call(args)?;
+    let dx = args.dx.ok_or_else(|| {
+        CliError::Usage(format!(
+            "{} is a GRTL box file, which stores no grid spacing: give it with --dx DX",
+            args.input.display()
+        ))
+    })?;
     let device = gr_core::Device::Cpu.open().map_err(err)?;
     let boxes = read_state(&args.input, args.box_size)?;
     let start = Instant::now();
-    let rhs = call.forward(&boxes, args.dx).map_err(err)?;
+    let rhs = call.forward(&boxes, dx).map_err(err)?;
     let time = start.elapsed();
     if let Some(path) = &args.out {
         npy::write_interior_outputs(path, &rhs).map_err(|source| CliError::Write {
@@ -195,7 +245,7 @@ pub fn run(args: &RhsArgs, out: &mut dyn Write) -> Result<RhsReport> {
         input: args.input.clone(),
         boxes: boxes.n_boxes(),
         n: args.box_size,
-        dx: args.dx,
+        dx,
         formulation: args.formulation,
         params,
         stats: stats(&rhs),
@@ -205,6 +255,98 @@ pub fn run(args: &RhsArgs, out: &mut dyn Write) -> Result<RhsReport> {
     };
     write!(out, "{report}").map_err(CliError::Report)?;
     Ok(report)
+}
+
+/// `gr rhs` on the levels of a plotfile or HDF5 file (see [`run`]): per level, the boxes, the
+/// cells without a value and the largest |rhs| of each variable over the others.
+///
+/// # Errors
+/// As [`run`], and [`CliError::Read`] for `--dx` with such a file.
+pub fn run_levels(args: &RhsArgs, out: &mut dyn Write) -> Result<()> {
+    let err = |source| CliError::Rhs {
+        path: args.input.clone(),
+        source,
+    };
+    let call = call(args)?;
+    if args.dx.is_some() {
+        return Err(CliError::Read {
+            path: args.input.clone(),
+            source: GrError::InvalidParameter {
+                name: "--dx".into(),
+                why: "plotfiles and HDF5 files give the grid spacing of each level".into(),
+            },
+        });
+    }
+    let format = Format::resolve(args.format, &args.input);
+    let h = read_hierarchy(&args.input, format, &args.renames)?;
+    let levels = select_levels(&args.input, &h, &args.levels)?;
+    let opts = LevelOptions {
+        box_interior: args.box_size.saturating_sub(6).max(1),
+        fill: if args.fill_from_coarse {
+            Fill::Coarse
+        } else {
+            Fill::Flat
+        },
+    };
+    let origin = args.input.display().to_string();
+    let mut result = call
+        .forward_levels(&h, &levels, opts, &origin)
+        .map_err(err)?;
+    result.outputs.vars = result
+        .outputs
+        .vars
+        .iter()
+        .map(|v| format!("rhs_{v}"))
+        .collect();
+    if let Some(path) = &args.out {
+        let format = match Format::of_path(path) {
+            Format::Hdf5 => Format::Hdf5,
+            _ => Format::Plotfile,
+        };
+        write_hierarchy(path, format, &result.outputs)?;
+    }
+    let w = |out: &mut dyn Write, line: String| writeln!(out, "{line}").map_err(CliError::Report);
+    w(
+        out,
+        format!(
+            "{}: right-hand side ({:?}) per level, boxes of {}^3 points (3 ghosts per face)",
+            args.input.display(),
+            args.formulation,
+            args.box_size
+        ),
+    )?;
+    for (run, level) in result.runs.iter().zip(&result.outputs.levels) {
+        let maxima: Vec<String> = (0..result.outputs.vars.len())
+            .map(|v| {
+                let m = level
+                    .patches
+                    .iter()
+                    .flat_map(|p| p.data.index_axis(Axis(0), v).into_iter())
+                    .filter(|x| !x.is_nan())
+                    .fold(0.0f64, |m, x| m.max(x.abs()));
+                format!("{}={m:.3e}", CCZ4_VARS[v])
+            })
+            .collect();
+        w(
+            out,
+            format!(
+                "level {}: {} boxes, {} cells, {} without a value (NaN), {} filled from the coarser level; max |rhs|: {}",
+                run.level,
+                run.boxes,
+                run.cells,
+                run.nan_cells,
+                run.coarse_points,
+                maxima.join(" ")
+            ),
+        )?;
+    }
+    if let Some(path) = &args.out {
+        w(
+            out,
+            format!("wrote {}: variables rhs_chi ... rhs_B3", path.display()),
+        )?;
+    }
+    Ok(())
 }
 
 /// Per variable (axis 1), max |x| and the rms over the other axes.
