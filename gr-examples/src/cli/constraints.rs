@@ -7,14 +7,15 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use gr_core::ccz4::{self, Ricci};
-use gr_core::tiles::Fill;
 use gr_core::{
     grtl, npy, validate, Boxes, Call, Device, GrError, Hierarchy, LevelOptions, LevelOutputs,
     Precision,
 };
 use ndarray::{Array5, Axis};
 
-use super::files::{parse_rename, read_hierarchy, select_levels, write_hierarchy, Format};
+use super::files::{
+    box_file_dx, level_options, parse_rename, read_levels, write_hierarchy, Format,
+};
 use super::{CliError, Result};
 use crate::formulations::{formulation_parser, Formulation};
 
@@ -207,17 +208,12 @@ impl StateArgs {
         Format::resolve(self.format, &self.input)
     }
 
-    /// The grid spacing of a GRTL box file (`--dx`).
+    /// The grid spacing of a GRTL box file (`--dx`, [`box_file_dx`]).
     ///
     /// # Errors
     /// [`CliError::Usage`] if `--dx` is missing.
     pub fn dx(&self) -> Result<f64> {
-        self.dx.ok_or_else(|| {
-            CliError::Usage(format!(
-                "{} is a GRTL box file, which stores no grid spacing: give it with --dx DX",
-                self.input.display()
-            ))
-        })
+        box_file_dx(&self.input, self.dx)
     }
 
     /// Reads a plotfile or HDF5 input with `--var`'s names, and the levels `--level` selects.
@@ -228,18 +224,13 @@ impl StateArgs {
     /// file.
     pub fn read_levels(&self) -> Result<(Hierarchy, Vec<usize>)> {
         let _ = self.call(Device::Cpu, false)?;
-        if self.dx.is_some() {
-            return Err(CliError::Read {
-                path: self.input.clone(),
-                source: GrError::InvalidParameter {
-                    name: "--dx".into(),
-                    why: "plotfiles and HDF5 files give the grid spacing of each level".into(),
-                },
-            });
-        }
-        let h = read_hierarchy(&self.input, self.format(), &self.renames)?;
-        let levels = select_levels(&self.input, &h, &self.levels)?;
-        Ok((h, levels))
+        read_levels(
+            &self.input,
+            self.format(),
+            self.dx,
+            &self.renames,
+            &self.levels,
+        )
     }
 
     /// How the levels are cut into boxes for `call`: `--box-size` points per edge, ghost
@@ -247,14 +238,7 @@ impl StateArgs {
     #[must_use]
     pub fn level_options(&self, call: &Call) -> LevelOptions {
         let g = call.kernel().info().ghost();
-        LevelOptions {
-            box_interior: self.box_size.saturating_sub(2 * g).max(1),
-            fill: if self.fill_from_coarse {
-                Fill::Coarse
-            } else {
-                Fill::Flat
-            },
-        }
+        level_options(self.box_size, g, self.fill_from_coarse)
     }
 
     /// Reads and validates a GRTL box file with the variables of `--formulation`
@@ -771,11 +755,7 @@ pub fn run_levels(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<LevelsR
             source,
         })?;
     if let Some(path) = &args.output {
-        let format = match Format::of_path(path) {
-            Format::Hdf5 => Format::Hdf5,
-            _ => Format::Plotfile,
-        };
-        write_hierarchy(path, format, &result.outputs)?;
+        write_hierarchy(path, Format::of_levels_output(path), &result.outputs)?;
     }
     let report = LevelsReport {
         input: args.state.input.clone(),

@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use clap::ValueEnum;
-use gr_core::{plotfile, GrError, Hierarchy};
+use gr_core::tiles::Fill;
+use gr_core::{plotfile, GrError, Hierarchy, LevelOptions};
 
 use super::{CliError, Result};
 
@@ -121,6 +122,71 @@ fn no_hdf5() -> GrError {
         why: "this gr was built without the `hdf5` feature (rebuild with it, and the \
               system's libhdf5: apt-get install libhdf5-dev pkg-config)"
             .into(),
+    }
+}
+
+impl Format {
+    /// The format levels are written in to `path`: HDF5 for `.h5`/`.hdf5`, else a plotfile.
+    #[must_use]
+    pub fn of_levels_output(path: &Path) -> Format {
+        match Format::of_path(path) {
+            Format::Hdf5 => Format::Hdf5,
+            _ => Format::Plotfile,
+        }
+    }
+}
+
+/// The grid spacing of the GRTL box file `input`: `--dx`, which such a file needs.
+///
+/// # Errors
+/// [`CliError::Usage`] if `--dx` is missing.
+pub fn box_file_dx(input: &Path, dx: Option<f64>) -> Result<f64> {
+    dx.ok_or_else(|| {
+        CliError::Usage(format!(
+            "{} is a GRTL box file, which stores no grid spacing: give it with --dx DX",
+            input.display()
+        ))
+    })
+}
+
+/// Reads the plotfile or HDF5 file `input` (`format`) with the names `renames`, and the levels
+/// `asked` selects ([`select_levels`]).
+///
+/// # Errors
+/// [`CliError::Read`] naming the file (and level, box, variable where the reader knows them),
+/// or for `--dx` (`dx` given), which such a file gives per level.
+pub fn read_levels(
+    input: &Path,
+    format: Format,
+    dx: Option<f64>,
+    renames: &[(String, String)],
+    asked: &[usize],
+) -> Result<(Hierarchy, Vec<usize>)> {
+    if dx.is_some() {
+        return Err(CliError::Read {
+            path: input.into(),
+            source: GrError::InvalidParameter {
+                name: "--dx".into(),
+                why: "plotfiles and HDF5 files give the grid spacing of each level".into(),
+            },
+        });
+    }
+    let h = read_hierarchy(input, format, renames)?;
+    let levels = select_levels(input, &h, asked)?;
+    Ok((h, levels))
+}
+
+/// How levels are cut into boxes of `box_size` points per edge (ghost points included) for a
+/// kernel of `ghost` ghost points, filled from the coarser level if `from_coarse`.
+#[must_use]
+pub fn level_options(box_size: usize, ghost: usize, from_coarse: bool) -> LevelOptions {
+    LevelOptions {
+        box_interior: box_size.saturating_sub(2 * ghost).max(1),
+        fill: if from_coarse {
+            Fill::Coarse
+        } else {
+            Fill::Flat
+        },
     }
 }
 

@@ -220,10 +220,7 @@ pub fn run_levels(args: &InterpolateArgs, format: Format, out: &mut dyn Write) -
         levels: fine,
         ..h.clone_geometry()
     };
-    let to = match Format::of_path(&args.output) {
-        Format::Hdf5 => Format::Hdf5,
-        _ => Format::Plotfile,
-    };
+    let to = Format::of_levels_output(&args.output);
     write_hierarchy(&args.output, to, &result)?;
     writeln!(out, "wrote {}", args.output.display()).map_err(CliError::Report)?;
     Ok(())

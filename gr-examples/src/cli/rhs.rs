@@ -7,12 +7,13 @@ use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use gr_core::ccz4_rhs::{rhs_kernel, Formulation};
-use gr_core::tiles::Fill;
-use gr_core::{npy, Call, GrError, LevelOptions, CCZ4_VARS};
+use gr_core::{npy, Call, CCZ4_VARS};
 use ndarray::{Array5, Axis};
 
 use super::constraints::read_state;
-use super::files::{parse_rename, read_hierarchy, select_levels, write_hierarchy, Format};
+use super::files::{
+    box_file_dx, level_options, parse_rename, read_levels, write_hierarchy, Format,
+};
 use super::{CliError, Result};
 
 /// The description of the equations and of the output, shown by `--help`.
@@ -217,12 +218,7 @@ pub fn run_boxes(args: &RhsArgs, out: &mut dyn Write) -> Result<RhsReport> {
         source,
     };
     let call = call(args)?;
-    let dx = args.dx.ok_or_else(|| {
-        CliError::Usage(format!(
-            "{} is a GRTL box file, which stores no grid spacing: give it with --dx DX",
-            args.input.display()
-        ))
-    })?;
+    let dx = box_file_dx(&args.input, args.dx)?;
     let device = gr_core::Device::Cpu.open().map_err(err)?;
     let boxes = read_state(&args.input, args.box_size)?;
     let start = Instant::now();
@@ -261,33 +257,17 @@ pub fn run_boxes(args: &RhsArgs, out: &mut dyn Write) -> Result<RhsReport> {
 /// cells without a value and the largest |rhs| of each variable over the others.
 ///
 /// # Errors
-/// As [`run`], and [`CliError::Read`] for `--dx` with such a file.
+/// As [`run`], and [`CliError::Read`] for `--dx` with such a file ([`read_levels`]).
 pub fn run_levels(args: &RhsArgs, out: &mut dyn Write) -> Result<()> {
     let err = |source| CliError::Rhs {
         path: args.input.clone(),
         source,
     };
     let call = call(args)?;
-    if args.dx.is_some() {
-        return Err(CliError::Read {
-            path: args.input.clone(),
-            source: GrError::InvalidParameter {
-                name: "--dx".into(),
-                why: "plotfiles and HDF5 files give the grid spacing of each level".into(),
-            },
-        });
-    }
     let format = Format::resolve(args.format, &args.input);
-    let h = read_hierarchy(&args.input, format, &args.renames)?;
-    let levels = select_levels(&args.input, &h, &args.levels)?;
-    let opts = LevelOptions {
-        box_interior: args.box_size.saturating_sub(6).max(1),
-        fill: if args.fill_from_coarse {
-            Fill::Coarse
-        } else {
-            Fill::Flat
-        },
-    };
+    let (h, levels) = read_levels(&args.input, format, args.dx, &args.renames, &args.levels)?;
+    let ghost = call.kernel().info().ghost();
+    let opts = level_options(args.box_size, ghost, args.fill_from_coarse);
     let origin = args.input.display().to_string();
     let mut result = call
         .forward_levels(&h, &levels, opts, &origin)
@@ -299,11 +279,7 @@ pub fn run_levels(args: &RhsArgs, out: &mut dyn Write) -> Result<()> {
         .map(|v| format!("rhs_{v}"))
         .collect();
     if let Some(path) = &args.out {
-        let format = match Format::of_path(path) {
-            Format::Hdf5 => Format::Hdf5,
-            _ => Format::Plotfile,
-        };
-        write_hierarchy(path, format, &result.outputs)?;
+        write_hierarchy(path, Format::of_levels_output(path), &result.outputs)?;
     }
     let w = |out: &mut dyn Write, line: String| writeln!(out, "{line}").map_err(CliError::Report);
     w(
