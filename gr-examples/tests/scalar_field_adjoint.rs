@@ -2,16 +2,16 @@
 //! the DSL with no extra code: the gradient of a loss of its outputs by [`cpu::adjoint`]
 //! passes central finite differences, and the same kernel runs as one node of the tape.
 
-use std::path::Path;
-
 use gr_core::rng::SplitMix64 as Rng;
 use gr_core::tape::Tape;
-use gr_core::{cpu, grtl, Boxes, CCZ4_VARS};
-use gr_examples::scalar_field::{ScalarFieldMatter, FIELD_VARS};
-use ndarray::{concatenate, Array5, Axis};
+use gr_core::{cpu, Boxes};
+use gr_examples::scalar_field::ScalarFieldMatter;
+use ndarray::Array5;
 
 #[path = "common/fd.rs"]
 mod fd;
+#[path = "common/field.rs"]
+mod field;
 
 const DX: f64 = 1.0 / 16.0;
 /// The field's mass (a non-zero potential, so that φ enters ρ undifferentiated too).
@@ -20,26 +20,14 @@ const MASS: f64 = 0.8;
 /// The shared random state (2 boxes of 16³, a strongly non-flat χ and h_ij) with a smooth
 /// scalar field φ, Π added after the 25 CCZ4 variables.
 fn state() -> Boxes {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data/random_state/random_state.dat");
-    let ccz4 = grtl::read(&path, 16).expect("the shared random state");
-    let (nb, n) = (ccz4.n_boxes(), ccz4.n());
-    let field = Array5::from_shape_fn((nb, 2, n, n, n), |(b, v, i, j, k)| {
-        let x = [i, j, k].map(|c| c as f64 * DX);
+    field::with_field(&field::random_state(), DX, |b, v, x| {
         let ph = 2.1 * x[0] - 1.3 * x[1] + 0.7 * x[2] + b as f64;
         if v == 0 {
             0.3 * ph.sin() + 0.1 * (3.0 * x[1]).cos()
         } else {
             0.5 * ph.cos() - 0.2 * x[2]
         }
-    });
-    let data = concatenate(Axis(1), &[ccz4.data.view(), field.view()]).unwrap();
-    let vars = CCZ4_VARS
-        .iter()
-        .chain(FIELD_VARS.iter())
-        .map(|s| s.to_string())
-        .collect();
-    Boxes::new(data, vars).unwrap()
+    })
 }
 
 /// L = Σ over the interior points of ρ² + S_1² + S_2² + S_3².

@@ -4,44 +4,32 @@
 //! matter terms and the field's equations equal the formulas evaluated here by hand; and its
 //! adjoint passes central finite differences.
 
-use std::path::Path;
-
 use gr_core::ccz4_rhs::{BssnRhs, Ccz4Rhs, Formulation};
 use gr_core::rng::SplitMix64 as Rng;
-use gr_core::{cpu, grtl, Boxes, PointKernel, CCZ4_VARS};
-use gr_examples::scalar_field::{ScalarFieldBssnRhs, ScalarFieldRhs, FIELD_VARS};
-use ndarray::{concatenate, s, Array5, Axis};
+use gr_core::{cpu, Boxes, PointKernel};
+use gr_examples::scalar_field::{ScalarFieldBssnRhs, ScalarFieldRhs};
+use ndarray::s;
 use std::f64::consts::PI;
 
 #[path = "common/fd.rs"]
 mod fd;
+#[path = "common/field.rs"]
+mod field;
+use field::random_state;
 
 const DX: f64 = 1.0 / 16.0;
 
-/// `ccz4` (25 variables) with the field variables φ = `phi(x)`, Π = `pi(x)` added.
+/// `ccz4` (25 variables) with the field variables φ = `phi(x)`, Π = `pi(x)` added, `x` the
+/// position in box `b` shifted by `b` along every axis.
 fn with_field(ccz4: &Boxes, phi: impl Fn([f64; 3]) -> f64, pi: impl Fn([f64; 3]) -> f64) -> Boxes {
-    let (nb, n) = (ccz4.n_boxes(), ccz4.n());
-    let field = Array5::from_shape_fn((nb, 2, n, n, n), |(b, v, i, j, k)| {
-        let x = [i, j, k].map(|c| c as f64 * DX + b as f64);
+    field::with_field(ccz4, DX, |b, v, x| {
+        let x = x.map(|c| c + b as f64);
         if v == 0 {
             phi(x)
         } else {
             pi(x)
         }
-    });
-    let data = concatenate(Axis(1), &[ccz4.data.view(), field.view()]).unwrap();
-    let vars = CCZ4_VARS
-        .iter()
-        .chain(FIELD_VARS.iter())
-        .map(|s| s.to_string())
-        .collect();
-    Boxes::new(data, vars).unwrap()
-}
-
-fn random_state() -> Boxes {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data/random_state/random_state.dat");
-    grtl::read(&path, 16).unwrap()
+    })
 }
 
 /// The vacuum parameters of `K` followed by G and m.
