@@ -58,6 +58,7 @@ pub mod __private {
 // The folders group the modules by role; each module is also reachable from the crate root
 // (`gr_core::cpu`, `gr_core::tape`, ...), the paths the documentation uses.
 pub mod autodiff;
+pub mod evolve;
 pub mod exec;
 pub mod grid;
 pub mod io;

@@ -20,6 +20,8 @@
 //!   Implemented here: [`KerrSchild`] (Schwarzschild / Kerr, optionally boosted with a
 //!   [`LorentzBoost`]), [`GraphSlice`] (a slice `t = g(x)` of Minkowski space) and
 //!   [`BrillLindquist`] (a static carrier metric of its initial slice).
+//! * [`BowenYorkBinary`]: boosted punctures with GRTeclyn's approximate conformal factor
+//!   (its `BinaryBH` initial data), in closed form.
 //! * [`InitialData`]: anything that gives the CCZ4 variables at a point. [`BrillLindquist`]
 //!   implements it in closed form (`h = δ`, `Γ = 0` exactly).
 //!
@@ -33,12 +35,14 @@
 //! the Hamiltonian and momentum constraints exactly.
 
 mod adm;
+mod bowen_york;
 mod brill_lindquist;
 mod graph_slice;
 mod kerr_schild;
 mod sampling;
 
 pub use adm::{adm_from_metric, adm_from_metric_regularised, ccz4_from_adm, AdmSlice};
+pub use bowen_york::{BinaryLapse, BoostedPuncture, BowenYorkBinary, MIN_PUNCTURE_DISTANCE};
 pub use brill_lindquist::{BrillLindquist, Puncture};
 pub use graph_slice::{GraphSlice, HeightFunction, StandardGraphHeight};
 pub use kerr_schild::{KerrSchild, KerrSchildBuilder, LorentzBoost};

@@ -1,0 +1,426 @@
+//! Boundary conditions as GRTeclyn implements them (`Source/GRTeclynCore/BoundaryConditions.cpp`
+//! and the `BCRec`s of `GRAMRLevel::stateVariableSetUp`), and the ghost exchange between the
+//! boxes of a [`UniformGrid`].
+//!
+//! **Ghost cells.** Before every right-hand-side evaluation each ghost cell of a box takes the
+//! value of one valid cell: a ghost inside the domain that of the neighbouring box's cell; one
+//! outside, on each axis where it is outside, by the condition of that face:
+//!
+//! * [`Boundary::Periodic`]: the cell one domain length away;
+//! * [`Boundary::Reflective`]: the mirror cell (`−1 − i` at the low face), times the parity of
+//!   the variable on that axis ([`parity`]: −1 for a tensor component with an odd number of
+//!   indices along the axis), AMReX's `reflect_even` / `reflect_odd`;
+//! * [`Boundary::Sommerfeld`] and [`Boundary::Static`]: the edge cell of the domain (AMReX's
+//!   `foextrap`, as GRTeclyn sets it for both).
+//!
+//! A ghost outside on several axes applies the rule of each axis (they commute).
+//!
+//! **Sommerfeld (radiative) condition.** After the right-hand side is evaluated, in the
+//! `ghost` layers of valid cells next to each Sommerfeld face (GRTeclyn's `num_ghosts`
+//! layers) it is replaced, for every variable `u` with asymptotic value `u∞`, by
+//!
+//! `∂_t u = (u∞ − u − Σ_i x_i ∂_i u) / r`,  `x = centre of the cell − center`, `r = |x|`,
+//!
+//! with `∂_i u` the centred 2nd-order difference, or the one-sided 2nd-order one
+//! (`∓(3u₀ − 4u₁ + u₂)/(2dx)`) at the edge cell of a face that is neither periodic nor
+//! reflective. [`Boundary::Static`] is GRTeclyn's `STATIC_BC` (0): the ghosts as above and no
+//! replacement (GRChombo's static condition instead sets the right-hand side to 0 there).
+
+use ndarray::{ArrayViewMut4, Axis};
+use rayon::prelude::*;
+
+use super::uniform_grid::UniformGrid;
+use crate::boxes::Boxes;
+use crate::error::{GrError, Result};
+
+/// The condition on one face of the domain (GRTeclyn's `hi_boundary` / `lo_boundary` codes in
+/// [`Boundary::from_code`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Boundary {
+    /// Code 0: ghosts copied from the edge cell, the interior equations up to the edge.
+    Static,
+    /// Code 1: the radiative condition (module documentation).
+    Sommerfeld,
+    /// Code 2: a symmetry plane, variables mirrored with their parity.
+    Reflective,
+    /// Periodic (GRTeclyn's `isPeriodic = 1` on the axis).
+    Periodic,
+}
+
+impl Boundary {
+    /// The condition of GRTeclyn's code (0 static, 1 Sommerfeld, 2 reflective); `None` for the
+    /// codes `gr` does not implement (3 extrapolating, 4 mixed) and unknown ones.
+    #[must_use]
+    pub fn from_code(code: i64) -> Option<Boundary> {
+        match code {
+            0 => Some(Boundary::Static),
+            1 => Some(Boundary::Sommerfeld),
+            2 => Some(Boundary::Reflective),
+            _ => None,
+        }
+    }
+
+    /// Whether the stencils may read past this face (periodic or reflective), so that the
+    /// Sommerfeld derivative at the edge cell is centred.
+    fn is_transparent(self) -> bool {
+        matches!(self, Boundary::Periodic | Boundary::Reflective)
+    }
+}
+
+/// The parity of a variable under reflection of each axis, from its name: a component of
+/// `h`, `A`, `Gamma`, `shift` or `B` (`h12`, `Gamma3`, ...) is odd along each axis its indices
+/// name an odd number of times (GRTeclyn's `CCZ4Variables::parities`); every other variable is
+/// even (scalars: `chi`, `K`, `Theta`, `lapse`, a scalar field's `phi`, `Pi`).
+#[must_use]
+pub fn parity(var: &str) -> [f64; 3] {
+    let indices = ["h", "A", "Gamma", "shift", "B"]
+        .iter()
+        .find_map(|t| var.strip_prefix(t))
+        .filter(|rest| {
+            !rest.is_empty() && rest.len() <= 2 && rest.bytes().all(|b| (b'1'..=b'3').contains(&b))
+        });
+    let mut p = [1.0; 3];
+    for b in indices.unwrap_or("").bytes() {
+        p[usize::from(b - b'1')] *= -1.0;
+    }
+    p
+}
+
+/// The boundary conditions of the six faces of a grid and what the Sommerfeld condition
+/// needs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Boundaries {
+    /// The conditions of the low faces, x, y, z.
+    pub lo: [Boundary; 3],
+    /// The conditions of the high faces, x, y, z.
+    pub hi: [Boundary; 3],
+    /// The centre of the Sommerfeld condition's radius (GRTeclyn's `center`).
+    pub center: [f64; 3],
+    /// Variables with a non-zero asymptotic value (name, value); all others tend to 0.
+    pub asymptotic: Vec<(String, f64)>,
+}
+
+impl Boundaries {
+    /// Every face periodic.
+    #[must_use]
+    pub fn periodic() -> Self {
+        Boundaries {
+            lo: [Boundary::Periodic; 3],
+            hi: [Boundary::Periodic; 3],
+            center: [0.0; 3],
+            asymptotic: Vec::new(),
+        }
+    }
+
+    /// Checks that an axis is periodic on both faces or neither.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] naming the axis.
+    pub fn check(&self) -> Result<()> {
+        if let Some(d) = (0..3)
+            .find(|&d| (self.lo[d] == Boundary::Periodic) != (self.hi[d] == Boundary::Periodic))
+        {
+            return Err(GrError::InvalidParameter {
+                name: "boundary conditions".into(),
+                why: format!(
+                    "axis {d} is periodic on one face only ({:?} low, {:?} high)",
+                    self.lo[d], self.hi[d]
+                ),
+            });
+        }
+        if !self
+            .center
+            .iter()
+            .chain(self.asymptotic.iter().map(|(_, v)| v))
+            .all(|v| v.is_finite())
+        {
+            return Err(GrError::InvalidParameter {
+                name: "boundary conditions".into(),
+                why: "the center and the asymptotic values must be finite".into(),
+            });
+        }
+        Ok(())
+    }
+
+    fn has_sommerfeld(&self) -> bool {
+        self.lo
+            .iter()
+            .chain(&self.hi)
+            .any(|b| *b == Boundary::Sommerfeld)
+    }
+}
+
+/// One ghost cell's source: its offset in its box, the source box and offset, and the axes
+/// on which the source is a mirror image (bit `d` for axis `d`).
+#[derive(Clone, Copy, Debug)]
+struct GhostCopy {
+    dst: u32,
+    src_box: u32,
+    src: u32,
+    mirrored: u8,
+}
+
+/// The ghost exchange and boundary conditions of a grid's boxes: which valid cell fills each
+/// ghost cell, computed once.
+#[derive(Clone, Debug)]
+pub struct GhostFill {
+    ghost: usize,
+    n: usize,
+    per_box: Vec<Vec<GhostCopy>>,
+}
+
+impl GhostFill {
+    /// The sources of every ghost cell of the boxes of `grid` with `ghost` ghost layers.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] if the boundaries are inconsistent ([`Boundaries::check`])
+    /// or a ghost reaches past a whole box of a periodic or reflective axis (more ghosts than
+    /// cells along it).
+    pub fn new(grid: &UniformGrid, boundaries: &Boundaries, ghost: usize) -> Result<Self> {
+        boundaries.check()?;
+        if let Some(d) = (0..3).find(|&d| grid.cells[d] < ghost) {
+            return Err(GrError::InvalidParameter {
+                name: "uniform grid".into(),
+                why: format!(
+                    "{} cells along axis {d} are fewer than the {ghost} ghost cells",
+                    grid.cells[d]
+                ),
+            });
+        }
+        let n = grid.box_cells + 2 * ghost;
+        let g = ghost as i64;
+        let cells = grid.cells.map(|c| c as i64);
+        let offset = |p: [usize; 3]| ((p[0] * n + p[1]) * n + p[2]) as u32;
+        let per_box = (0..grid.n_boxes())
+            .map(|b| {
+                let lo = grid.box_lo(b).map(|v| v as i64);
+                let mut copies = Vec::new();
+                for i in 0..n {
+                    for j in 0..n {
+                        for k in 0..n {
+                            let p = [i, j, k];
+                            if p.iter().all(|&v| v >= ghost && v < n - ghost) {
+                                continue;
+                            }
+                            let mut c: [i64; 3] = std::array::from_fn(|d| lo[d] + p[d] as i64 - g);
+                            let mut mirrored = 0u8;
+                            for d in 0..3 {
+                                let (face, low) = if c[d] < 0 {
+                                    (boundaries.lo[d], true)
+                                } else if c[d] >= cells[d] {
+                                    (boundaries.hi[d], false)
+                                } else {
+                                    continue;
+                                };
+                                c[d] = match (face, low) {
+                                    (Boundary::Periodic, true) => c[d] + cells[d],
+                                    (Boundary::Periodic, false) => c[d] - cells[d],
+                                    (Boundary::Reflective, true) => -1 - c[d],
+                                    (Boundary::Reflective, false) => 2 * cells[d] - 1 - c[d],
+                                    (_, true) => 0,
+                                    (_, false) => cells[d] - 1,
+                                };
+                                if face == Boundary::Reflective {
+                                    mirrored |= 1 << d;
+                                }
+                            }
+                            let (src_box, l) = grid.locate(c.map(|v| v as usize));
+                            copies.push(GhostCopy {
+                                dst: offset(p),
+                                src_box: src_box as u32,
+                                src: offset(l.map(|v| v + ghost)),
+                                mirrored,
+                            });
+                        }
+                    }
+                }
+                copies.sort_by_key(|c| (c.src_box, c.src));
+                copies
+            })
+            .collect();
+        Ok(GhostFill { ghost, n, per_box })
+    }
+
+    /// Ghost layers per face.
+    #[must_use]
+    pub fn ghost(&self) -> usize {
+        self.ghost
+    }
+
+    /// Fills every ghost cell of `boxes` from the valid cells (in parallel over boxes).
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if `boxes` is not shaped as the grid's boxes.
+    pub fn fill(&self, boxes: &mut Boxes) -> Result<()> {
+        let (nb, nv, n) = (boxes.n_boxes(), boxes.vars.len(), boxes.n());
+        if nb != self.per_box.len() || n != self.n {
+            return Err(GrError::Shape {
+                what: "boxes to fill the ghosts of".into(),
+                expected: format!("{} boxes of {}^3 points", self.per_box.len(), self.n),
+                got: format!("{nb} boxes of {n}^3 points"),
+            });
+        }
+        let signs: Vec<[f64; 8]> = boxes
+            .vars
+            .iter()
+            .map(|v| {
+                let p = parity(v);
+                std::array::from_fn(|m| {
+                    (0..3).filter(|d| m & (1 << d) != 0).map(|d| p[d]).product()
+                })
+            })
+            .collect();
+        let box_len = nv * n * n * n;
+        let var_len = n * n * n;
+        let data = boxes.data.as_slice_mut().ok_or_else(|| GrError::Shape {
+            what: "boxes to fill the ghosts of".into(),
+            expected: "standard layout".into(),
+            got: "a non-contiguous array".into(),
+        })?;
+        let base = SharedBoxes(data.as_mut_ptr());
+        self.per_box.par_iter().enumerate().for_each(|(b, copies)| {
+            let base = &base;
+            for c in copies {
+                for (v, s) in signs.iter().enumerate() {
+                    let src = c.src_box as usize * box_len + v * var_len + c.src as usize;
+                    let dst = b * box_len + v * var_len + c.dst as usize;
+                    // SAFETY: `src` and `dst` are below `nb · box_len` = the slice's length
+                    // (offsets within a box of `n³` points, box and variable indices in range).
+                    // Each task writes only the ghost cells of its own box `b` and reads only
+                    // valid cells (of any box): the written and read sets are disjoint, and no
+                    // two tasks write the same value, so there is no data race.
+                    unsafe {
+                        let value = *base.0.add(src);
+                        *base.0.add(dst) = s[c.mirrored as usize] * value;
+                    }
+                }
+            }
+        });
+        Ok(())
+    }
+}
+
+/// The data of all boxes, shared by the tasks of [`GhostFill::fill`] (see its safety note).
+struct SharedBoxes(*mut f64);
+// SAFETY: the tasks write disjoint ghost cells and read only valid cells, never written
+// during the fill (see `GhostFill::fill`).
+unsafe impl Sync for SharedBoxes {}
+
+/// The Sommerfeld condition of a grid's boundaries: the valid cells it replaces the
+/// right-hand side of, computed once.
+#[derive(Clone, Debug)]
+pub struct Sommerfeld {
+    dx: f64,
+    ghost: usize,
+    center: [f64; 3],
+    asymptotic: Vec<(String, f64)>,
+    /// Per box: (cell index within the box, global cell index, one-sided flags: bit `d` for a
+    /// forward difference on axis `d`, bit `d + 3` backward).
+    cells: Vec<Vec<([usize; 3], [i64; 3], u8)>>,
+    grid: UniformGrid,
+}
+
+impl Sommerfeld {
+    /// The cells within `layers` of a Sommerfeld face (`layers` = the ghost width, as in
+    /// GRTeclyn), for the boxes of `grid` with `ghost` ghost cells.
+    #[must_use]
+    pub fn new(grid: &UniformGrid, boundaries: &Boundaries, layers: usize, ghost: usize) -> Self {
+        let cells = if boundaries.has_sommerfeld() {
+            (0..grid.n_boxes())
+                .map(|b| {
+                    let lo = grid.box_lo(b);
+                    let m = grid.box_cells;
+                    let mut v = Vec::new();
+                    for i in 0..m {
+                        for j in 0..m {
+                            for k in 0..m {
+                                let l = [i, j, k];
+                                let c: [usize; 3] = std::array::from_fn(|d| lo[d] + l[d]);
+                                let near = (0..3).any(|d| {
+                                    (boundaries.lo[d] == Boundary::Sommerfeld && c[d] < layers)
+                                        || (boundaries.hi[d] == Boundary::Sommerfeld
+                                            && c[d] + layers >= grid.cells[d])
+                                });
+                                if !near {
+                                    continue;
+                                }
+                                let mut sided = 0u8;
+                                for d in 0..3 {
+                                    if c[d] == 0 && !boundaries.lo[d].is_transparent() {
+                                        sided |= 1 << d;
+                                    } else if c[d] + 1 == grid.cells[d]
+                                        && !boundaries.hi[d].is_transparent()
+                                    {
+                                        sided |= 1 << (d + 3);
+                                    }
+                                }
+                                v.push((l, c.map(|x| x as i64), sided));
+                            }
+                        }
+                    }
+                    v
+                })
+                .collect()
+        } else {
+            vec![Vec::new(); grid.n_boxes()]
+        };
+        Sommerfeld {
+            dx: grid.dx,
+            ghost,
+            center: boundaries.center,
+            asymptotic: boundaries.asymptotic.clone(),
+            cells,
+            grid: *grid,
+        }
+    }
+
+    /// Replaces `rhs` (axes (box, variable, x, y, z) over the valid cells, the variables of
+    /// `state` whose indices are `vars`) at the Sommerfeld cells by the radiative condition
+    /// computed from `state` (ghosts filled).
+    pub fn apply(&self, state: &Boxes, vars: &[usize], mut rhs: ndarray::ArrayViewMut5<f64>) {
+        let asym: Vec<f64> = vars
+            .iter()
+            .map(|&v| {
+                self.asymptotic
+                    .iter()
+                    .rev()
+                    .find(|(name, _)| *name == state.vars[v])
+                    .map_or(0.0, |(_, value)| *value)
+            })
+            .collect();
+        let g = self.ghost as isize;
+        let dx = self.dx;
+        rhs.axis_iter_mut(Axis(0))
+            .into_par_iter()
+            .zip(self.cells.par_iter())
+            .enumerate()
+            .for_each(|(b, (mut out, cells)): (usize, (ArrayViewMut4<f64>, _))| {
+                let u = state.data.index_axis(Axis(0), b);
+                for &(l, c, sided) in cells {
+                    let x = self.grid.position(c);
+                    let loc: [f64; 3] = std::array::from_fn(|d| x[d] - self.center[d]);
+                    let radius = (loc[0] * loc[0] + loc[1] * loc[1] + loc[2] * loc[2]).sqrt();
+                    let p = l.map(|v| v as isize + g);
+                    for (o, &v) in vars.iter().enumerate() {
+                        let at = |d: usize, s: isize| {
+                            let mut q = p;
+                            q[d] += s;
+                            u[[v, q[0] as usize, q[1] as usize, q[2] as usize]]
+                        };
+                        let mut tmp = 0.0;
+                        for (d, &xd) in loc.iter().enumerate() {
+                            let d1 = if sided & (1 << d) != 0 {
+                                (1.0 / dx) * (-1.5 * at(d, 0) + 2.0 * at(d, 1) - 0.5 * at(d, 2))
+                            } else if sided & (1 << (d + 3)) != 0 {
+                                (1.0 / dx) * (1.5 * at(d, 0) - 2.0 * at(d, -1) + 0.5 * at(d, -2))
+                            } else {
+                                (0.5 / dx) * (at(d, 1) - at(d, -1))
+                            };
+                            tmp += -d1 * xd;
+                        }
+                        out[[o, l[0], l[1], l[2]]] = (asym[o] - at(0, 0) + tmp) * (1.0 / radius);
+                    }
+                }
+            });
+    }
+}

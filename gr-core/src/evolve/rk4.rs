@@ -1,0 +1,332 @@
+//! The classical 4th-order Runge–Kutta step as GRTeclyn takes it (AMReX's `RungeKutta::RK4`
+//! driven by `GRAMRLevel::advance` and `BinaryBHLevel`), on the boxes of a [`UniformGrid`].
+//!
+//! One step of size `dt` from the state `u⁰` (GRTeclyn's order of operations):
+//!
+//! 1. for each stage `s = 1..4` with the stage state `uˢ` (`u¹ = u⁰`): apply the [`Fixes`]
+//!    to `uˢ` (at stage 1 to `u⁰` itself, which the later stages then start from), fill the
+//!    ghosts ([`GhostFill`]), evaluate the right-hand side `kˢ` on the valid cells, replace it
+//!    by the Sommerfeld condition next to Sommerfeld faces ([`Sommerfeld`]), and form the next
+//!    stage state `u⁰ + cˢ dt kˢ` (`c = ½, ½, 1`) or, after stage 4, the new state
+//!    `u⁰ + dt/6 (k¹ + 2k² + 2k³ + k⁴)`; each followed by the tensor fixes (trace-free `A_ij`);
+//! 2. the fixes (trace removal and floors) on the new state.
+//!
+//! GRTeclyn applies the stage fixes to the ghost cells too, after filling them; here they are
+//! applied to the valid cells before the fill, which gives the same ghosts (the fill copies or
+//! mirrors values, and the fixes commute with both). Memory: the state with its ghosts, a copy
+//! of its valid cells (`u⁰`), the right-hand side and one accumulator of the `kˢ`: four arrays
+//! of the state's size, where AMReX keeps six.
+
+use ndarray::{s, Array5, Axis, Zip};
+use rayon::prelude::*;
+
+use super::boundary::{Boundaries, GhostFill, Sommerfeld};
+use super::fixes::{FixVars, Fixes};
+use super::uniform_grid::UniformGrid;
+use crate::boxes::Boxes;
+use crate::error::{GrError, Result};
+use crate::handle::Call;
+use crate::initial_data::{sample_boxes, Excision, InitialData};
+
+/// Everything that defines an evolution but its state.
+#[derive(Clone, Debug)]
+pub struct Setup {
+    /// The grid and its boxes.
+    pub grid: UniformGrid,
+    /// The conditions at the faces of the domain.
+    pub boundaries: Boundaries,
+    /// The algebraic fixes between stages and steps.
+    pub fixes: Fixes,
+    /// The right-hand-side kernel with its parameters: its inputs are the state's variables,
+    /// its outputs their time derivatives, named like the variables they evolve (inputs that
+    /// are no output stay constant).
+    pub rhs: Call,
+    /// `dt = dt_multiplier · dx` (GRTeclyn's `dt_multiplier`).
+    pub dt_multiplier: f64,
+}
+
+/// A state on a [`UniformGrid`] that evolves by RK4 steps (module documentation).
+#[derive(Clone, Debug)]
+pub struct Evolution {
+    setup: Setup,
+    ghost: usize,
+    fill: GhostFill,
+    sommerfeld: Sommerfeld,
+    fix_vars: FixVars,
+    /// The state variable each output of the kernel evolves.
+    evolved: Vec<usize>,
+    state: Boxes,
+    time: f64,
+    step: u64,
+}
+
+impl Evolution {
+    /// An evolution from `state`: the grid's boxes with the kernel's ghost width (ghost
+    /// values are ignored) holding at least the kernel's inputs, at time `time` after `step`
+    /// steps.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] for a bad `dt_multiplier`, boundaries or kernel (an output
+    /// that is not an input); [`GrError::Shape`] if `state` is not shaped as the grid's boxes;
+    /// [`GrError::MissingField`] for an input the state lacks; [`GrError::NonFinite`] for a
+    /// non-finite valid value.
+    pub fn new(setup: Setup, state: Boxes, time: f64, step: u64) -> Result<Self> {
+        if !(setup.dt_multiplier.is_finite() && setup.dt_multiplier > 0.0) {
+            return Err(GrError::InvalidParameter {
+                name: "dt_multiplier".into(),
+                why: format!("{} must be finite and > 0", setup.dt_multiplier),
+            });
+        }
+        let info = setup.rhs.kernel().info();
+        let ghost = info.ghost();
+        let grid = setup.grid;
+        let n = grid.box_cells + 2 * ghost;
+        if state.n_boxes() != grid.n_boxes() || state.n() != n {
+            return Err(GrError::Shape {
+                what: "initial state of the evolution".into(),
+                expected: format!(
+                    "{} boxes of {n}^3 points ({}^3 cells and {ghost} ghosts each side)",
+                    grid.n_boxes(),
+                    grid.box_cells
+                ),
+                got: format!("{} boxes of {}^3 points", state.n_boxes(), state.n()),
+            });
+        }
+        let inputs: Vec<usize> = info
+            .inputs
+            .iter()
+            .map(|name| {
+                state.var_index(name).ok_or_else(|| GrError::MissingField {
+                    kernel: info.name.into(),
+                    field: (*name).into(),
+                    available: state.vars.join(", "),
+                })
+            })
+            .collect::<Result<_>>()?;
+        let data = state.data.select(Axis(1), &inputs);
+        let state = Boxes::new(data, info.inputs.iter().map(|s| s.to_string()).collect())?;
+        let evolved =
+            info.outputs
+                .iter()
+                .map(|o| {
+                    info.inputs.iter().position(|i| i == o).ok_or_else(|| {
+                        GrError::InvalidParameter {
+                            name: format!("right-hand-side kernel {}", info.name),
+                            why: format!(
+                                "its output '{o}' is not one of its inputs (the evolved variables)"
+                            ),
+                        }
+                    })
+                })
+                .collect::<Result<_>>()?;
+        let fill = GhostFill::new(&grid, &setup.boundaries, ghost)?;
+        let sommerfeld = Sommerfeld::new(&grid, &setup.boundaries, ghost, ghost);
+        let fix_vars = FixVars::find(&state)?;
+        let setup = Setup {
+            rhs: setup.rhs.clone().unchecked(),
+            ..setup
+        };
+        let evolution = Evolution {
+            setup,
+            ghost,
+            fill,
+            sommerfeld,
+            fix_vars,
+            evolved,
+            state,
+            time,
+            step,
+        };
+        evolution.check_finite()?;
+        Ok(evolution)
+    }
+
+    /// An evolution from initial data at `t = 0`, evaluated at every cell centre (ghosts
+    /// included, as GRTeclyn does; the evolution refills them). The kernel's inputs must be
+    /// the 25 CCZ4 variables.
+    ///
+    /// # Errors
+    /// Those of [`sample_boxes`] and [`Evolution::new`].
+    pub fn from_initial_data<I: InitialData + ?Sized>(setup: Setup, data: &I) -> Result<Self> {
+        let layout = setup.grid.layout(setup.rhs.kernel().info().ghost())?;
+        let sampled = sample_boxes(data, &layout, &Excision::none())?;
+        Evolution::new(setup, sampled.boxes, 0.0, 0)
+    }
+
+    /// The setup.
+    #[must_use]
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+
+    /// The state: the grid's boxes with [`Evolution::ghost`] ghost cells, the kernel's
+    /// inputs in its order. Ghost values are those of the last stage.
+    #[must_use]
+    pub fn state(&self) -> &Boxes {
+        &self.state
+    }
+
+    /// Ghost cells on each face of a box.
+    #[must_use]
+    pub fn ghost(&self) -> usize {
+        self.ghost
+    }
+
+    /// The time of the state.
+    #[must_use]
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Steps taken since `t = 0` (as a restart records them).
+    #[must_use]
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// The time step, `dt_multiplier · dx`.
+    #[must_use]
+    pub fn dt(&self) -> f64 {
+        self.setup.dt_multiplier * self.setup.grid.dx
+    }
+
+    /// The state's valid cells as a one-level hierarchy (one patch per box).
+    ///
+    /// # Errors
+    /// None in practice (the state is always shaped as the grid).
+    pub fn to_hierarchy(&self) -> Result<crate::amr::Hierarchy> {
+        self.setup
+            .grid
+            .to_hierarchy(&self.state, self.ghost, self.time, self.step)
+    }
+
+    /// The state with its ghost cells filled from the valid cells (for diagnostics that take
+    /// derivatives, e.g. the constraints).
+    ///
+    /// # Errors
+    /// None in practice.
+    pub fn state_with_ghosts(&self) -> Result<Boxes> {
+        let mut s = self.state.clone();
+        self.fill.fill(&mut s)?;
+        Ok(s)
+    }
+
+    /// One RK4 step of size [`Evolution::dt`] (module documentation).
+    ///
+    /// # Errors
+    /// [`GrError::NonFinite`] naming the step, time, box, cell and variable of the first
+    /// non-finite value of the new state (the state is then the one before the step, with the
+    /// fixes applied); errors of the kernel (the state is then undefined).
+    pub fn step(&mut self) -> Result<()> {
+        let dt = self.dt();
+        let g = self.ghost;
+        let m = self.setup.grid.box_cells;
+        let valid = g..g + m;
+        let fixes = self.setup.fixes;
+        let stage = &mut self.state;
+        fixes.apply(stage, &self.fix_vars, g);
+        let old: Array5<f64> = stage
+            .data
+            .slice(s![.., .., valid.clone(), valid.clone(), valid.clone()])
+            .to_owned();
+        let mut acc: Option<Array5<f64>> = None;
+        for s_idx in 0..4 {
+            if s_idx > 0 {
+                fixes.apply(stage, &self.fix_vars, g);
+            }
+            // The right-hand side of the stage state, its ghosts filled, with the Sommerfeld
+            // condition: axes (box, output, x, y, z) over the valid cells.
+            self.fill.fill(stage)?;
+            let mut k = self.setup.rhs.forward(stage, self.setup.grid.dx)?;
+            self.sommerfeld.apply(stage, &self.evolved, k.view_mut());
+            let (c, w) = [(0.5, 1.0), (0.5, 2.0), (1.0, 2.0), (1.0 / 6.0, 1.0)][s_idx];
+            let acc = acc.get_or_insert_with(|| Array5::zeros(k.raw_dim()));
+            let last = s_idx == 3;
+            stage
+                .data
+                .axis_iter_mut(Axis(0))
+                .into_par_iter()
+                .zip(old.axis_iter(Axis(0)).into_par_iter())
+                .zip(k.axis_iter(Axis(0)).into_par_iter())
+                .zip(acc.axis_iter_mut(Axis(0)).into_par_iter())
+                .for_each(|(((mut u, u0), kb), mut ab)| {
+                    for (o, &v) in self.evolved.iter().enumerate() {
+                        let uv = u.slice_mut(s![v, valid.clone(), valid.clone(), valid.clone()]);
+                        let zip = Zip::from(uv)
+                            .and(u0.index_axis(Axis(0), v))
+                            .and(kb.index_axis(Axis(0), o))
+                            .and(ab.index_axis_mut(Axis(0), o));
+                        if last {
+                            zip.for_each(|u, &u0, &k, a| *u = u0 + c * dt * (*a + k));
+                        } else {
+                            zip.for_each(|u, &u0, &k, a| {
+                                *a = if s_idx == 0 { k } else { *a + w * k };
+                                *u = u0 + c * dt * k;
+                            });
+                        }
+                    }
+                });
+            fixes.tensors_only().apply(stage, &self.fix_vars, g);
+        }
+        fixes.apply(stage, &self.fix_vars, g);
+        let (time, step) = (self.time + dt, self.step + 1);
+        if let Err(e) = check_finite(stage, &self.setup.grid, g, step, time) {
+            stage
+                .data
+                .slice_mut(s![.., .., valid.clone(), valid.clone(), valid])
+                .assign(&old);
+            return Err(e);
+        }
+        self.time = time;
+        self.step = step;
+        Ok(())
+    }
+
+    fn check_finite(&self) -> Result<()> {
+        check_finite(
+            &self.state,
+            &self.setup.grid,
+            self.ghost,
+            self.step,
+            self.time,
+        )
+    }
+}
+
+/// The first non-finite valid value of `state`, as an error naming where it is.
+fn check_finite(state: &Boxes, grid: &UniformGrid, g: usize, step: u64, time: f64) -> Result<()> {
+    let m = grid.box_cells;
+    let bad = state
+        .data
+        .axis_iter(Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .find_map_first(|(b, u)| {
+            for (v, uv) in u.axis_iter(Axis(0)).enumerate() {
+                for ((i, j, k), &x) in uv.slice(s![g..g + m, g..g + m, g..g + m]).indexed_iter() {
+                    if !x.is_finite() {
+                        return Some((b, v, [i, j, k], x));
+                    }
+                }
+            }
+            None
+        });
+    let Some((b, v, l, value)) = bad else {
+        return Ok(());
+    };
+    let lo = grid.box_lo(b);
+    let c: [i64; 3] = std::array::from_fn(|d| (lo[d] + l[d]) as i64);
+    let x = grid.position(c);
+    Err(GrError::NonFinite {
+        origin: format!(
+            "evolution at step {step}, t = {time}, cell ({}, {}, {}) of the level at (x, y, z) = ({}, {}, {})",
+            c[0], c[1], c[2], x[0], x[1], x[2]
+        ),
+        var: state.vars[v].clone(),
+        boxi: b,
+        x: l[0],
+        y: l[1],
+        z: l[2],
+        value,
+    })
+}

@@ -1,0 +1,289 @@
+//! A uniform, cell-centred grid cut into cubic boxes of one size: the layout an evolution
+//! runs on (AMReX's level 0 with a `max_grid_size` that divides the domain).
+
+use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
+use crate::boxes::Boxes;
+use crate::error::{GrError, Result};
+use crate::initial_data::BoxLayout;
+
+/// A uniform grid of `cells` cells of spacing `dx` whose low corner is `prob_lo`, cut into
+/// cubic boxes of `box_cells³` cells. Cell `(i, j, k)` has its centre at
+/// `prob_lo + (i + ½, j + ½, k + ½)·dx` (AMReX). Box `(bx, by, bz)` holds the cells from
+/// `box_cells·(bx, by, bz)` and is numbered `(bx·nby + by)·nbz + bz` (`z` fastest, as
+/// [`BoxLayout`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UniformGrid {
+    /// Cells along x, y, z.
+    pub cells: [usize; 3],
+    /// Cell size (the same on every axis).
+    pub dx: f64,
+    /// The low corner of the domain.
+    pub prob_lo: [f64; 3],
+    /// Cells per box edge.
+    pub box_cells: usize,
+}
+
+impl UniformGrid {
+    /// The grid; `box_cells` must divide every entry of `cells`.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] if a size is 0, `box_cells` does not divide the cells on
+    /// some axis, or `dx` or `prob_lo` is not finite (`dx` also > 0).
+    pub fn new(cells: [usize; 3], dx: f64, prob_lo: [f64; 3], box_cells: usize) -> Result<Self> {
+        let bad = |why: String| GrError::InvalidParameter {
+            name: "uniform grid".into(),
+            why,
+        };
+        if box_cells == 0 || cells.contains(&0) {
+            return Err(bad(format!(
+                "cells {cells:?} and box size {box_cells} must be > 0"
+            )));
+        }
+        if let Some(d) = (0..3).find(|&d| cells[d] % box_cells != 0) {
+            return Err(bad(format!(
+                "boxes of {box_cells} cells do not tile the {} cells along axis {d}",
+                cells[d]
+            )));
+        }
+        if !(dx.is_finite() && dx > 0.0) || !prob_lo.iter().all(|p| p.is_finite()) {
+            return Err(bad(format!(
+                "dx = {dx} must be finite and > 0 and prob_lo {prob_lo:?} finite"
+            )));
+        }
+        Ok(UniformGrid {
+            cells,
+            dx,
+            prob_lo,
+            box_cells,
+        })
+    }
+
+    /// The largest box edge `≤ max_box` that divides every entry of `cells` (1 at least).
+    #[must_use]
+    pub fn largest_box(cells: [usize; 3], max_box: usize) -> usize {
+        let gcd = |mut a: usize, mut b: usize| {
+            while b != 0 {
+                (a, b) = (b, a % b);
+            }
+            a
+        };
+        let g = gcd(gcd(cells[0], cells[1]), cells[2]);
+        (1..=max_box.min(g).max(1))
+            .rev()
+            .find(|b| g % b == 0)
+            .unwrap_or(1)
+    }
+
+    /// Boxes along x, y, z.
+    #[must_use]
+    pub fn boxes_per_axis(&self) -> [usize; 3] {
+        self.cells.map(|c| c / self.box_cells)
+    }
+
+    /// Number of boxes.
+    #[must_use]
+    pub fn n_boxes(&self) -> usize {
+        self.boxes_per_axis().iter().product()
+    }
+
+    /// Number of cells.
+    #[must_use]
+    pub fn n_cells(&self) -> usize {
+        self.cells.iter().product()
+    }
+
+    /// The cell index of the first cell of box `b` (`b < n_boxes`).
+    #[must_use]
+    pub fn box_lo(&self, b: usize) -> [usize; 3] {
+        let n = self.boxes_per_axis();
+        let (bx, rest) = (b / (n[1] * n[2]), b % (n[1] * n[2]));
+        [bx, rest / n[2], rest % n[2]].map(|i| i * self.box_cells)
+    }
+
+    /// The box holding cell `c` and the cell's index within that box's cells.
+    #[must_use]
+    pub fn locate(&self, c: [usize; 3]) -> (usize, [usize; 3]) {
+        let n = self.boxes_per_axis();
+        let b = c.map(|i| i / self.box_cells);
+        (
+            (b[0] * n[1] + b[1]) * n[2] + b[2],
+            c.map(|i| i % self.box_cells),
+        )
+    }
+
+    /// The centre of cell `c` (any integer index, also outside the domain).
+    #[must_use]
+    pub fn position(&self, c: [i64; 3]) -> [f64; 3] {
+        std::array::from_fn(|d| self.prob_lo[d] + (c[d] as f64 + 0.5) * self.dx)
+    }
+
+    /// The high corner of the domain.
+    #[must_use]
+    pub fn prob_hi(&self) -> [f64; 3] {
+        std::array::from_fn(|d| self.prob_lo[d] + self.cells[d] as f64 * self.dx)
+    }
+
+    /// The boxes of the grid with `ghost` ghost cells on every face as a [`BoxLayout`], for
+    /// sampling initial data at every cell centre of the boxes, ghosts included.
+    ///
+    /// # Errors
+    /// As [`BoxLayout::tiled`].
+    pub fn layout(&self, ghost: usize) -> Result<BoxLayout> {
+        let g = ghost as f64;
+        BoxLayout::tiled(
+            self.prob_lo.map(|p| p + (0.5 - g) * self.dx),
+            self.dx,
+            self.box_cells + 2 * ghost,
+            ghost,
+            self.boxes_per_axis(),
+        )
+    }
+
+    /// The state of a level that covers the whole domain, as boxes of this grid with
+    /// `ghost` ghost cells (left 0: an evolution fills them) and the variables `vars`.
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if the level's domain or spacing is not this grid's, or a cell of
+    /// the domain is in no patch (naming it); [`GrError::MissingField`] for a variable the
+    /// hierarchy lacks.
+    pub fn boxes_from_level(
+        &self,
+        h: &Hierarchy,
+        level: usize,
+        ghost: usize,
+        vars: &[&str],
+    ) -> Result<Boxes> {
+        let shape_err = |what: String, expected: String, got: String| GrError::Shape {
+            what,
+            expected,
+            got,
+        };
+        let lev = h.levels.get(level).ok_or_else(|| {
+            shape_err(
+                "levels of the file".into(),
+                format!("a level {level}"),
+                format!("{} levels", h.levels.len()),
+            )
+        })?;
+        let domain = IndexBox::new([0; 3], self.cells.map(|c| c as i64 - 1))?;
+        if lev.domain != domain || (lev.dx - self.dx).abs() > 1e-12 * self.dx {
+            return Err(shape_err(
+                format!("level {level} of the file"),
+                format!("domain {domain} with dx = {}", self.dx),
+                format!("domain {} with dx = {}", lev.domain, lev.dx),
+            ));
+        }
+        let idx = vars
+            .iter()
+            .map(|v| {
+                h.var_index(v).ok_or_else(|| GrError::MissingField {
+                    kernel: "the evolution".into(),
+                    field: (*v).into(),
+                    available: h.vars.join(", "),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let n = self.box_cells + 2 * ghost;
+        let mut boxes = Boxes::new(
+            ndarray::Array5::zeros((self.n_boxes(), vars.len(), n, n, n)),
+            vars.iter().map(|v| v.to_string()).collect(),
+        )?;
+        let mut covered = vec![false; self.n_cells()];
+        for patch in &lev.patches {
+            let Some(part) = patch.bx.intersect(&domain) else {
+                continue;
+            };
+            for i in part.lo[0]..=part.hi[0] {
+                for j in part.lo[1]..=part.hi[1] {
+                    for k in part.lo[2]..=part.hi[2] {
+                        let c = [i, j, k].map(|v| v as usize);
+                        let (b, l) = self.locate(c);
+                        let p = [i, j, k].map(|v| v as usize);
+                        let q: [usize; 3] = std::array::from_fn(|d| p[d] - patch.bx.lo[d] as usize);
+                        for (v, &src) in idx.iter().enumerate() {
+                            boxes.data[[b, v, l[0] + ghost, l[1] + ghost, l[2] + ghost]] =
+                                patch.data[[src, q[0], q[1], q[2]]];
+                        }
+                        covered[(c[0] * self.cells[1] + c[1]) * self.cells[2] + c[2]] = true;
+                    }
+                }
+            }
+        }
+        if let Some(miss) = covered.iter().position(|c| !c) {
+            let (c0, rest) = (
+                miss / (self.cells[1] * self.cells[2]),
+                miss % (self.cells[1] * self.cells[2]),
+            );
+            return Err(shape_err(
+                format!("level {level} of the file"),
+                "patches that cover the whole domain".into(),
+                format!(
+                    "no patch holds cell ({c0}, {}, {})",
+                    rest / self.cells[2],
+                    rest % self.cells[2]
+                ),
+            ));
+        }
+        Ok(boxes)
+    }
+
+    /// The valid cells of `boxes` (this grid's boxes with `ghost` ghost cells) as a one-level
+    /// hierarchy at time `time`, step `step`: one patch per box, in box order.
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if `boxes` is not shaped as this grid's boxes.
+    pub fn to_hierarchy(
+        &self,
+        boxes: &Boxes,
+        ghost: usize,
+        time: f64,
+        step: u64,
+    ) -> Result<Hierarchy> {
+        let n = self.box_cells + 2 * ghost;
+        if boxes.n_boxes() != self.n_boxes() || boxes.n() != n {
+            return Err(GrError::Shape {
+                what: "state of the evolution".into(),
+                expected: format!("{} boxes of {n}^3 points", self.n_boxes()),
+                got: format!("{} boxes of {}^3 points", boxes.n_boxes(), boxes.n()),
+            });
+        }
+        let b = self.box_cells;
+        let patches = (0..self.n_boxes())
+            .map(|bi| {
+                let lo = self.box_lo(bi).map(|v| v as i64);
+                let bx = IndexBox {
+                    lo,
+                    hi: lo.map(|v| v + b as i64 - 1),
+                };
+                let data = boxes
+                    .data
+                    .slice(ndarray::s![
+                        bi,
+                        ..,
+                        ghost..ghost + b,
+                        ghost..ghost + b,
+                        ghost..ghost + b
+                    ])
+                    .to_owned();
+                Patch { bx, data }
+            })
+            .collect();
+        Ok(Hierarchy {
+            vars: boxes.vars.clone(),
+            time,
+            prob_lo: self.prob_lo,
+            prob_hi: self.prob_hi(),
+            centering: Centering::Cell,
+            ref_ratios: Vec::new(),
+            levels: vec![Level {
+                dx: self.dx,
+                domain: IndexBox {
+                    lo: [0; 3],
+                    hi: self.cells.map(|c| c as i64 - 1),
+                },
+                step,
+                patches,
+            }],
+        })
+    }
+}
