@@ -153,6 +153,20 @@ pub enum GrError {
         /// Why it cannot be used.
         problem: String,
     },
+    /// A parameter file (an AMReX ParmParse file or its TOML form, `gr_core::parmparse`) has
+    /// a syntax error, or a parameter's values are not what was asked for: what was expected
+    /// and what was found.
+    #[error("{}", parameter_message(.path, *.line, .key.as_deref(), .why))]
+    Parameter {
+        /// The file (the included file where the definition is in one).
+        path: PathBuf,
+        /// The line (1-based; 0 where unknown).
+        line: usize,
+        /// The key, where the problem is with one.
+        key: Option<String>,
+        /// What is wrong, with the values found.
+        why: String,
+    },
 }
 
 /// The message of [`GrError::Format`]: `path: level L, box B, variable 'V': what`, with the
@@ -180,6 +194,22 @@ fn format_message(
         s.push_str(": ");
     }
     s.push_str(what);
+    s
+}
+
+/// The message of [`GrError::Parameter`]: `path:line: key: why`, without the line where it is
+/// unknown (0) and without the key where there is none.
+fn parameter_message(path: &std::path::Path, line: usize, key: Option<&str>, why: &str) -> String {
+    let mut s = path.display().to_string();
+    if line > 0 {
+        s.push_str(&format!(":{line}"));
+    }
+    s.push_str(": ");
+    if let Some(k) = key {
+        s.push_str(k);
+        s.push_str(": ");
+    }
+    s.push_str(why);
     s
 }
 

@@ -74,7 +74,7 @@ pub use exec::{cpu, device, handle, kernel, lanes, levels, real, simd};
 pub use grid::{amr, boxes, interp, stencil, tiles, validate};
 #[cfg(feature = "hdf5")]
 pub use io::chombo;
-pub use io::{grtl, npy, plotfile};
+pub use io::{grtl, npy, parmparse, plotfile};
 pub use physics::{ccz4, ccz4_rhs, initial_data};
 
 pub use amr::{Centering, Hierarchy, IndexBox, Level, Patch};

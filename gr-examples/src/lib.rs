@@ -7,12 +7,15 @@
 //! * [`formulations`]: modified gravity written the same way, with the theories' couplings
 //!   as DSL user functions and their derivatives by `diff`: 4∂ST / Einstein–scalar–Gauss–Bonnet
 //!   and cubic Horndeski;
+//! * [`evolve`]: `gr evolve`, GRTeclyn's BinaryBH example on one level from its parameter
+//!   files;
 //! * [`cli`]: the `gr` command-line tool (`gr constraints`, `gr generate`, `gr demo`); the
 //!   binary `src/bin/gr.rs` only calls [`cli::main`].
 
 #![warn(missing_docs)]
 
 pub mod cli;
+pub mod evolve;
 pub mod formulations;
 pub mod sr;
 

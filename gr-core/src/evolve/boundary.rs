@@ -306,6 +306,10 @@ struct SharedBoxes(*mut f64);
 // during the fill (see `GhostFill::fill`).
 unsafe impl Sync for SharedBoxes {}
 
+/// A cell of the Sommerfeld layers: its index within its box, its index on the grid, and
+/// where its derivatives are one-sided (bit `d`: forward on axis `d`, bit `d + 3`: backward).
+type SommerfeldCell = ([usize; 3], [i64; 3], u8);
+
 /// The Sommerfeld condition of a grid's boundaries: the valid cells it replaces the
 /// right-hand side of, computed once.
 #[derive(Clone, Debug)]
@@ -314,9 +318,8 @@ pub struct Sommerfeld {
     ghost: usize,
     center: [f64; 3],
     asymptotic: Vec<(String, f64)>,
-    /// Per box: (cell index within the box, global cell index, one-sided flags: bit `d` for a
-    /// forward difference on axis `d`, bit `d + 3` backward).
-    cells: Vec<Vec<([usize; 3], [i64; 3], u8)>>,
+    /// Per box, its cells in the Sommerfeld layers.
+    cells: Vec<Vec<SommerfeldCell>>,
     grid: UniformGrid,
 }
 
@@ -345,10 +348,10 @@ impl Sommerfeld {
                                     continue;
                                 }
                                 let mut sided = 0u8;
-                                for d in 0..3 {
-                                    if c[d] == 0 && !boundaries.lo[d].is_transparent() {
+                                for (d, &cd) in c.iter().enumerate() {
+                                    if cd == 0 && !boundaries.lo[d].is_transparent() {
                                         sided |= 1 << d;
-                                    } else if c[d] + 1 == grid.cells[d]
+                                    } else if cd + 1 == grid.cells[d]
                                         && !boundaries.hi[d].is_transparent()
                                     {
                                         sided |= 1 << (d + 3);

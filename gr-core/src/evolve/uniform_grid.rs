@@ -39,13 +39,13 @@ impl UniformGrid {
                 "cells {cells:?} and box size {box_cells} must be > 0"
             )));
         }
-        if let Some(d) = (0..3).find(|&d| cells[d] % box_cells != 0) {
+        if let Some(d) = (0..3).find(|&d| !cells[d].is_multiple_of(box_cells)) {
             return Err(bad(format!(
                 "boxes of {box_cells} cells do not tile the {} cells along axis {d}",
                 cells[d]
             )));
         }
-        if !(dx.is_finite() && dx > 0.0) || !prob_lo.iter().all(|p| p.is_finite()) {
+        if !(dx.is_finite() && dx > 0.0 && prob_lo.iter().all(|p| p.is_finite())) {
             return Err(bad(format!(
                 "dx = {dx} must be finite and > 0 and prob_lo {prob_lo:?} finite"
             )));

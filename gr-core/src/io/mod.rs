@@ -1,8 +1,9 @@
-//! Files: GRTL box files, AMReX plotfiles, NumPy `.npy` arrays and (feature `hdf5`) Chombo
-//! HDF5 files.
+//! Files: GRTL box files, AMReX plotfiles, NumPy `.npy` arrays, AMReX ParmParse parameter
+//! files (and their TOML form) and (feature `hdf5`) Chombo HDF5 files.
 
 #[cfg(feature = "hdf5")]
 pub mod chombo;
 pub mod grtl;
 pub mod npy;
+pub mod parmparse;
 pub mod plotfile;

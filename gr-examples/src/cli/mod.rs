@@ -16,6 +16,8 @@
 //! * `gr rhs INPUT.dat --dx DX ...` ([`rhs`]): the CCZ4 or BSSN right-hand side (the time
 //!   derivatives of the 25 variables, GRTeclyn's equations) at every interior point, as a
 //!   `.npy` file;
+//! * `gr evolve PARAMS` ([`evolve`]): GRTeclyn's BinaryBH evolution on one level from its
+//!   parameter file, with plotfiles, checkpoints and the constraint norms;
 //! * `gr interpolate INPUT.dat --factor F -o OUT.npy ...` ([`interpolate`]): the boxes of a
 //!   GRTL file on a grid 2 or 4 times finer (PyInterpX's least-squares stencils or 4-point
 //!   Lagrange), as a `.npy` file.
@@ -27,6 +29,7 @@
 pub mod constraints;
 pub mod convert;
 pub mod demo;
+pub mod evolve;
 pub mod files;
 pub mod generate;
 pub mod interpolate;
@@ -103,6 +106,14 @@ pub enum Command {
     /// the constraints exactly, so what is printed is the finite-difference truncation error.
     #[command(after_long_help = constraints::OUTPUT_HELP)]
     Demo(demo::DemoArgs),
+    /// Evolve GRTeclyn's BinaryBH example on one level from its parameter file.
+    ///
+    /// Reads PARAMS (a GRTeclyn parameter file, or TOML), makes the Bowen-York binary initial
+    /// data (or starts from --from PLOTFILE, or --resume), and takes RK4 steps of GRTeclyn's
+    /// CCZ4 (or BSSN) equations with its boundary conditions until stop_time or max_steps,
+    /// writing plotfiles, checkpoints and the constraint norms where GRTeclyn would.
+    #[command(after_long_help = evolve::OUTPUT_HELP)]
+    Evolve(evolve::EvolveArgs),
     /// Interpolate the boxes of a GRTL box file onto a grid 2 or 4 times finer.
     ///
     /// Reads INPUT (any real data: no CCZ4 validity checks, only finiteness), interpolates
@@ -205,6 +216,15 @@ pub enum CliError {
     /// The super-resolution example failed.
     #[error("super-resolution: {0}")]
     Sr(#[from] crate::sr::SrError),
+    /// `gr evolve` failed (boxed: the error is large).
+    #[error("gr evolve: {0}")]
+    Evolve(#[source] Box<crate::evolve::EvolveError>),
+}
+
+impl From<crate::evolve::EvolveError> for CliError {
+    fn from(e: crate::evolve::EvolveError) -> Self {
+        CliError::Evolve(Box::new(e))
+    }
 }
 
 /// Result of the `gr` subcommands.
@@ -219,6 +239,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<()> {
         Command::Constraints(args) => constraints::run(args, out),
         Command::Loss(args) => loss::run(args, out),
         Command::Rhs(args) => rhs::run(args, out),
+        Command::Evolve(args) => evolve::run(args, out),
         Command::Generate(cmd) => generate::run(cmd, out).map(drop),
         Command::Demo(args) => demo::run(args, out),
         Command::Interpolate(args) => interpolate::run(args, out),

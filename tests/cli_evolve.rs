@@ -1,0 +1,255 @@
+//! `gr evolve` end to end on GRTeclyn's regression test (`grteclyn/regression/`): its
+//! parameter file unchanged gives its plotfiles, also from `--from plt00000`; `--resume` is
+//! bit-identical to an uninterrupted run; the TOML form of the file gives the same run; bad
+//! files and a NaN give errors that say where.
+
+use std::path::{Path, PathBuf};
+
+use gr_core::{plotfile, Hierarchy, CCZ4_VARS};
+
+#[path = "common/cli.rs"]
+mod cli_support;
+use cli_support::*;
+
+fn regression() -> PathBuf {
+    data_dir().join("grteclyn/regression")
+}
+
+/// `params_test.txt` with `extra` lines appended (ParmParse: the last definition wins).
+fn params_with(dir: &Path, extra: &str) -> PathBuf {
+    let text = std::fs::read_to_string(regression().join("params_test.txt")).unwrap();
+    let p = dir.join("params.txt");
+    std::fs::write(&p, format!("{text}\n{extra}\n")).unwrap();
+    p
+}
+
+fn evolve(args: &[&str]) -> std::process::Output {
+    let mut all = vec!["evolve", "-q"];
+    all.extend_from_slice(args);
+    gr(&all)
+}
+
+/// AMReX fcompare's absolute and relative (to max |theirs|) errors of each CCZ4 variable
+/// over level 0; both must be ≤ 1e-10 (GRTeclyn's CI tolerance).
+fn assert_fcompare(ours: &Path, theirs: &Path) {
+    let (a, b) = (
+        plotfile::read(ours).unwrap(),
+        plotfile::read(theirs).unwrap(),
+    );
+    for name in CCZ4_VARS {
+        let (va, vb) = (a.var_index(name).unwrap(), b.var_index(name).unwrap());
+        let (mut abs, mut norm) = (0.0f64, 0.0f64);
+        for p in &b.levels[0].patches {
+            for ((i, j, k), &y) in p.data.index_axis(ndarray::Axis(0), vb).indexed_iter() {
+                let c = [
+                    i as i64 + p.bx.lo[0],
+                    j as i64 + p.bx.lo[1],
+                    k as i64 + p.bx.lo[2],
+                ];
+                abs = abs.max((a.levels[0].get(va, c).unwrap() - y).abs());
+                norm = norm.max(y.abs());
+            }
+        }
+        let rel = abs / norm.max(f64::MIN_POSITIVE);
+        assert!(
+            abs <= 1e-10 && rel <= 1e-10,
+            "{}: {name}: absolute error {abs:e}, relative {rel:e}",
+            ours.display()
+        );
+    }
+    assert!(
+        (a.time - b.time).abs() < 1e-14,
+        "time {} vs {}",
+        a.time,
+        b.time
+    );
+}
+
+/// Every value of two plotfiles, bit for bit.
+fn assert_identical(a: &Path, b: &Path) {
+    let (x, y): (Hierarchy, Hierarchy) = (plotfile::read(a).unwrap(), plotfile::read(b).unwrap());
+    assert_eq!(x.vars, y.vars);
+    assert_eq!(x.time.to_bits(), y.time.to_bits());
+    for (p, q) in x.levels[0].patches.iter().zip(&y.levels[0].patches) {
+        assert_eq!(p.bx, q.bx);
+        assert!(
+            p.data
+                .iter()
+                .zip(q.data.iter())
+                .all(|(u, v)| u.to_bits() == v.to_bits()),
+            "{} and {} differ in box {}",
+            a.display(),
+            b.display(),
+            p.bx
+        );
+    }
+}
+
+#[test]
+fn regression_test_from_its_parameter_file() {
+    let dir = scratch("evolve_regression");
+    let o = evolve(&[s(&regression().join("params_test.txt")), "-o", s(&dir)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert!(
+        text.contains("32 x 32 x 16 cells, dx = 0.25, 4 boxes of 16^3"),
+        "{text}"
+    );
+    assert!(text.contains("8 steps to t = 0.5"), "{text}");
+    // The diagnostics gr does not compute are named as ignored, nothing is unknown.
+    let err = stderr(&o);
+    assert!(err.contains("activate_extraction: ignored"), "{err}");
+    assert!(!err.contains("unknown"), "{err}");
+    for f in ["plt00000", "plt00008"] {
+        assert_fcompare(&dir.join(f), &regression().join(f));
+    }
+    let h = plotfile::read(&dir.join("plt00008")).unwrap();
+    assert_eq!(
+        h.vars.len(),
+        29,
+        "the 25 variables and Ham, Mom1..3: {:?}",
+        h.vars
+    );
+    let csv = std::fs::read_to_string(dir.join("constraint_norms.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + 9,
+        "a header and steps 0..=8:\n{csv}"
+    );
+    assert!(dir.join("constraint_norms.png").is_file());
+    assert!(dir.join("chk00008").join("Header").is_file());
+}
+
+#[test]
+fn regression_test_from_its_initial_plotfile() {
+    let dir = scratch("evolve_from");
+    let o = evolve(&[
+        s(&regression().join("params_test.txt")),
+        "--from",
+        s(&regression().join("plt00000")),
+        "-o",
+        s(&dir),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_fcompare(&dir.join("plt00008"), &regression().join("plt00008"));
+}
+
+#[test]
+fn resume_is_bit_identical() {
+    let whole = scratch("evolve_whole");
+    let p = params_with(&whole, "amr.check_int = 3");
+    assert!(evolve(&[s(&p), "-o", s(&whole)]).status.success());
+    let parts = scratch("evolve_parts");
+    let p = params_with(&parts, "amr.check_int = 3");
+    let o = evolve(&[s(&p), "-o", s(&parts), "--max-steps", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(parts.join("chk00004").is_dir() && !parts.join("plt00008").exists());
+    let o = evolve(&[s(&p), "-o", s(&parts), "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("resuming from"), "{}", stdout(&o));
+    assert_identical(&whole.join("plt00008"), &parts.join("plt00008"));
+    assert_identical(&whole.join("chk00008"), &parts.join("chk00008"));
+    let csv = |d: &Path| std::fs::read_to_string(d.join("constraint_norms.csv")).unwrap();
+    assert_eq!(csv(&whole), csv(&parts));
+}
+
+#[test]
+fn toml_form_gives_the_same_run() {
+    let dir = scratch("evolve_toml");
+    let toml = dir.join("params.toml");
+    std::fs::write(
+        &toml,
+        r#"
+massA = 0.5
+massB = 0.5
+offsetA = [-2, 0, 0]
+offsetB = [2, 0, 0]
+momentumA = [0.0, -0.1, 0.0]
+momentumB = [0.0, 0.1, 0.0]
+N_full = 32
+L_full = 8
+max_grid_size = 16
+isPeriodic = [0, 0, 0]
+hi_boundary = [1, 1, 1]
+lo_boundary = [1, 1, 2]
+nonzero_asymptotic_vars = ["chi", "h11", "h22", "h33", "lapse"]
+nonzero_asymptotic_values = [1.0, 1.0, 1.0, 1.0, 1.0]
+dt_multiplier = 0.25
+max_steps = 2
+shift_advec_coeff = 1.0
+sigma = 0.5
+[amr]
+plot_int = 2
+"#,
+    )
+    .unwrap();
+    let o = evolve(&[s(&toml), "-o", s(&dir.join("toml"))]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let txt = params_with(&dir, "max_steps = 2\namr.plot_int = 2");
+    assert!(evolve(&[s(&txt), "-o", s(&dir.join("txt"))])
+        .status
+        .success());
+    assert_identical(&dir.join("toml/plt00002"), &dir.join("txt/plt00002"));
+}
+
+#[test]
+fn unsupported_and_unknown_keys() {
+    let dir = scratch("evolve_keys");
+    let p = params_with(&dir, "max_level = 1");
+    let o = evolve(&[s(&p), "-o", s(&dir)]);
+    assert_failure(
+        &o,
+        &[
+            "params.txt:41: max_level",
+            "mesh refinement is not implemented",
+        ],
+    );
+    let p = params_with(&dir, "hi_boundary = 1 1 3");
+    assert_failure(
+        &evolve(&[s(&p), "-o", s(&dir)]),
+        &["hi_boundary", "3 (extrapolating)"],
+    );
+    let p = params_with(&dir, "N_full = 31");
+    assert_failure(
+        &evolve(&[s(&p), "-o", s(&dir)]),
+        &["N_full", "multiple of 2"],
+    );
+    let p = params_with(&dir, "max_steps = 1\nmy_setting = 3");
+    let o = evolve(&[s(&p), "-o", s(&dir)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("my_setting: unknown key"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn a_nan_names_where_and_keeps_the_checkpoint() {
+    let dir = scratch("evolve_nan");
+    // κ1 = 1e300 overflows the damping terms within a few steps.
+    let p = params_with(&dir, "amr.check_int = 1\nkappa1 = 1e300");
+    let o = evolve(&[s(&p), "-o", s(&dir)]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    // After the warnings about the ignored diagnostics, the error.
+    assert!(e.contains("\nerror: ") && !e.contains("panicked"), "{e}");
+    for m in [
+        "non-finite value",
+        "evolution at step",
+        "t = ",
+        "box",
+        "last checkpoint",
+    ] {
+        assert!(e.contains(m), "`{m}` missing in: {e}");
+    }
+    let step: u64 = e
+        .split("evolution at step ")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|n| n.parse().ok())
+        .expect("the step in the message");
+    let chk = dir.join(format!("chk{:05}", step - 1));
+    assert!(chk.join("Header").is_file(), "{} kept: {e}", chk.display());
+    assert!(plotfile::read(&chk).is_ok());
+}
