@@ -26,7 +26,6 @@
 //! reflective. [`Boundary::Static`] is GRTeclyn's `STATIC_BC` (0): the ghosts as above and no
 //! replacement (GRChombo's static condition instead sets the right-hand side to 0 there).
 
-use ndarray::{ArrayViewMut4, Axis};
 use rayon::prelude::*;
 
 use super::uniform_grid::UniformGrid;
@@ -166,7 +165,11 @@ struct GhostCopy {
 pub struct GhostFill {
     ghost: usize,
     n: usize,
+    /// Per box, the sources of its ghost cells.
     per_box: Vec<Vec<GhostCopy>>,
+    /// Per box, the ghost cells its valid cells fill (the same copies, by source box:
+    /// `src_box` is then the box of the ghost cell), for the adjoint.
+    per_source: Vec<Vec<GhostCopy>>,
 }
 
 impl GhostFill {
@@ -191,7 +194,7 @@ impl GhostFill {
         let g = ghost as i64;
         let cells = grid.cells.map(|c| c as i64);
         let offset = |p: [usize; 3]| ((p[0] * n + p[1]) * n + p[2]) as u32;
-        let per_box = (0..grid.n_boxes())
+        let per_box: Vec<Vec<GhostCopy>> = (0..grid.n_boxes())
             .map(|b| {
                 let lo = grid.box_lo(b).map(|v| v as i64);
                 let mut copies = Vec::new();
@@ -238,7 +241,23 @@ impl GhostFill {
                 copies
             })
             .collect();
-        Ok(GhostFill { ghost, n, per_box })
+        let mut per_source = vec![Vec::new(); per_box.len()];
+        for (b, copies) in per_box.iter().enumerate() {
+            for c in copies {
+                per_source[c.src_box as usize].push(GhostCopy {
+                    dst: c.dst,
+                    src_box: b as u32,
+                    src: c.src,
+                    mirrored: c.mirrored,
+                });
+            }
+        }
+        Ok(GhostFill {
+            ghost,
+            n,
+            per_box,
+            per_source,
+        })
     }
 
     /// Ghost layers per face.
@@ -260,16 +279,7 @@ impl GhostFill {
                 got: format!("{nb} boxes of {n}^3 points"),
             });
         }
-        let signs: Vec<[f64; 8]> = boxes
-            .vars
-            .iter()
-            .map(|v| {
-                let p = parity(v);
-                std::array::from_fn(|m| {
-                    (0..3).filter(|d| m & (1 << d) != 0).map(|d| p[d]).product()
-                })
-            })
-            .collect();
+        let signs = parity_signs(&boxes.vars);
         let box_len = nv * n * n * n;
         let var_len = n * n * n;
         let data = boxes.data.as_slice_mut().ok_or_else(|| GrError::Shape {
@@ -300,27 +310,102 @@ impl GhostFill {
     }
 }
 
+impl GhostFill {
+    /// Reverse mode of [`GhostFill::fill`]: adds the cotangent of every ghost cell of `bar`
+    /// (with its parity sign) to the valid cell it was copied from, then sets the ghost
+    /// cotangents to 0.
+    pub(crate) fn fill_adjoint(&self, bar: &mut Boxes) -> Result<()> {
+        let (nv, n) = (bar.vars.len(), bar.n());
+        if bar.n_boxes() != self.per_box.len() || n != self.n {
+            return Err(GrError::Shape {
+                what: "cotangents of the ghost fill".into(),
+                expected: format!("{} boxes of {}^3 points", self.per_box.len(), self.n),
+                got: format!("{} boxes of {n}^3 points", bar.n_boxes()),
+            });
+        }
+        let signs = parity_signs(&bar.vars);
+        let (box_len, var_len) = (nv * n * n * n, n * n * n);
+        let data = bar.data.as_slice_mut().ok_or_else(|| GrError::Shape {
+            what: "cotangents of the ghost fill".into(),
+            expected: "standard layout".into(),
+            got: "a non-contiguous array".into(),
+        })?;
+        let base = SharedBoxes(data.as_mut_ptr());
+        self.per_source
+            .par_iter()
+            .enumerate()
+            .for_each(|(b, copies)| {
+                let base = &base;
+                for c in copies {
+                    for (v, s) in signs.iter().enumerate() {
+                        let ghost = c.src_box as usize * box_len + v * var_len + c.dst as usize;
+                        let valid = b * box_len + v * var_len + c.src as usize;
+                        // SAFETY: as in `fill`, with the roles swapped: each task writes only
+                        // valid cells of its own box `b` and reads only ghost cells (of any box),
+                        // which nothing writes during this pass.
+                        unsafe {
+                            *base.0.add(valid) += s[c.mirrored as usize] * *base.0.add(ghost);
+                        }
+                    }
+                }
+            });
+        data.par_chunks_mut(box_len.max(1))
+            .zip(self.per_box.par_iter())
+            .for_each(|(b, copies)| {
+                for c in copies {
+                    for v in 0..nv {
+                        b[v * var_len + c.dst as usize] = 0.0;
+                    }
+                }
+            });
+        Ok(())
+    }
+}
+
+/// Per variable, the sign of a copy mirrored on the axes of each bit mask (`[mask]`).
+fn parity_signs(vars: &[String]) -> Vec<[f64; 8]> {
+    vars.iter()
+        .map(|v| {
+            let p = parity(v);
+            std::array::from_fn(|m| (0..3).filter(|d| m & (1 << d) != 0).map(|d| p[d]).product())
+        })
+        .collect()
+}
+
 /// The data of all boxes, shared by the tasks of [`GhostFill::fill`] (see its safety note).
 struct SharedBoxes(*mut f64);
 // SAFETY: the tasks write disjoint ghost cells and read only valid cells, never written
 // during the fill (see `GhostFill::fill`).
 unsafe impl Sync for SharedBoxes {}
 
-/// A cell of the Sommerfeld layers: its index within its box, its index on the grid, and
-/// where its derivatives are one-sided (bit `d`: forward on axis `d`, bit `d + 3`: backward).
-type SommerfeldCell = ([usize; 3], [i64; 3], u8);
+/// A cell of the Sommerfeld layers.
+#[derive(Clone, Copy, Debug)]
+struct SommerfeldCell {
+    /// Its offset in its box's values of one variable, ghosts included.
+    src: usize,
+    /// Its offset in the right-hand side of one variable of its box (valid cells only).
+    dst: usize,
+    /// Its centre minus the condition's centre.
+    loc: [f64; 3],
+    /// One over the length of `loc`.
+    inv_radius: f64,
+    /// Where its derivatives are one-sided: bit `d` forward on axis `d`, bit `d + 3`
+    /// backward.
+    sided: u8,
+}
 
 /// The Sommerfeld condition of a grid's boundaries: the valid cells it replaces the
 /// right-hand side of, computed once.
 #[derive(Clone, Debug)]
 pub struct Sommerfeld {
     dx: f64,
-    ghost: usize,
-    center: [f64; 3],
+    /// Points per box edge, ghosts included.
+    n: usize,
+    /// Valid cells per box edge.
+    box_cells: usize,
     asymptotic: Vec<(String, f64)>,
     /// Per box, its cells in the Sommerfeld layers.
     cells: Vec<Vec<SommerfeldCell>>,
-    grid: UniformGrid,
 }
 
 impl Sommerfeld {
@@ -357,7 +442,20 @@ impl Sommerfeld {
                                         sided |= 1 << (d + 3);
                                     }
                                 }
-                                v.push((l, c.map(|x| x as i64), sided));
+                                let (n, m) = (grid.box_cells + 2 * ghost, grid.box_cells);
+                                let x = grid.position(c.map(|x| x as i64));
+                                let loc: [f64; 3] =
+                                    std::array::from_fn(|d| x[d] - boundaries.center[d]);
+                                let radius =
+                                    (loc[0] * loc[0] + loc[1] * loc[1] + loc[2] * loc[2]).sqrt();
+                                let p = l.map(|v| v + ghost);
+                                v.push(SommerfeldCell {
+                                    src: (p[0] * n + p[1]) * n + p[2],
+                                    dst: (l[0] * m + l[1]) * m + l[2],
+                                    loc,
+                                    inv_radius: 1.0 / radius,
+                                    sided,
+                                });
                             }
                         }
                     }
@@ -369,18 +467,124 @@ impl Sommerfeld {
         };
         Sommerfeld {
             dx: grid.dx,
-            ghost,
-            center: boundaries.center,
+            n: grid.box_cells + 2 * ghost,
+            box_cells: grid.box_cells,
             asymptotic: boundaries.asymptotic.clone(),
             cells,
-            grid: *grid,
         }
+    }
+
+    /// The slices of `state` and `rhs` after checking their shapes.
+    fn check<'a>(
+        &self,
+        state: &'a Boxes,
+        vars: &[usize],
+        rhs: &'a mut ndarray::ArrayViewMut5<f64>,
+    ) -> Result<(&'a [f64], &'a mut [f64])> {
+        let (n, m) = (self.n, self.box_cells);
+        let expected = [self.cells.len(), vars.len(), m, m, m];
+        let what = "right-hand side and state for the Sommerfeld condition";
+        if rhs.shape() != expected
+            || state.n_boxes() != self.cells.len()
+            || state.n() != n
+            || vars.iter().any(|&v| v >= state.vars.len())
+        {
+            return Err(GrError::Shape {
+                what: what.into(),
+                expected: format!(
+                    "{expected:?} and {} boxes of {n}^3 points",
+                    self.cells.len()
+                ),
+                got: format!(
+                    "{:?} and {} boxes of {}^3 points",
+                    rhs.shape(),
+                    state.n_boxes(),
+                    state.n()
+                ),
+            });
+        }
+        match (state.data.as_slice(), rhs.as_slice_mut()) {
+            (Some(u), Some(out)) => Ok((u, out)),
+            _ => Err(GrError::Shape {
+                what: what.into(),
+                expected: "standard layout".into(),
+                got: "a non-contiguous array".into(),
+            }),
+        }
+    }
+
+    /// Reverse mode of [`Sommerfeld::apply`]: takes the cotangents `rhs_bar` of the
+    /// right-hand side at the Sommerfeld cells (setting them to 0 there, where the kernel's
+    /// values were replaced) and adds their contributions to the cotangents `state_bar` of the
+    /// state (ghosts included).
+    pub(crate) fn apply_adjoint(
+        &self,
+        state_bar: &mut Boxes,
+        vars: &[usize],
+        mut rhs_bar: ndarray::ArrayViewMut5<f64>,
+    ) -> Result<()> {
+        let n = self.n;
+        let n3 = n * n * n;
+        let box_in = state_bar.vars.len() * n3;
+        let m3 = self.box_cells.pow(3);
+        let box_out = vars.len() * m3;
+        self.check(state_bar, vars, &mut rhs_bar)?;
+        if box_out == 0 || box_in == 0 {
+            return Ok(());
+        }
+        let strides = [n * n, n, 1];
+        let dx = self.dx;
+        let (Some(ub), Some(kb)) = (state_bar.data.as_slice_mut(), rhs_bar.as_slice_mut()) else {
+            return Ok(());
+        };
+        ub.par_chunks_mut(box_in)
+            .zip(kb.par_chunks_mut(box_out))
+            .zip(self.cells.par_iter())
+            .for_each(|((ub, kb), cells)| {
+                for (o, &v) in vars.iter().enumerate() {
+                    let (ub, kb) = (&mut ub[v * n3..(v + 1) * n3], &mut kb[o * m3..(o + 1) * m3]);
+                    for c in cells {
+                        let k = std::mem::take(&mut kb[c.dst]) * c.inv_radius;
+                        let mut add = |q: isize, w: f64| ub[(c.src as isize + q) as usize] += w * k;
+                        add(0, -1.0);
+                        for (d, &xd) in c.loc.iter().enumerate() {
+                            let s = strides[d] as isize;
+                            // tmp += −d1 · x_d: the taps of d1 with weight −x_d.
+                            if c.sided & (1 << d) != 0 {
+                                let f = -xd / dx;
+                                add(0, -1.5 * f);
+                                add(s, 2.0 * f);
+                                add(2 * s, -0.5 * f);
+                            } else if c.sided & (1 << (d + 3)) != 0 {
+                                let f = -xd / dx;
+                                add(0, 1.5 * f);
+                                add(-s, -2.0 * f);
+                                add(-2 * s, 0.5 * f);
+                            } else {
+                                let f = -xd * 0.5 / dx;
+                                add(s, f);
+                                add(-s, -f);
+                            }
+                        }
+                    }
+                }
+            });
+        Ok(())
     }
 
     /// Replaces `rhs` (axes (box, variable, x, y, z) over the valid cells, the variables of
     /// `state` whose indices are `vars`) at the Sommerfeld cells by the radiative condition
     /// computed from `state` (ghosts filled).
-    pub fn apply(&self, state: &Boxes, vars: &[usize], mut rhs: ndarray::ArrayViewMut5<f64>) {
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if `rhs` or `state` is not shaped as the grid's boxes (or not in
+    /// standard layout).
+    pub fn apply(
+        &self,
+        state: &Boxes,
+        vars: &[usize],
+        mut rhs: ndarray::ArrayViewMut5<f64>,
+    ) -> Result<()> {
         let asym: Vec<f64> = vars
             .iter()
             .map(|&v| {
@@ -391,39 +595,43 @@ impl Sommerfeld {
                     .map_or(0.0, |(_, value)| *value)
             })
             .collect();
-        let g = self.ghost as isize;
         let dx = self.dx;
-        rhs.axis_iter_mut(Axis(0))
-            .into_par_iter()
+        let n = self.n;
+        let n3 = n * n * n;
+        let strides = [n * n, n, 1];
+        let (u, out) = self.check(state, vars, &mut rhs)?;
+        let m = self.box_cells;
+        let box_in = state.vars.len() * n3;
+        let m3 = m * m * m;
+        let box_out = vars.len() * m3;
+        if box_out == 0 {
+            return Ok(());
+        }
+        out.par_chunks_mut(box_out)
             .zip(self.cells.par_iter())
             .enumerate()
-            .for_each(|(b, (mut out, cells)): (usize, (ArrayViewMut4<f64>, _))| {
-                let u = state.data.index_axis(Axis(0), b);
-                for &(l, c, sided) in cells {
-                    let x = self.grid.position(c);
-                    let loc: [f64; 3] = std::array::from_fn(|d| x[d] - self.center[d]);
-                    let radius = (loc[0] * loc[0] + loc[1] * loc[1] + loc[2] * loc[2]).sqrt();
-                    let p = l.map(|v| v as isize + g);
-                    for (o, &v) in vars.iter().enumerate() {
-                        let at = |d: usize, s: isize| {
-                            let mut q = p;
-                            q[d] += s;
-                            u[[v, q[0] as usize, q[1] as usize, q[2] as usize]]
-                        };
+            .for_each(|(b, (out, cells))| {
+                let u = &u[b * box_in..(b + 1) * box_in];
+                for (o, &v) in vars.iter().enumerate() {
+                    let (u, out) = (&u[v * n3..(v + 1) * n3], &mut out[o * m3..(o + 1) * m3]);
+                    for c in cells {
+                        let at = |q: isize| u[(c.src as isize + q) as usize];
                         let mut tmp = 0.0;
-                        for (d, &xd) in loc.iter().enumerate() {
-                            let d1 = if sided & (1 << d) != 0 {
-                                (1.0 / dx) * (-1.5 * at(d, 0) + 2.0 * at(d, 1) - 0.5 * at(d, 2))
-                            } else if sided & (1 << (d + 3)) != 0 {
-                                (1.0 / dx) * (1.5 * at(d, 0) - 2.0 * at(d, -1) + 0.5 * at(d, -2))
+                        for (d, &xd) in c.loc.iter().enumerate() {
+                            let s = strides[d] as isize;
+                            let d1 = if c.sided & (1 << d) != 0 {
+                                (1.0 / dx) * (-1.5 * at(0) + 2.0 * at(s) - 0.5 * at(2 * s))
+                            } else if c.sided & (1 << (d + 3)) != 0 {
+                                (1.0 / dx) * (1.5 * at(0) - 2.0 * at(-s) + 0.5 * at(-2 * s))
                             } else {
-                                (0.5 / dx) * (at(d, 1) - at(d, -1))
+                                (0.5 / dx) * (at(s) - at(-s))
                             };
                             tmp += -d1 * xd;
                         }
-                        out[[o, l[0], l[1], l[2]]] = (asym[o] - at(0, 0) + tmp) * (1.0 / radius);
+                        out[c.dst] = (asym[o] - at(0) + tmp) * c.inv_radius;
                     }
                 }
             });
+        Ok(())
     }
 }

@@ -1,6 +1,8 @@
 //! Time evolution of a right-hand-side kernel on a uniform grid of boxes: the grid
 //! ([`UniformGrid`]), ghost exchange and boundary conditions ([`boundary`]), the algebraic
-//! fixes between steps ([`Fixes`]) and GRTeclyn's RK4 step ([`Evolution`]).
+//! fixes between steps ([`Fixes`]), GRTeclyn's RK4 step ([`Evolution`]) and its reverse mode
+//! ([`Evolution::step_adjoint`], [`Evolution::gradient`]: the gradient of a function of the
+//! evolved state with respect to the initial state, with checkpointing).
 //!
 //! ```no_run
 //! # fn main() -> gr_core::Result<()> {
@@ -23,6 +25,7 @@
 //! # Ok(()) }
 //! ```
 
+mod adjoint;
 pub mod boundary;
 mod fixes;
 mod rk4;

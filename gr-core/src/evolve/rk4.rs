@@ -48,16 +48,16 @@ pub struct Setup {
 /// A state on a [`UniformGrid`] that evolves by RK4 steps (module documentation).
 #[derive(Clone, Debug)]
 pub struct Evolution {
-    setup: Setup,
-    ghost: usize,
-    fill: GhostFill,
-    sommerfeld: Sommerfeld,
-    fix_vars: FixVars,
+    pub(super) setup: Setup,
+    pub(super) ghost: usize,
+    pub(super) fill: GhostFill,
+    pub(super) sommerfeld: Sommerfeld,
+    pub(super) fix_vars: FixVars,
     /// The state variable each output of the kernel evolves.
-    evolved: Vec<usize>,
-    state: Boxes,
-    time: f64,
-    step: u64,
+    pub(super) evolved: Vec<usize>,
+    pub(super) state: Boxes,
+    pub(super) time: f64,
+    pub(super) step: u64,
 }
 
 impl Evolution {
@@ -218,12 +218,22 @@ impl Evolution {
     /// non-finite value of the new state (the state is then the one before the step, with the
     /// fixes applied); errors of the kernel (the state is then undefined).
     pub fn step(&mut self) -> Result<()> {
+        self.advance(None)
+    }
+
+    /// [`Evolution::step`], keeping in `record` (if given) what its adjoint needs.
+    pub(super) fn advance(&mut self, mut record: Option<&mut StepRecord>) -> Result<()> {
         let dt = self.dt();
         let g = self.ghost;
         let m = self.setup.grid.box_cells;
         let valid = g..g + m;
         let fixes = self.setup.fixes;
         let stage = &mut self.state;
+        if let Some(r) = record.as_deref_mut() {
+            r.start = stage.clone();
+            r.filled.clear();
+            r.updated.clear();
+        }
         fixes.apply(stage, &self.fix_vars, g);
         let old: Array5<f64> = stage
             .data
@@ -237,8 +247,11 @@ impl Evolution {
             // The right-hand side of the stage state, its ghosts filled, with the Sommerfeld
             // condition: axes (box, output, x, y, z) over the valid cells.
             self.fill.fill(stage)?;
+            if let Some(r) = record.as_deref_mut() {
+                r.filled.push(stage.clone());
+            }
             let mut k = self.setup.rhs.forward(stage, self.setup.grid.dx)?;
-            self.sommerfeld.apply(stage, &self.evolved, k.view_mut());
+            self.sommerfeld.apply(stage, &self.evolved, k.view_mut())?;
             let (c, w) = [(0.5, 1.0), (0.5, 2.0), (1.0, 2.0), (1.0 / 6.0, 1.0)][s_idx];
             let acc = acc.get_or_insert_with(|| Array5::zeros(k.raw_dim()));
             let last = s_idx == 3;
@@ -266,6 +279,9 @@ impl Evolution {
                         }
                     }
                 });
+            if let Some(r) = record.as_deref_mut() {
+                r.updated.push(stage.clone());
+            }
             fixes.tensors_only().apply(stage, &self.fix_vars, g);
         }
         fixes.apply(stage, &self.fix_vars, g);
@@ -291,6 +307,16 @@ impl Evolution {
             self.time,
         )
     }
+}
+
+/// The states inside one step that its adjoint needs (`Evolution::advance`): the state it
+/// starts from (before the fixes), each stage state with its ghosts filled (after the fixes),
+/// and each RK update before its tensor fixes.
+#[derive(Clone, Debug)]
+pub(super) struct StepRecord {
+    pub(super) start: Boxes,
+    pub(super) filled: Vec<Boxes>,
+    pub(super) updated: Vec<Boxes>,
 }
 
 /// The first non-finite valid value of `state`, as an error naming where it is.

@@ -86,7 +86,8 @@ pub struct EvolveConfig {
     /// `amr.check_file` (default `chk`).
     pub check_prefix: String,
     /// The binary of `massA`, `massB`, `centerA`/`offsetA`, ..., `momentumA`, `momentumB`
-    /// (`None` when the file has no `massA` and the state comes from elsewhere).
+    /// (one puncture without `massB`; `None` when the file has no `massA` and the state comes
+    /// from elsewhere).
     pub binary: Option<BowenYorkBinary>,
     /// What the file asks for that `gr` ignores, and unknown keys, one line each.
     pub warnings: Vec<String>,
@@ -430,11 +431,15 @@ fn read_boundaries_and_grid(pp: &ParmParse) -> Result<(Boundaries, UniformGrid)>
 }
 
 /// `BinaryBH`'s two punctures: `massA`, `momentumA`, `centerA` (default `center`) plus
-/// `offsetA` (default 0), and the same for B.
+/// `offsetA` (default 0), and the same for B; without `massB`, puncture A alone (a single
+/// boosted black hole).
 fn read_binary(pp: &ParmParse, center: [f64; 3]) -> Result<BowenYorkBinary> {
     let mut punctures = Vec::new();
     for bh in ["A", "B"] {
         let mass_key = format!("mass{bh}");
+        if bh == "B" && !pp.contains(&mass_key) {
+            break;
+        }
         let mass = pp
             .f64(&mass_key)?
             .ok_or_else(|| bad(pp, &mass_key, "missing: the initial data (BinaryBH) need the masses massA and massB, or start from a file with --from"))?;

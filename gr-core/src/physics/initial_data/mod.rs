@@ -20,6 +20,8 @@
 //!   Implemented here: [`KerrSchild`] (Schwarzschild / Kerr, optionally boosted with a
 //!   [`LorentzBoost`]), [`GraphSlice`] (a slice `t = g(x)` of Minkowski space) and
 //!   [`BrillLindquist`] (a static carrier metric of its initial slice).
+//! * [`GaugeWave`], [`LinearWave`]: the exact solutions of the standard code tests, at any
+//!   time (the `t = 0` slice is the solution at `t0`).
 //! * [`BowenYorkBinary`]: boosted punctures with GRTeclyn's approximate conformal factor
 //!   (its `BinaryBH` initial data), in closed form.
 //! * [`InitialData`]: anything that gives the CCZ4 variables at a point. [`BrillLindquist`]
@@ -35,6 +37,7 @@
 //! the Hamiltonian and momentum constraints exactly.
 
 mod adm;
+mod apples;
 mod bowen_york;
 mod brill_lindquist;
 mod graph_slice;
@@ -42,6 +45,7 @@ mod kerr_schild;
 mod sampling;
 
 pub use adm::{adm_from_metric, adm_from_metric_regularised, ccz4_from_adm, AdmSlice};
+pub use apples::{GaugeWave, LinearWave};
 pub use bowen_york::{BinaryLapse, BoostedPuncture, BowenYorkBinary, MIN_PUNCTURE_DISTANCE};
 pub use brill_lindquist::{BrillLindquist, Puncture};
 pub use graph_slice::{GraphSlice, HeightFunction, StandardGraphHeight};
