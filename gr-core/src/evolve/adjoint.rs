@@ -11,11 +11,14 @@
 //!
 //! **K steps** ([`Evolution::gradient`]) keep the state at every `every`-th step (default
 //! `⌈√K⌉`) on the way forward; on the way back each segment between two kept states is
-//! evolved again, keeping its `every` states, and its steps are reversed. Memory: `K/every +
-//! every` states plus the step adjoint's own (13 arrays of the state's size); time: about two
-//! forward evolutions plus the step adjoints.
+//! evolved again, keeping what the adjoint of each of its steps needs (9 states per step),
+//! and its steps are reversed (the last segment is recorded on the way forward). Memory:
+//! `K/every` states plus `9·every` for a segment plus the step adjoint's own (about 10 arrays
+//! of the state's size); time: the forward evolution, the segments but the last once more,
+//! and the step adjoints (`every = K`: no evolution twice, `9K` states).
 
 use ndarray::{s, Array5, Axis, Zip};
+use rayon::prelude::*;
 
 use super::rk4::{Evolution, StepRecord};
 use crate::boxes::Boxes;
@@ -50,16 +53,22 @@ impl Evolution {
 
     /// `state_bar` with its ghost entries set to 0.
     fn zero_ghosts(&self, state_bar: &mut Boxes) {
-        let (g, m) = (self.ghost, self.setup.grid.box_cells);
-        let valid = state_bar
-            .data
-            .slice(s![.., .., g..g + m, g..g + m, g..g + m])
-            .to_owned();
-        state_bar.data.fill(0.0);
+        let g = self.ghost;
+        let n = state_bar.n();
+        let ghost = |p: usize| p < g || p >= n - g;
         state_bar
             .data
-            .slice_mut(s![.., .., g..g + m, g..g + m, g..g + m])
-            .assign(&valid);
+            .axis_iter_mut(Axis(0))
+            .into_par_iter()
+            .for_each(|mut b| {
+                for mut v in b.axis_iter_mut(Axis(0)) {
+                    for ((i, j, k), x) in v.indexed_iter_mut() {
+                        if ghost(i) || ghost(j) || ghost(k) {
+                            *x = 0.0;
+                        }
+                    }
+                }
+            });
     }
 
     /// `state` with the tensor fixes applied (the value after a stage's update).
@@ -82,7 +91,9 @@ impl Evolution {
             .setup
             .rhs
             .adjoint(filled, self.setup.grid.dx, k_bar.view())?;
-        bar.data += &kernel;
+        Zip::from(&mut bar.data)
+            .and(&kernel)
+            .par_for_each(|b, &k| *b += k);
         self.fill.fill_adjoint(&mut bar)?;
         Ok(bar)
     }
@@ -113,6 +124,11 @@ impl Evolution {
             updated: Vec::new(),
         };
         self.clone().advance(Some(&mut rec))?;
+        self.step_adjoint_of(&rec, bar)
+    }
+
+    /// [`Evolution::step_adjoint`] of the step that `rec` recorded.
+    fn step_adjoint_of(&self, rec: &StepRecord, bar: &Boxes) -> Result<Boxes> {
         let dt = self.dt();
         let (fixes, g) = (self.setup.fixes, self.ghost);
         let tensors = fixes.tensors_only();
@@ -142,7 +158,9 @@ impl Evolution {
                 tensors.apply_adjoint(v, &mut z_bar, &self.fix_vars, g);
                 self.add_into_k(&mut k_bar[s_idx - 1], &z_bar, STAGE_FACTORS[s_idx - 1] * dt);
             }
-            y0_bar.data += &z_bar.data;
+            Zip::from(&mut y0_bar.data)
+                .and(&z_bar.data)
+                .par_for_each(|y, &z| *y += z);
         }
         // y0 = F(x).
         fixes.apply_adjoint(&rec.start, &mut y0_bar, &self.fix_vars, g);
@@ -171,8 +189,25 @@ impl Evolution {
         let every = every
             .unwrap_or_else(|| (steps as f64).sqrt().ceil() as usize)
             .max(1);
+        // The steps of the last segment are recorded on the way forward (it is reversed
+        // first); the others keep their first state and are evolved again.
+        let last_segment = steps.saturating_sub(1) / every * every;
+        let record = |e: &mut Evolution| -> Result<StepRecord> {
+            let mut rec = StepRecord {
+                start: e.state.clone(),
+                filled: Vec::new(),
+                updated: Vec::new(),
+            };
+            e.advance(Some(&mut rec))?;
+            Ok(rec)
+        };
         let mut kept = Vec::new();
+        let mut records = Vec::new();
         for i in 0..steps {
+            if i >= last_segment {
+                records.push(record(self)?);
+                continue;
+            }
             if i % every == 0 {
                 kept.push((self.state.clone(), self.time, self.step));
             }
@@ -180,18 +215,17 @@ impl Evolution {
         }
         let (value, mut bar) = objective(self)?;
         let mut replay = self.clone();
+        for rec in records.iter().rev() {
+            bar = replay.step_adjoint_of(rec, &bar)?;
+        }
+        drop(records);
         for (segment, (state, time, step)) in kept.into_iter().enumerate().rev() {
-            let first = segment * every;
-            let last = (first + every).min(steps);
             (replay.state, replay.time, replay.step) = (state, time, step);
-            let mut states = Vec::with_capacity(last - first);
-            for _ in first..last {
-                states.push((replay.state.clone(), replay.time, replay.step));
-                replay.step()?;
-            }
-            for (state, time, step) in states.into_iter().rev() {
-                (replay.state, replay.time, replay.step) = (state, time, step);
-                bar = replay.step_adjoint(&bar)?;
+            let records = (segment * every..(segment + 1) * every)
+                .map(|_| record(&mut replay))
+                .collect::<Result<Vec<_>>>()?;
+            for rec in records.iter().rev() {
+                bar = replay.step_adjoint_of(rec, &bar)?;
             }
         }
         Ok((value, bar))

@@ -169,7 +169,7 @@ fn write_norms(path: &Path, norms: &[Norms]) -> Result<(), GrError> {
     })
 }
 
-/// Plots the L2 and max norms of H and |M| over time (log scale).
+/// Plots the L2 and max norms of H and M over time (log scale).
 fn plot_norms(path: &Path, norms: &[Norms]) -> Result<(), EvolveError> {
     if norms.len() < 2 {
         return Ok(());
@@ -178,7 +178,8 @@ fn plot_norms(path: &Path, norms: &[Norms]) -> Result<(), EvolveError> {
         label: label.into(),
         points: norms.iter().map(|n| (n.time, f(n))).collect(),
     };
-    let mom = |n: &Norms, k: usize| (1..4).map(|c| n.values[c][k].powi(2)).sum::<f64>().sqrt();
+    let l2_mom = |n: &Norms| (1..4).map(|c| n.values[c][0].powi(2)).sum::<f64>().sqrt();
+    let max_mom = |n: &Norms| (1..4).map(|c| n.values[c][1]).fold(0.0, f64::max);
     training_curves(
         path,
         "Constraint violation over the evolution",
