@@ -188,10 +188,8 @@ fn plot_norms(path: &Path, norms: &[Norms]) -> Result<(), EvolveError> {
         &[
             series("L2 of H", &|n| n.values[0][0]),
             series("max |H|", &|n| n.values[0][1]),
-            series("L2 of M (sqrt of the sum over i of L2(M_i)^2)", &|n| {
-                mom(n, 0)
-            }),
-            series("max |M_i|, combined as the L2 column", &|n| mom(n, 1)),
+            series("L2 of M = sqrt(sum of L2(M_i)^2)", &l2_mom),
+            series("max over i of max |M_i|", &max_mom),
         ],
         true,
     )?;
