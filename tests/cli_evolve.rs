@@ -253,3 +253,35 @@ fn a_nan_names_where_and_keeps_the_checkpoint() {
     assert!(chk.join("Header").is_file(), "{} kept: {e}", chk.display());
     assert!(plotfile::read(&chk).is_ok());
 }
+
+/// Differentiating through the evolution: gradient descent on χ of the regression test's
+/// Bowen–York data lowers the constraint violation after 2 steps at every iteration.
+#[test]
+fn improving_initial_data_through_the_evolution() {
+    use gr::core::parmparse::ParmParse;
+    use gr::examples::evolve::improve::improve_initial_data;
+    use gr::examples::evolve::EvolveConfig;
+    let pp = ParmParse::read(&regression().join("params_test.txt")).unwrap();
+    let config = EvolveConfig::from_params(&pp, true).unwrap();
+    let mut rhs = gr::core::ccz4_rhs::rhs_kernel(config.formulation).call();
+    for (name, value) in &config.params {
+        rhs = rhs.param(name, *value).unwrap();
+    }
+    let setup = gr::core::evolve::Setup {
+        grid: config.grid,
+        boundaries: config.boundaries.clone(),
+        fixes: config.fixes,
+        rhs,
+        dt_multiplier: config.dt_multiplier,
+    };
+    let e = gr::core::evolve::Evolution::from_initial_data(setup, config.binary.as_ref().unwrap())
+        .unwrap();
+    let (_, history) = improve_initial_data(&e, &["chi"], 2, 3, 0.01).unwrap();
+    println!("loss after 2 steps, per iteration: {history:?}");
+    assert_eq!(
+        history.len(),
+        4,
+        "every iteration found a lower loss: {history:?}"
+    );
+    assert!(history.windows(2).all(|w| w[1] < w[0]), "{history:?}");
+}

@@ -12,7 +12,10 @@ writing an AMReX plotfile and a Chombo HDF5 file, loads the input and both outpu
       1e-12 of the input's max |.| on the level; at least a third of each level's cells have
       a value, every grid has some, and the four components have their NaNs at the same cells;
   (c) the HDF5 output equals the plotfile output exactly (NaN where NaN), and yt's view of the
-      HDF5 output equals the file's own datasets read with h5py.
+      HDF5 output equals the file's own datasets read with h5py;
+  (d) `gr evolve` on GRTeclyn's regression test (`grteclyn/regression/params_test.txt`): its
+      plotfile `plt00008` loads in yt and, on yt's covering grid, each of the 25 CCZ4
+      variables is within 1e-10 of GRTeclyn's `plt00008`, and Ham, Mom1..3 are there.
 
 Prints a summary; exits 1 on any failure, saying what differed, 2 if it cannot run.
 """
@@ -31,6 +34,11 @@ import yt
 
 REPO = Path(__file__).resolve().parents[2]
 INPUT = Path("grteclyn") / "regression_amr" / "plt00008"
+REGRESSION = Path("grteclyn") / "regression"
+CCZ4_VARS = ("chi h11 h12 h13 h22 h23 h33 K A11 A12 A13 A22 A23 A33 Theta Gamma1 Gamma2 Gamma3 "
+             "lapse shift1 shift2 shift3 B1 B2 B3").split()
+# GRTeclyn's CI tolerance for this test (ours is within 1e-14).
+EVOLVE_TOL = 1e-10
 COMPONENTS = ("Ham", "Mom1", "Mom2", "Mom3")
 # Bound on max |ours - input| / the input's max |.| on the level (ours reproduce GRTeclyn's
 # to ~3e-14 of it).
@@ -230,6 +238,34 @@ def load(c, label, path):
         return None
 
 
+def check_evolve(c, gr, data, out, verbose):
+    """(d): `gr evolve params_test.txt` against GRTeclyn's plt00008, through yt."""
+    dst = out / "evolve"
+    r = subprocess.run([str(gr), "evolve", str(data / REGRESSION / "params_test.txt"), "-q",
+                        "-o", str(dst)], capture_output=True, text=True)
+    if verbose or r.returncode != 0:
+        sys.stdout.write(r.stdout + r.stderr)
+    if r.returncode != 0:
+        c.fail(f"gr evolve exited with {r.returncode}")
+        return []
+    ours = load(c, "gr evolve's plt00008", dst / "plt00008")
+    theirs = load(c, "GRTeclyn's plt00008", data / REGRESSION / "plt00008")
+    if ours is None or theirs is None:
+        return []
+    dims = theirs.domain_dimensions
+    grids = [ds.covering_grid(0, ds.domain_left_edge, dims) for ds in (ours, theirs)]
+    worst = 0.0
+    for v in CCZ4_VARS:
+        a, b = (np.asarray(g[field_tuple(ds, v)]) for g, ds in zip(grids, (ours, theirs)))
+        worst = max(worst, float(np.max(np.abs(a - b))))
+    c.close("gr evolve plt00008: max |ours - GRTeclyn's| over the 25 variables", worst, 0.0,
+            EVOLVE_TOL)
+    for n in COMPONENTS:
+        if field_tuple(ours, n) is None:
+            c.fail(f"gr evolve plt00008 has no field {n}")
+    return [f"  gr evolve: plt00008 in yt within {worst:.1e} of GRTeclyn's in all 25 variables"]
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--gr", default=os.environ.get("GR_BIN", str(REPO / "target/release/gr")),
@@ -301,6 +337,7 @@ def main():
                 summary.append("  HDF5 values equal the plotfile's exactly (NaN at the same cells)")
             if check_h5_raw(c, outputs["HDF5"], loaded["HDF5"]):
                 summary.append("  yt's view of the HDF5 file equals its datasets read with h5py")
+        summary += check_evolve(c, gr, Path(args.data), out, args.verbose)
     finally:
         if tmp is not None:
             tmp.cleanup()

@@ -211,6 +211,17 @@ impl Evolution {
         Ok(s)
     }
 
+    /// Reverse mode of [`Evolution::state_with_ghosts`]: adds the cotangent of each ghost
+    /// cell of `bar` to the valid cell it is filled from (with its parity sign) and sets the
+    /// ghost entries to 0, so that a function of the state with ghosts (e.g. of its
+    /// constraints) becomes one of the valid cells, as [`Evolution::gradient`] takes them.
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if `bar` is not shaped as the state.
+    pub fn state_with_ghosts_adjoint(&self, bar: &mut Boxes) -> Result<()> {
+        self.fill.fill_adjoint(bar)
+    }
+
     /// One RK4 step of size [`Evolution::dt`] (module documentation).
     ///
     /// # Errors

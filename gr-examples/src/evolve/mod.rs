@@ -1,7 +1,10 @@
 //! `gr evolve`: GRTeclyn's BinaryBH example run by `gr` on one level, from its own parameter
-//! files ([`config`]), with its outputs ([`run`]).
+//! files ([`config`]), with its outputs ([`run`]); and [`improve`], the example of
+//! differentiating through an evolution (initial data whose constraint violation after a
+//! short evolution is lower).
 
 pub mod config;
+pub mod improve;
 pub mod run;
 
 use std::path::PathBuf;
