@@ -16,8 +16,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use gr::core::ccz4_rhs::rhs_kernel;
-use gr::core::evolve::{Evolution, Setup};
+use gr::core::evolve::Evolution;
 use gr::core::parmparse::ParmParse;
 use gr::examples::evolve::EvolveConfig;
 
@@ -42,17 +41,7 @@ fn evolution(file: &str, extra: &str) -> Evolution {
     };
     let pp = ParmParse::parse(&format!("{text}\n{extra}\n"), Path::new(file)).unwrap();
     let config = EvolveConfig::from_params(&pp, true).unwrap();
-    let mut rhs = rhs_kernel(config.formulation).call();
-    for (name, value) in &config.params {
-        rhs = rhs.param(name, *value).unwrap();
-    }
-    let setup = Setup {
-        grid: config.grid,
-        boundaries: config.boundaries.clone(),
-        fixes: config.fixes,
-        rhs,
-        dt_multiplier: config.dt_multiplier,
-    };
+    let setup = config.setup().unwrap();
     Evolution::from_initial_data(setup, config.binary.as_ref().unwrap()).unwrap()
 }
 

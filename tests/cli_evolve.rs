@@ -263,17 +263,7 @@ fn improving_initial_data_through_the_evolution() {
     use gr::examples::evolve::EvolveConfig;
     let pp = ParmParse::read(&regression().join("params_test.txt")).unwrap();
     let config = EvolveConfig::from_params(&pp, true).unwrap();
-    let mut rhs = gr::core::ccz4_rhs::rhs_kernel(config.formulation).call();
-    for (name, value) in &config.params {
-        rhs = rhs.param(name, *value).unwrap();
-    }
-    let setup = gr::core::evolve::Setup {
-        grid: config.grid,
-        boundaries: config.boundaries.clone(),
-        fixes: config.fixes,
-        rhs,
-        dt_multiplier: config.dt_multiplier,
-    };
+    let setup = config.setup().unwrap();
     let e = gr::core::evolve::Evolution::from_initial_data(setup, config.binary.as_ref().unwrap())
         .unwrap();
     let (_, history) = improve_initial_data(&e, &["chi"], 2, 3, 0.01).unwrap();
@@ -284,4 +274,34 @@ fn improving_initial_data_through_the_evolution() {
         "every iteration found a lower loss: {history:?}"
     );
     assert!(history.windows(2).all(|w| w[1] < w[0]), "{history:?}");
+}
+
+/// `--from` a Chombo HDF5 file (AMReX's HDF5 plotfile of `regression_amr/plt00008`) gives
+/// the run `--from` the same state as a plotfile gives, bit for bit.
+#[test]
+fn from_hdf5_equals_from_plotfile() {
+    let dir = scratch("evolve_from_hdf5");
+    let params = regression().join("params_test.txt");
+    let amr = data_dir().join("grteclyn");
+    for (name, src) in [
+        ("h5", amr.join("chombo_hdf5/binarybh_amr_plt00008.h5")),
+        ("plt", amr.join("regression_amr/plt00008")),
+    ] {
+        let o = evolve(&[
+            s(&params),
+            "--from",
+            s(&src),
+            "--max-steps",
+            "9",
+            "-o",
+            s(&dir.join(name)),
+        ]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        assert!(
+            stdout(&o).contains("1 steps to t = 0.5625"),
+            "{}",
+            stdout(&o)
+        );
+    }
+    assert_identical(&dir.join("h5/plt00009"), &dir.join("plt/plt00009"));
 }

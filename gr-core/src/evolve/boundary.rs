@@ -266,27 +266,43 @@ impl GhostFill {
         self.ghost
     }
 
-    /// Fills every ghost cell of `boxes` from the valid cells (in parallel over boxes).
-    ///
-    /// # Errors
-    /// [`GrError::Shape`] if `boxes` is not shaped as the grid's boxes.
-    pub fn fill(&self, boxes: &mut Boxes) -> Result<()> {
+    /// The values of `boxes` as one slice after checking their shape (`what` names them in
+    /// the error), the parity signs of their variables, and the lengths of a box and of one
+    /// variable of a box.
+    fn layout<'a>(&self, boxes: &'a mut Boxes, what: &str) -> Result<Layout<'a>> {
         let (nb, nv, n) = (boxes.n_boxes(), boxes.vars.len(), boxes.n());
         if nb != self.per_box.len() || n != self.n {
             return Err(GrError::Shape {
-                what: "boxes to fill the ghosts of".into(),
+                what: what.into(),
                 expected: format!("{} boxes of {}^3 points", self.per_box.len(), self.n),
                 got: format!("{nb} boxes of {n}^3 points"),
             });
         }
         let signs = parity_signs(&boxes.vars);
-        let box_len = nv * n * n * n;
-        let var_len = n * n * n;
         let data = boxes.data.as_slice_mut().ok_or_else(|| GrError::Shape {
-            what: "boxes to fill the ghosts of".into(),
+            what: what.into(),
             expected: "standard layout".into(),
             got: "a non-contiguous array".into(),
         })?;
+        Ok(Layout {
+            data,
+            signs,
+            box_len: nv * n * n * n,
+            var_len: n * n * n,
+        })
+    }
+
+    /// Fills every ghost cell of `boxes` from the valid cells (in parallel over boxes).
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if `boxes` is not shaped as the grid's boxes.
+    pub fn fill(&self, boxes: &mut Boxes) -> Result<()> {
+        let Layout {
+            data,
+            signs,
+            box_len,
+            var_len,
+        } = self.layout(boxes, "boxes to fill the ghosts of")?;
         let base = SharedBoxes(data.as_mut_ptr());
         self.per_box.par_iter().enumerate().for_each(|(b, copies)| {
             let base = &base;
@@ -315,21 +331,13 @@ impl GhostFill {
     /// (with its parity sign) to the valid cell it was copied from, then sets the ghost
     /// cotangents to 0.
     pub(crate) fn fill_adjoint(&self, bar: &mut Boxes) -> Result<()> {
-        let (nv, n) = (bar.vars.len(), bar.n());
-        if bar.n_boxes() != self.per_box.len() || n != self.n {
-            return Err(GrError::Shape {
-                what: "cotangents of the ghost fill".into(),
-                expected: format!("{} boxes of {}^3 points", self.per_box.len(), self.n),
-                got: format!("{} boxes of {n}^3 points", bar.n_boxes()),
-            });
-        }
-        let signs = parity_signs(&bar.vars);
-        let (box_len, var_len) = (nv * n * n * n, n * n * n);
-        let data = bar.data.as_slice_mut().ok_or_else(|| GrError::Shape {
-            what: "cotangents of the ghost fill".into(),
-            expected: "standard layout".into(),
-            got: "a non-contiguous array".into(),
-        })?;
+        let nv = bar.vars.len();
+        let Layout {
+            data,
+            signs,
+            box_len,
+            var_len,
+        } = self.layout(bar, "cotangents of the ghost fill")?;
         let base = SharedBoxes(data.as_mut_ptr());
         self.per_source
             .par_iter()
@@ -370,6 +378,18 @@ fn parity_signs(vars: &[String]) -> Vec<[f64; 8]> {
             std::array::from_fn(|m| (0..3).filter(|d| m & (1 << d) != 0).map(|d| p[d]).product())
         })
         .collect()
+}
+
+/// The values of a grid's boxes as [`GhostFill`] walks them.
+struct Layout<'a> {
+    /// All values, box after box.
+    data: &'a mut [f64],
+    /// Per variable, the sign of a copy mirrored on the axes of each bit mask.
+    signs: Vec<[f64; 8]>,
+    /// Values per box.
+    box_len: usize,
+    /// Values per variable of a box.
+    var_len: usize,
 }
 
 /// The data of all boxes, shared by the tasks of [`GhostFill::fill`] (see its safety note).

@@ -38,7 +38,8 @@ pub struct EvolveArgs {
     /// The parameter file (GRTeclyn's ParmParse syntax, or TOML if it ends in .toml).
     #[arg(value_name = "PARAMS")]
     pub params: PathBuf,
-    /// Start from level 0 of this plotfile (its time and step) instead of the initial data.
+    /// Start from level 0 of this plotfile or Chombo HDF5 file (.h5, .hdf5; its time and step)
+    /// instead of the initial data.
     #[arg(long, value_name = "PLOTFILE", conflicts_with = "resume")]
     pub from: Option<PathBuf>,
     /// Continue from the newest checkpoint in the output folder (bit-identical to a run that

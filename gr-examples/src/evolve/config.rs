@@ -10,8 +10,8 @@
 
 use std::path::PathBuf;
 
-use gr_core::ccz4_rhs::Formulation;
-use gr_core::evolve::{Boundaries, Boundary, Fixes, UniformGrid};
+use gr_core::ccz4_rhs::{rhs_kernel, Formulation};
+use gr_core::evolve::{Boundaries, Boundary, Fixes, Setup, UniformGrid};
 use gr_core::initial_data::{BoostedPuncture, BowenYorkBinary};
 use gr_core::parmparse::ParmParse;
 use gr_core::{GrError, Result};
@@ -129,6 +129,25 @@ fn first_int(pp: &ParmParse, keys: &[&str], default: i64) -> Result<i64> {
 }
 
 impl EvolveConfig {
+    /// The evolution's setup: the grid, boundaries and fixes, and the right-hand-side kernel
+    /// of `formulation` with `params`.
+    ///
+    /// # Errors
+    /// [`GrError::InvalidParameter`] for a parameter the kernel does not have.
+    pub fn setup(&self) -> Result<Setup> {
+        let mut rhs = rhs_kernel(self.formulation).call();
+        for (name, value) in &self.params {
+            rhs = rhs.param(name, *value)?;
+        }
+        Ok(Setup {
+            grid: self.grid,
+            boundaries: self.boundaries.clone(),
+            fixes: self.fixes,
+            rhs,
+            dt_multiplier: self.dt_multiplier,
+        })
+    }
+
     /// Reads the settings from a parsed parameter file. `need_binary`: the initial data come
     /// from the file's `massA`, ... (an error if they are missing).
     ///

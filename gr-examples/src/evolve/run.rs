@@ -6,14 +6,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use gr_core::ccz4::{self, Ricci, CONSTRAINT_NAMES};
-use gr_core::ccz4_rhs::rhs_kernel;
-use gr_core::evolve::{Evolution, Setup};
+use gr_core::evolve::Evolution;
 use gr_core::{grtl, plotfile, GrError, Hierarchy, CCZ4_VARS};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use ndarray::{s, Axis};
 
 use super::config::EvolveConfig;
 use super::EvolveError;
+use crate::cli::files::{read_levels_file, Format};
 use crate::sr::plot::{training_curves, Series};
 
 /// The name of the constraint-norm table in the output folder.
@@ -26,7 +26,7 @@ pub const NORMS_PNG: &str = "constraint_norms.png";
 pub enum Start {
     /// The parameter file's initial data (`BinaryBH`).
     InitialData,
-    /// Level 0 of a plotfile (its time and step too).
+    /// Level 0 of a plotfile or a Chombo HDF5 file (`.h5`, `.hdf5`; its time and step too).
     From(PathBuf),
     /// The newest checkpoint of the output folder.
     Resume,
@@ -216,24 +216,18 @@ pub fn run(
         path: out_dir.to_path_buf(),
         source: e,
     })?;
-    let mut rhs = rhs_kernel(config.formulation).call();
-    for (name, value) in &config.params {
-        rhs = rhs.param(name, *value)?;
-    }
-    let setup = Setup {
-        grid: config.grid,
-        boundaries: config.boundaries.clone(),
-        fixes: config.fixes,
-        rhs,
-        dt_multiplier: config.dt_multiplier,
-    };
+    let setup = config.setup()?;
     let ghost = setup.rhs.kernel().info().ghost();
     let from_file = |path: &Path| -> Result<Evolution, EvolveError> {
         let read = |e| EvolveError::Read {
             path: path.to_path_buf(),
             source: e,
         };
-        let h = plotfile::read(path).map_err(read)?;
+        let format = match Format::of_path(path) {
+            Format::Dat => Format::Plotfile,
+            f => f,
+        };
+        let h = read_levels_file(path, format).map_err(read)?;
         let boxes = config
             .grid
             .boxes_from_level(&h, 0, ghost, &CCZ4_VARS)
