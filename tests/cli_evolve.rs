@@ -305,3 +305,151 @@ fn from_hdf5_equals_from_plotfile() {
     }
     assert_identical(&dir.join("h5/plt00009"), &dir.join("plt/plt00009"));
 }
+
+/// `refine::interpolated` puts each interpolated value at the right fine cell: a gauge wave
+/// on 32 and 64 cells per wavelength, prolonged to 64 and 128, differs from the wave sampled
+/// on the fine grid by the interpolation's error, which falls at 4th order.
+#[test]
+fn interpolation_onto_the_fine_grid_converges() {
+    use gr::core::ccz4_rhs::{rhs_kernel, Formulation};
+    use gr::core::evolve::{Boundaries, Evolution, Fixes, Setup, UniformGrid};
+    use gr::core::initial_data::{Gauge, GaugeWave, MetricInitialData};
+    use gr::core::interp::{Interp, Method, Weights};
+    use gr::examples::evolve::refine::{finer_grid, interpolated};
+    let wave = MetricInitialData::new(
+        GaugeWave {
+            amplitude: 0.01,
+            wavelength: 1.0,
+            t0: 0.0,
+        },
+        Gauge::Metric,
+    );
+    let setup = |grid| Setup {
+        grid,
+        boundaries: Boundaries::periodic(),
+        fixes: Fixes::none(),
+        rhs: rhs_kernel(Formulation::Ccz4).call(),
+        dt_multiplier: 0.25,
+    };
+    let interp = Interp::new(
+        Method::LeastSquares {
+            weights: Weights::Exact,
+        },
+        2,
+        false,
+    )
+    .unwrap();
+    let errors: Vec<f64> = [32, 64]
+        .iter()
+        .map(|&n| {
+            let grid = UniformGrid::new([n, 8, 8], 1.0 / n as f64, [-0.5, 0.0, 0.0], 8).unwrap();
+            let coarse = Evolution::from_initial_data(setup(grid), &wave).unwrap();
+            let fine_setup = setup(finer_grid(&grid).unwrap());
+            let exact = Evolution::from_initial_data(fine_setup.clone(), &wave).unwrap();
+            let refined = interpolated(&coarse, fine_setup, &interp).unwrap();
+            let (a, b) = (
+                refined.to_hierarchy().unwrap(),
+                exact.to_hierarchy().unwrap(),
+            );
+            a.levels[0]
+                .patches
+                .iter()
+                .zip(&b.levels[0].patches)
+                .flat_map(|(p, q)| {
+                    p.data
+                        .iter()
+                        .zip(q.data.iter())
+                        .map(|(x, y)| (x - y).abs())
+                        .collect::<Vec<_>>()
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    let order = (errors[0] / errors[1]).log2();
+    println!("interpolation errors {errors:?}, order {order:.2}");
+    assert!(
+        errors[0] < 1e-4 && (3.7..4.5).contains(&order),
+        "{errors:?}, order {order}"
+    );
+}
+
+/// Super-resolution meets evolution, the interpolation baseline (an experiment, reported in
+/// docs/evolution.md): the regression binary run on 32 × 32 × 16 cells to t0 = 0.25,
+/// interpolated onto 64 × 64 × 32 and evolved there to t = 0.5, against the run that was
+/// fine all along: the largest difference in χ and the L2 norm of H of both.
+#[test]
+#[ignore = "an experiment (17 s): docs/evolution.md reports it"]
+fn interpolated_coarse_state_evolved_on_the_fine_grid() {
+    use gr::core::evolve::Evolution;
+    use gr::core::interp::{Interp, Method, Weights};
+    use gr::core::parmparse::ParmParse;
+    use gr::examples::evolve::refine::{finer_grid, interpolated};
+    use gr::examples::evolve::EvolveConfig;
+    let pp = ParmParse::read(&regression().join("params_test.txt")).unwrap();
+    let config = EvolveConfig::from_params(&pp, true).unwrap();
+    let binary = config.binary.as_ref().unwrap();
+    let coarse_setup = config.setup().unwrap();
+    let mut fine_setup = coarse_setup.clone();
+    fine_setup.grid = finer_grid(&coarse_setup.grid).unwrap();
+    let mut coarse = Evolution::from_initial_data(coarse_setup, binary).unwrap();
+    let mut fine = Evolution::from_initial_data(fine_setup.clone(), binary).unwrap();
+    for _ in 0..4 {
+        coarse.step().unwrap();
+    }
+    for _ in 0..8 {
+        fine.step().unwrap();
+    }
+    let interp = Interp::new(
+        Method::LeastSquares {
+            weights: Weights::Exact,
+        },
+        2,
+        false,
+    )
+    .unwrap();
+    let mut refined = interpolated(&coarse, fine_setup, &interp).unwrap();
+    let report = |refined: &Evolution, fine: &Evolution| {
+        let (x, y) = (
+            refined.to_hierarchy().unwrap(),
+            fine.to_hierarchy().unwrap(),
+        );
+        let v = x.var_index("chi").unwrap();
+        let d = x.levels[0]
+            .patches
+            .iter()
+            .zip(&y.levels[0].patches)
+            .flat_map(|(p, q)| {
+                p.data
+                    .index_axis(ndarray::Axis(0), v)
+                    .iter()
+                    .zip(q.data.index_axis(ndarray::Axis(0), v).iter())
+                    .map(|(a, b)| (a - b).abs())
+                    .collect::<Vec<_>>()
+            })
+            .fold(0.0, f64::max);
+        let l2h = |e: &Evolution| {
+            let h = gr::core::ccz4::constraints(
+                &e.state_with_ghosts().unwrap(),
+                e.setup().grid.dx,
+                gr::core::ccz4::Ricci::Metric,
+                0.0,
+            )
+            .unwrap();
+            let m = e.setup().grid.box_cells;
+            let h = h.slice(ndarray::s![.., 0, 1..=m, 1..=m, 1..=m]);
+            (h.iter().map(|x| x * x).sum::<f64>() / h.len() as f64).sqrt()
+        };
+        println!(
+            "t = {}: max |chi_interpolated - chi_fine| = {d:.3e}, L2(H) interpolated {:.4e}, fine {:.4e}",
+            refined.time(),
+            l2h(refined),
+            l2h(fine)
+        );
+    };
+    report(&refined, &fine);
+    for _ in 0..8 {
+        refined.step().unwrap();
+        fine.step().unwrap();
+    }
+    report(&refined, &fine);
+}

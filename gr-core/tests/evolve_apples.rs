@@ -212,3 +212,13 @@ fn noise_on_minkowski_grows_at_most_linearly() {
         d[3] / d[2]
     );
 }
+
+#[test]
+#[ignore = "1000 crossing times take about half an hour; docs/evolution.md reports the run"]
+fn noise_on_minkowski_for_1000_crossing_times() {
+    let times = [0.0, 10.0, 100.0, 250.0, 500.0, 1000.0];
+    let d = noisy_minkowski(48, 1e-10, &times, call(&[]));
+    println!("max deviation from flat space at t = {times:?}: {d:?}");
+    // Linear growth at most: from t = 100 to 1000 a factor 10, with margin.
+    assert!(d[5] / d[2] < 15.0, "{d:?}");
+}
