@@ -214,6 +214,26 @@ fn unsupported_and_unknown_keys() {
         &evolve(&[s(&p), "-o", s(&dir)]),
         &["N_full", "multiple of 2"],
     );
+    // A state whose grid is not the file's: named, with both domains.
+    let other = data_dir().join("grteclyn/bbh_amr/m0.4884/plt00016");
+    let o = evolve(&[
+        s(&regression().join("params_test.txt")),
+        "--from",
+        s(&other),
+        "-o",
+        s(&dir),
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    for m in [
+        "\nerror: ",
+        "cannot start from",
+        "plt00016",
+        "(0,0,0)..=(31,31,15)",
+        "(0,0,0)..=(47,47,23)",
+    ] {
+        assert!(e.contains(m), "`{m}` missing in: {e}");
+    }
     let p = params_with(&dir, "max_steps = 1\nmy_setting = 3");
     let o = evolve(&[s(&p), "-o", s(&dir)]);
     assert!(o.status.success(), "{}", stderr(&o));
