@@ -1,5 +1,5 @@
 //! `gr evolve`: GRTeclyn's BinaryBH example run by `gr` on one level, from its own parameter
-//! files ([`config`]), with its outputs ([`run`]); and [`improve`], the example of
+//! files ([`config`]), with its outputs ([`mod@run`]); and [`improve`], the example of
 //! differentiating through an evolution (initial data whose constraint violation after a
 //! short evolution is lower); [`refine`], a coarse state interpolated onto a grid twice as
 //! fine, for comparing evolutions of super-resolved data with a fine run.
