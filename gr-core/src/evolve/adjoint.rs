@@ -56,19 +56,22 @@ impl Evolution {
         let g = self.ghost;
         let n = state_bar.n();
         let ghost = |p: usize| p < g || p >= n - g;
-        state_bar
-            .data
-            .axis_iter_mut(Axis(0))
-            .into_par_iter()
-            .for_each(|mut b| {
-                for mut v in b.axis_iter_mut(Axis(0)) {
-                    for ((i, j, k), x) in v.indexed_iter_mut() {
-                        if ghost(i) || ghost(j) || ghost(k) {
-                            *x = 0.0;
-                        }
+        let Some(data) = state_bar.data.as_slice_mut() else {
+            return;
+        };
+        data.par_chunks_mut(n * n * n).for_each(|v| {
+            for i in 0..n {
+                for j in 0..n {
+                    let row = &mut v[(i * n + j) * n..(i * n + j + 1) * n];
+                    if ghost(i) || ghost(j) {
+                        row.fill(0.0);
+                    } else {
+                        row[..g].fill(0.0);
+                        row[n - g..].fill(0.0);
                     }
                 }
-            });
+            }
+        });
     }
 
     /// `state` with the tensor fixes applied (the value after a stage's update).

@@ -339,8 +339,13 @@ fn check_finite(state: &Boxes, grid: &UniformGrid, g: usize, step: u64, time: f6
         .into_par_iter()
         .enumerate()
         .find_map_first(|(b, u)| {
-            for (v, uv) in u.axis_iter(Axis(0)).enumerate() {
-                for ((i, j, k), &x) in uv.slice(s![g..g + m, g..g + m, g..g + m]).indexed_iter() {
+            // A sum is finite only if every term is: one fast pass, then the search.
+            let valid = u.slice(s![.., g..g + m, g..g + m, g..g + m]);
+            if valid.iter().map(|x| x * 0.0).sum::<f64>() == 0.0 {
+                return None;
+            }
+            for (v, uv) in valid.axis_iter(Axis(0)).enumerate() {
+                for ((i, j, k), &x) in uv.indexed_iter() {
                     if !x.is_finite() {
                         return Some((b, v, [i, j, k], x));
                     }
