@@ -283,17 +283,9 @@ impl ParmParse {
     /// The value of `key` as a number: `Ok(None)` if it is not defined, an error unless it
     /// has exactly one value and that is a number (or an expression of one).
     pub fn f64(&self, key: &str) -> Result<Option<f64>> {
-        let Some(e) = self.get(key) else {
-            return Ok(None);
-        };
-        let what = "one number";
-        match e.values.as_slice() {
-            [v] => self
-                .eval_float(v, &mut vec![key.to_owned()])
-                .map(Some)
-                .map_err(|why| self.mismatch(key, e, what, Some(why))),
-            _ => Err(self.mismatch(key, e, what, None)),
-        }
+        self.one(key, "one number", |v| {
+            self.eval_float(v, &mut vec![key.to_owned()])
+        })
     }
 
     /// The values of `key` as numbers: `Ok(None)` if it is not defined, an error unless it
@@ -308,17 +300,9 @@ impl ParmParse {
     /// The value of `key` as an integer: `Ok(None)` if it is not defined, an error unless it
     /// has exactly one value and that is an integer (or an expression of one).
     pub fn int(&self, key: &str) -> Result<Option<i64>> {
-        let Some(e) = self.get(key) else {
-            return Ok(None);
-        };
-        let what = "one integer";
-        match e.values.as_slice() {
-            [v] => self
-                .eval_int(v, &mut vec![key.to_owned()])
-                .map(Some)
-                .map_err(|why| self.mismatch(key, e, what, Some(why))),
-            _ => Err(self.mismatch(key, e, what, None)),
-        }
+        self.one(key, "one integer", |v| {
+            self.eval_int(v, &mut vec![key.to_owned()])
+        })
     }
 
     /// The values of `key` as integers: `Ok(None)` if it is not defined, an error unless it
@@ -334,28 +318,13 @@ impl ParmParse {
     /// any case, or a number: true unless 0): `Ok(None)` if it is not defined, an error unless
     /// it has exactly one value and that is a boolean.
     pub fn bool(&self, key: &str) -> Result<Option<bool>> {
-        let Some(e) = self.get(key) else {
-            return Ok(None);
-        };
-        let what = "one boolean";
-        match e.values.as_slice() {
-            [v] => to_bool(v)
-                .map(Some)
-                .map_err(|why| self.mismatch(key, e, what, Some(why))),
-            _ => Err(self.mismatch(key, e, what, None)),
-        }
+        self.one(key, "one boolean", to_bool)
     }
 
     /// The value of `key` as a string: `Ok(None)` if it is not defined, an error unless it has
     /// exactly one value.
     pub fn string(&self, key: &str) -> Result<Option<String>> {
-        let Some(e) = self.get(key) else {
-            return Ok(None);
-        };
-        match e.values.as_slice() {
-            [v] => Ok(Some(v.text())),
-            _ => Err(self.mismatch(key, e, "one value", None)),
-        }
+        self.one(key, "one value", |v| Ok(v.text()))
     }
 
     /// The values of `key` as strings, however many it has (at least one), or `Ok(None)` if it
@@ -371,6 +340,25 @@ impl ParmParse {
         let e = self.entries.get(key)?;
         self.used.borrow_mut().insert(key.to_owned());
         Some(e)
+    }
+
+    /// The one value of `key` read by `read` (`what` describes it in the error when the key
+    /// has another number of values or `read` fails).
+    fn one<T>(
+        &self,
+        key: &str,
+        what: &str,
+        read: impl FnOnce(&Value) -> Result<T, String>,
+    ) -> Result<Option<T>> {
+        let Some(e) = self.get(key) else {
+            return Ok(None);
+        };
+        match e.values.as_slice() {
+            [v] => read(v)
+                .map(Some)
+                .map_err(|why| self.mismatch(key, e, what, Some(why))),
+            _ => Err(self.mismatch(key, e, what, None)),
+        }
     }
 
     /// The `n` values of `key`, each read by `read`.
