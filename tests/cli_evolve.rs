@@ -326,6 +326,34 @@ fn from_hdf5_equals_from_plotfile() {
     assert_identical(&dir.join("h5/plt00009"), &dir.join("plt/plt00009"));
 }
 
+/// The largest |a − b| over the valid cells of two evolutions on one grid, of the variable
+/// `var` or of all.
+fn max_difference(
+    a: &gr::core::evolve::Evolution,
+    b: &gr::core::evolve::Evolution,
+    var: Option<&str>,
+) -> f64 {
+    let (x, y) = (a.to_hierarchy().unwrap(), b.to_hierarchy().unwrap());
+    let vars: Vec<usize> = match var {
+        Some(v) => vec![x.var_index(v).unwrap()],
+        None => (0..x.vars.len()).collect(),
+    };
+    let mut max = 0.0f64;
+    for (p, q) in x.levels[0].patches.iter().zip(&y.levels[0].patches) {
+        for &v in &vars {
+            let (p, q) = (
+                p.data.index_axis(ndarray::Axis(0), v),
+                q.data.index_axis(ndarray::Axis(0), v),
+            );
+            max = p
+                .iter()
+                .zip(q.iter())
+                .fold(max, |m, (u, w)| m.max((u - w).abs()));
+        }
+    }
+    max
+}
+
 /// `refine::interpolated` puts each interpolated value at the right fine cell: a gauge wave
 /// on 32 and 64 cells per wavelength, prolonged to 64 and 128, differs from the wave sampled
 /// on the fine grid by the interpolation's error, which falls at 4th order.
@@ -367,22 +395,7 @@ fn interpolation_onto_the_fine_grid_converges() {
             let fine_setup = setup(finer_grid(&grid).unwrap());
             let exact = Evolution::from_initial_data(fine_setup.clone(), &wave).unwrap();
             let refined = interpolated(&coarse, fine_setup, &interp).unwrap();
-            let (a, b) = (
-                refined.to_hierarchy().unwrap(),
-                exact.to_hierarchy().unwrap(),
-            );
-            a.levels[0]
-                .patches
-                .iter()
-                .zip(&b.levels[0].patches)
-                .flat_map(|(p, q)| {
-                    p.data
-                        .iter()
-                        .zip(q.data.iter())
-                        .map(|(x, y)| (x - y).abs())
-                        .collect::<Vec<_>>()
-                })
-                .fold(0.0, f64::max)
+            max_difference(&refined, &exact, None)
         })
         .collect();
     let order = (errors[0] / errors[1]).log2();
@@ -429,24 +442,7 @@ fn interpolated_coarse_state_evolved_on_the_fine_grid() {
     .unwrap();
     let mut refined = interpolated(&coarse, fine_setup, &interp).unwrap();
     let report = |refined: &Evolution, fine: &Evolution| {
-        let (x, y) = (
-            refined.to_hierarchy().unwrap(),
-            fine.to_hierarchy().unwrap(),
-        );
-        let v = x.var_index("chi").unwrap();
-        let d = x.levels[0]
-            .patches
-            .iter()
-            .zip(&y.levels[0].patches)
-            .flat_map(|(p, q)| {
-                p.data
-                    .index_axis(ndarray::Axis(0), v)
-                    .iter()
-                    .zip(q.data.index_axis(ndarray::Axis(0), v).iter())
-                    .map(|(a, b)| (a - b).abs())
-                    .collect::<Vec<_>>()
-            })
-            .fold(0.0, f64::max);
+        let d = max_difference(refined, fine, Some("chi"));
         let l2h = |e: &Evolution| {
             let h = gr::core::ccz4::constraints(
                 &e.state_with_ghosts().unwrap(),

@@ -18,7 +18,6 @@
 //! and the step adjoints (`every = K`: no evolution twice, `9K` states).
 
 use ndarray::{s, Array5, Axis, Zip};
-use rayon::prelude::*;
 
 use super::rk4::{Evolution, StepRecord};
 use crate::boxes::Boxes;
@@ -49,29 +48,6 @@ impl Evolution {
                 .and(&src)
                 .par_for_each(|k, &u| *k += factor * u);
         }
-    }
-
-    /// `state_bar` with its ghost entries set to 0.
-    fn zero_ghosts(&self, state_bar: &mut Boxes) {
-        let g = self.ghost;
-        let n = state_bar.n();
-        let ghost = |p: usize| p < g || p >= n - g;
-        let Some(data) = state_bar.data.as_slice_mut() else {
-            return;
-        };
-        data.par_chunks_mut(n * n * n).for_each(|v| {
-            for i in 0..n {
-                for j in 0..n {
-                    let row = &mut v[(i * n + j) * n..(i * n + j + 1) * n];
-                    if ghost(i) || ghost(j) {
-                        row.fill(0.0);
-                    } else {
-                        row[..g].fill(0.0);
-                        row[n - g..].fill(0.0);
-                    }
-                }
-            }
-        });
     }
 
     /// `state` with the tensor fixes applied (the value after a stage's update).
@@ -121,12 +97,7 @@ impl Evolution {
                 got: format!("{:?} with the variables {:?}", bar.data.shape(), bar.vars),
             });
         }
-        let mut rec = StepRecord {
-            start: self.state.clone(),
-            filled: Vec::new(),
-            updated: Vec::new(),
-        };
-        self.clone().advance(Some(&mut rec))?;
+        let rec = self.clone().recorded_step()?;
         self.step_adjoint_of(&rec, bar)
     }
 
@@ -138,7 +109,7 @@ impl Evolution {
 
         // The final fixes and the last update's tensor fixes.
         let mut v_bar = bar.clone();
-        self.zero_ghosts(&mut v_bar);
+        self.fill.zero_ghosts(&mut v_bar)?;
         let w4 = self.tensor_fixed(&rec.updated[3]);
         fixes.apply_adjoint(&w4, &mut v_bar, &self.fix_vars, g);
         tensors.apply_adjoint(&rec.updated[3], &mut v_bar, &self.fix_vars, g);
@@ -167,7 +138,6 @@ impl Evolution {
         }
         // y0 = F(x).
         fixes.apply_adjoint(&rec.start, &mut y0_bar, &self.fix_vars, g);
-        self.zero_ghosts(&mut y0_bar);
         Ok(y0_bar)
     }
 
@@ -195,20 +165,11 @@ impl Evolution {
         // The steps of the last segment are recorded on the way forward (it is reversed
         // first); the others keep their first state and are evolved again.
         let last_segment = steps.saturating_sub(1) / every * every;
-        let record = |e: &mut Evolution| -> Result<StepRecord> {
-            let mut rec = StepRecord {
-                start: e.state.clone(),
-                filled: Vec::new(),
-                updated: Vec::new(),
-            };
-            e.advance(Some(&mut rec))?;
-            Ok(rec)
-        };
         let mut kept = Vec::new();
         let mut records = Vec::new();
         for i in 0..steps {
             if i >= last_segment {
-                records.push(record(self)?);
+                records.push(self.recorded_step()?);
                 continue;
             }
             if i % every == 0 {
@@ -225,7 +186,7 @@ impl Evolution {
         for (segment, (state, time, step)) in kept.into_iter().enumerate().rev() {
             (replay.state, replay.time, replay.step) = (state, time, step);
             let records = (segment * every..(segment + 1) * every)
-                .map(|_| record(&mut replay))
+                .map(|_| replay.recorded_step())
                 .collect::<Result<Vec<_>>>()?;
             for rec in records.iter().rev() {
                 bar = replay.step_adjoint_of(rec, &bar)?;

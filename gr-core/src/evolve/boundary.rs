@@ -279,11 +279,10 @@ impl GhostFill {
             });
         }
         let signs = parity_signs(&boxes.vars);
-        let data = boxes.data.as_slice_mut().ok_or_else(|| GrError::Shape {
-            what: what.into(),
-            expected: "standard layout".into(),
-            got: "a non-contiguous array".into(),
-        })?;
+        let data = boxes
+            .data
+            .as_slice_mut()
+            .ok_or_else(|| not_contiguous(what))?;
         Ok(Layout {
             data,
             signs,
@@ -331,7 +330,6 @@ impl GhostFill {
     /// (with its parity sign) to the valid cell it was copied from, then sets the ghost
     /// cotangents to 0.
     pub(crate) fn fill_adjoint(&self, bar: &mut Boxes) -> Result<()> {
-        let nv = bar.vars.len();
         let Layout {
             data,
             signs,
@@ -357,16 +355,39 @@ impl GhostFill {
                     }
                 }
             });
+        self.zero(data, box_len, var_len);
+        Ok(())
+    }
+}
+
+impl GhostFill {
+    /// Sets every ghost entry of `boxes` to 0 (e.g. of a cotangent whose ghost entries are to
+    /// be ignored).
+    ///
+    /// # Errors
+    /// [`GrError::Shape`] if `boxes` is not shaped as the grid's boxes.
+    pub(crate) fn zero_ghosts(&self, boxes: &mut Boxes) -> Result<()> {
+        let Layout {
+            data,
+            box_len,
+            var_len,
+            ..
+        } = self.layout(boxes, "boxes whose ghosts to zero")?;
+        self.zero(data, box_len, var_len);
+        Ok(())
+    }
+
+    /// Sets the ghost entries of the boxes' values `data` to 0.
+    fn zero(&self, data: &mut [f64], box_len: usize, var_len: usize) {
         data.par_chunks_mut(box_len.max(1))
             .zip(self.per_box.par_iter())
             .for_each(|(b, copies)| {
-                for c in copies {
-                    for v in 0..nv {
-                        b[v * var_len + c.dst as usize] = 0.0;
+                for v in b.chunks_mut(var_len.max(1)) {
+                    for c in copies {
+                        v[c.dst as usize] = 0.0;
                     }
                 }
             });
-        Ok(())
     }
 }
 
@@ -378,6 +399,15 @@ fn parity_signs(vars: &[String]) -> Vec<[f64; 8]> {
             std::array::from_fn(|m| (0..3).filter(|d| m & (1 << d) != 0).map(|d| p[d]).product())
         })
         .collect()
+}
+
+/// The error of arrays `what` that are not in standard layout.
+fn not_contiguous(what: &str) -> GrError {
+    GrError::Shape {
+        what: what.into(),
+        expected: "standard layout".into(),
+        got: "a non-contiguous array".into(),
+    }
 }
 
 /// The values of a grid's boxes as [`GhostFill`] walks them.
@@ -414,6 +444,20 @@ struct SommerfeldCell {
     sided: u8,
 }
 
+impl SommerfeldCell {
+    /// The first derivative along axis `d` as `factor / dx · Σ w · u(offset)`: the factor,
+    /// the taps (offset in points along the axis, weight) and how many there are.
+    fn d1_taps(&self, d: usize) -> (f64, [(isize, f64); 3], usize) {
+        if self.sided & (1 << d) != 0 {
+            (1.0, [(0, -1.5), (1, 2.0), (2, -0.5)], 3)
+        } else if self.sided & (1 << (d + 3)) != 0 {
+            (1.0, [(0, 1.5), (-1, -2.0), (-2, 0.5)], 3)
+        } else {
+            (0.5, [(1, 1.0), (-1, -1.0), (0, 0.0)], 2)
+        }
+    }
+}
+
 /// The Sommerfeld condition of a grid's boundaries: the valid cells it replaces the
 /// right-hand side of, computed once.
 #[derive(Clone, Debug)]
@@ -437,7 +481,7 @@ impl Sommerfeld {
             (0..grid.n_boxes())
                 .map(|b| {
                     let lo = grid.box_lo(b);
-                    let m = grid.box_cells;
+                    let (n, m) = (grid.box_cells + 2 * ghost, grid.box_cells);
                     let mut v = Vec::new();
                     for i in 0..m {
                         for j in 0..m {
@@ -462,7 +506,6 @@ impl Sommerfeld {
                                         sided |= 1 << (d + 3);
                                     }
                                 }
-                                let (n, m) = (grid.box_cells + 2 * ghost, grid.box_cells);
                                 let x = grid.position(c.map(|x| x as i64));
                                 let loc: [f64; 3] =
                                     std::array::from_fn(|d| x[d] - boundaries.center[d]);
@@ -494,43 +537,30 @@ impl Sommerfeld {
         }
     }
 
-    /// The slices of `state` and `rhs` after checking their shapes.
-    fn check<'a>(
-        &self,
-        state: &'a Boxes,
-        vars: &[usize],
-        rhs: &'a mut ndarray::ArrayViewMut5<f64>,
-    ) -> Result<(&'a [f64], &'a mut [f64])> {
+    /// Checks that `state` and `rhs` are shaped as the grid's boxes and their right-hand
+    /// side of the variables `vars`.
+    fn check(&self, state: &Boxes, vars: &[usize], rhs_shape: &[usize]) -> Result<()> {
         let (n, m) = (self.n, self.box_cells);
         let expected = [self.cells.len(), vars.len(), m, m, m];
-        let what = "right-hand side and state for the Sommerfeld condition";
-        if rhs.shape() != expected
+        if rhs_shape != expected
             || state.n_boxes() != self.cells.len()
             || state.n() != n
             || vars.iter().any(|&v| v >= state.vars.len())
         {
             return Err(GrError::Shape {
-                what: what.into(),
+                what: "right-hand side and state for the Sommerfeld condition".into(),
                 expected: format!(
                     "{expected:?} and {} boxes of {n}^3 points",
                     self.cells.len()
                 ),
                 got: format!(
-                    "{:?} and {} boxes of {}^3 points",
-                    rhs.shape(),
+                    "{rhs_shape:?} and {} boxes of {}^3 points",
                     state.n_boxes(),
                     state.n()
                 ),
             });
         }
-        match (state.data.as_slice(), rhs.as_slice_mut()) {
-            (Some(u), Some(out)) => Ok((u, out)),
-            _ => Err(GrError::Shape {
-                what: what.into(),
-                expected: "standard layout".into(),
-                got: "a non-contiguous array".into(),
-            }),
-        }
+        Ok(())
     }
 
     /// Reverse mode of [`Sommerfeld::apply`]: takes the cotangents `rhs_bar` of the
@@ -548,14 +578,14 @@ impl Sommerfeld {
         let box_in = state_bar.vars.len() * n3;
         let m3 = self.box_cells.pow(3);
         let box_out = vars.len() * m3;
-        self.check(state_bar, vars, &mut rhs_bar)?;
+        self.check(state_bar, vars, rhs_bar.shape())?;
         if box_out == 0 || box_in == 0 {
             return Ok(());
         }
         let strides = [n * n, n, 1];
         let dx = self.dx;
         let (Some(ub), Some(kb)) = (state_bar.data.as_slice_mut(), rhs_bar.as_slice_mut()) else {
-            return Ok(());
+            return Err(not_contiguous("the Sommerfeld condition's cotangents"));
         };
         ub.par_chunks_mut(box_in)
             .zip(kb.par_chunks_mut(box_out))
@@ -568,22 +598,11 @@ impl Sommerfeld {
                         let mut add = |q: isize, w: f64| ub[(c.src as isize + q) as usize] += w * k;
                         add(0, -1.0);
                         for (d, &xd) in c.loc.iter().enumerate() {
-                            let s = strides[d] as isize;
                             // tmp += −d1 · x_d: the taps of d1 with weight −x_d.
-                            if c.sided & (1 << d) != 0 {
-                                let f = -xd / dx;
-                                add(0, -1.5 * f);
-                                add(s, 2.0 * f);
-                                add(2 * s, -0.5 * f);
-                            } else if c.sided & (1 << (d + 3)) != 0 {
-                                let f = -xd / dx;
-                                add(0, 1.5 * f);
-                                add(-s, -2.0 * f);
-                                add(-2 * s, 0.5 * f);
-                            } else {
-                                let f = -xd * 0.5 / dx;
-                                add(s, f);
-                                add(-s, -f);
+                            let (factor, taps, len) = c.d1_taps(d);
+                            let f = -xd * (factor / dx);
+                            for &(q, w) in &taps[..len] {
+                                add(q * strides[d] as isize, w * f);
                             }
                         }
                     }
@@ -619,7 +638,12 @@ impl Sommerfeld {
         let n = self.n;
         let n3 = n * n * n;
         let strides = [n * n, n, 1];
-        let (u, out) = self.check(state, vars, &mut rhs)?;
+        self.check(state, vars, rhs.shape())?;
+        let (Some(u), Some(out)) = (state.data.as_slice(), rhs.as_slice_mut()) else {
+            return Err(not_contiguous(
+                "the Sommerfeld condition's state and right-hand side",
+            ));
+        };
         let m = self.box_cells;
         let box_in = state.vars.len() * n3;
         let m3 = m * m * m;
@@ -638,15 +662,12 @@ impl Sommerfeld {
                         let at = |q: isize| u[(c.src as isize + q) as usize];
                         let mut tmp = 0.0;
                         for (d, &xd) in c.loc.iter().enumerate() {
-                            let s = strides[d] as isize;
-                            let d1 = if c.sided & (1 << d) != 0 {
-                                (1.0 / dx) * (-1.5 * at(0) + 2.0 * at(s) - 0.5 * at(2 * s))
-                            } else if c.sided & (1 << (d + 3)) != 0 {
-                                (1.0 / dx) * (1.5 * at(0) - 2.0 * at(-s) + 0.5 * at(-2 * s))
-                            } else {
-                                (0.5 / dx) * (at(s) - at(-s))
-                            };
-                            tmp += -d1 * xd;
+                            let (factor, taps, len) = c.d1_taps(d);
+                            let sum = taps[1..len].iter().fold(
+                                taps[0].1 * at(taps[0].0 * strides[d] as isize),
+                                |acc, &(q, w)| acc + w * at(q * strides[d] as isize),
+                            );
+                            tmp += -((factor / dx) * sum) * xd;
                         }
                         out[c.dst] = (asym[o] - at(0) + tmp) * c.inv_radius;
                     }

@@ -232,7 +232,18 @@ impl Evolution {
         self.advance(None)
     }
 
-    /// [`Evolution::step`], keeping in `record` (if given) what its adjoint needs.
+    /// [`Evolution::step`], returning what its adjoint needs.
+    pub(super) fn recorded_step(&mut self) -> Result<StepRecord> {
+        let mut rec = StepRecord {
+            start: self.state.clone(),
+            filled: Vec::with_capacity(4),
+            updated: Vec::with_capacity(4),
+        };
+        self.advance(Some(&mut rec))?;
+        Ok(rec)
+    }
+
+    /// [`Evolution::step`], adding to `record` (if given) the stage states the adjoint needs.
     pub(super) fn advance(&mut self, mut record: Option<&mut StepRecord>) -> Result<()> {
         let dt = self.dt();
         let g = self.ghost;
@@ -240,11 +251,6 @@ impl Evolution {
         let valid = g..g + m;
         let fixes = self.setup.fixes;
         let stage = &mut self.state;
-        if let Some(r) = record.as_deref_mut() {
-            r.start = stage.clone();
-            r.filled.clear();
-            r.updated.clear();
-        }
         fixes.apply(stage, &self.fix_vars, g);
         let old: Array5<f64> = stage
             .data

@@ -117,6 +117,15 @@ impl UniformGrid {
         std::array::from_fn(|d| self.prob_lo[d] + (c[d] as f64 + 0.5) * self.dx)
     }
 
+    /// The index box of the domain's cells, `0 ..= cells − 1`.
+    #[must_use]
+    pub fn domain(&self) -> IndexBox {
+        IndexBox {
+            lo: [0; 3],
+            hi: self.cells.map(|c| c as i64 - 1),
+        }
+    }
+
     /// The high corner of the domain.
     #[must_use]
     pub fn prob_hi(&self) -> [f64; 3] {
@@ -165,7 +174,7 @@ impl UniformGrid {
                 format!("{} levels", h.levels.len()),
             )
         })?;
-        let domain = IndexBox::new([0; 3], self.cells.map(|c| c as i64 - 1))?;
+        let domain = self.domain();
         if lev.domain != domain || (lev.dx - self.dx).abs() > 1e-12 * self.dx {
             return Err(shape_err(
                 format!("level {level} of the file"),
@@ -198,8 +207,7 @@ impl UniformGrid {
                     for k in part.lo[2]..=part.hi[2] {
                         let c = [i, j, k].map(|v| v as usize);
                         let (b, l) = self.locate(c);
-                        let p = [i, j, k].map(|v| v as usize);
-                        let q: [usize; 3] = std::array::from_fn(|d| p[d] - patch.bx.lo[d] as usize);
+                        let q: [usize; 3] = std::array::from_fn(|d| c[d] - patch.bx.lo[d] as usize);
                         for (v, &src) in idx.iter().enumerate() {
                             boxes.data[[b, v, l[0] + ghost, l[1] + ghost, l[2] + ghost]] =
                                 patch.data[[src, q[0], q[1], q[2]]];
@@ -277,10 +285,7 @@ impl UniformGrid {
             ref_ratios: Vec::new(),
             levels: vec![Level {
                 dx: self.dx,
-                domain: IndexBox {
-                    lo: [0; 3],
-                    hi: self.cells.map(|c| c as i64 - 1),
-                },
+                domain: self.domain(),
                 step,
                 patches,
             }],
