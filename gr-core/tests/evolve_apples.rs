@@ -152,9 +152,18 @@ fn linear_wave_converges_at_fourth_order() {
     );
 }
 
+/// How far a noisy Minkowski evolution is from flat space at one time: the largest
+/// deviation of any variable, and the mean deviation (the zero mode) of α and of Θ.
+#[derive(Clone, Copy, Debug)]
+struct Deviation {
+    max: f64,
+    mean_lapse: f64,
+    mean_theta: f64,
+}
+
 /// Minkowski space with noise of amplitude `eps` on every variable, evolved on `n × 4 × 4`
-/// cells: the largest deviation from flat space at each of `times` (crossing times).
-fn noisy_minkowski(n: usize, eps: f64, times: &[f64], rhs: Call) -> Vec<f64> {
+/// cells: its [`Deviation`] at each of `times` (crossing times).
+fn noisy_minkowski(n: usize, eps: f64, times: &[f64], rhs: Call) -> Vec<Deviation> {
     let flat = MetricInitialData::new(
         GaugeWave {
             amplitude: 0.0,
@@ -178,20 +187,33 @@ fn noisy_minkowski(n: usize, eps: f64, times: &[f64], rhs: Call) -> Vec<f64> {
             e.step().unwrap();
         }
         let a = e.to_hierarchy().unwrap();
-        out.push(
-            a.levels[0]
-                .patches
-                .iter()
-                .zip(&flat.levels[0].patches)
-                .flat_map(|(p, q)| {
-                    p.data
-                        .iter()
-                        .zip(q.data.iter())
-                        .map(|(x, y)| (x - y).abs())
-                        .collect::<Vec<_>>()
-                })
-                .fold(0.0, f64::max),
-        );
+        let pairs = || a.levels[0].patches.iter().zip(&flat.levels[0].patches);
+        let mean = |var: &str| {
+            let v = a.var_index(var).unwrap();
+            let (sum, count) = pairs().fold((0.0, 0), |(s, c), (p, q)| {
+                let (p, q) = (
+                    p.data.index_axis(ndarray::Axis(0), v),
+                    q.data.index_axis(ndarray::Axis(0), v),
+                );
+                let d: f64 = p.iter().zip(q.iter()).map(|(x, y)| x - y).sum();
+                (s + d, c + p.len())
+            });
+            sum / count as f64
+        };
+        let max = pairs()
+            .flat_map(|(p, q)| {
+                p.data
+                    .iter()
+                    .zip(q.data.iter())
+                    .map(|(x, y)| (x - y).abs())
+                    .collect::<Vec<_>>()
+            })
+            .fold(0.0, f64::max);
+        out.push(Deviation {
+            max,
+            mean_lapse: mean("lapse"),
+            mean_theta: mean("Theta"),
+        });
     }
     out
 }
@@ -201,24 +223,35 @@ fn noise_on_minkowski_grows_at_most_linearly() {
     // Apples with apples: noise of 1e-10 on 50 cells per wavelength (ρ = 1; 48 here, boxes
     // of 4³), for 20 crossing times (docs/evolution.md reports the 1000 of the test). The
     // noise's mean in K drives the 1+log lapse linearly in time; what must not happen is
-    // faster growth: doubling the time at most doubles the deviation, up to a margin.
+    // faster growth: doubling the time at most doubles the deviation, up to a margin. The
+    // zero mode of Θ is damped (κ1): it must decay, not be held by the rounding of the
+    // second derivatives of fields near 1 (which once made the lapse's mean grow as t²).
     let times = [0.0, 5.0, 10.0, 20.0];
     let d = noisy_minkowski(48, 1e-10, &times, call(&[]));
-    println!("max deviation from flat space at t = {times:?}: {d:?}");
-    assert!(d[3] < 1e-7, "the deviation reached {:e}", d[3]);
+    println!("deviation from flat space at t = {times:?}: {d:?}");
+    assert!(d[3].max < 1e-7, "the deviation reached {:e}", d[3].max);
     assert!(
-        d[3] / d[2] < 2.5,
+        d[3].max / d[2].max < 2.5,
         "from t = 10 to 20 the deviation grew {:.2}x: {d:?}",
-        d[3] / d[2]
+        d[3].max / d[2].max
+    );
+    assert!(
+        d[3].mean_lapse / d[2].mean_lapse < 2.5,
+        "from t = 10 to 20 the lapse's mean grew {:.2}x: {d:?}",
+        d[3].mean_lapse / d[2].mean_lapse
+    );
+    assert!(
+        d[3].mean_theta.abs() < 0.2 * d[0].mean_theta.abs(),
+        "the mean of Θ did not decay: {d:?}"
     );
 }
 
 #[test]
-#[ignore = "24 min; fails: the deviation grows as t² (docs/evolution.md reports the run)"]
+#[ignore = "24 min on one core (docs/evolution.md reports the run)"]
 fn noise_on_minkowski_for_1000_crossing_times() {
     let times = [0.0, 10.0, 100.0, 250.0, 500.0, 1000.0];
     let d = noisy_minkowski(48, 1e-10, &times, call(&[]));
-    println!("max deviation from flat space at t = {times:?}: {d:?}");
+    println!("deviation from flat space at t = {times:?}: {d:?}");
     // Linear growth at most: from t = 100 to 1000 a factor 10, with margin.
-    assert!(d[5] / d[2] < 15.0, "{d:?}");
+    assert!(d[5].max / d[2].max < 15.0, "{d:?}");
 }

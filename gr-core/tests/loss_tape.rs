@@ -443,8 +443,11 @@ fn normalised_loss_is_the_ratio_with_its_gradient() {
     let opts = evolved();
     let (l, g) = opts.value_and_gradient(&boxes, DX).unwrap();
     let same = opts.normalised(&boxes, &boxes, DX).unwrap();
-    assert_eq!(same.ratio, 1.0);
-    assert_eq!((same.corrected, same.baseline), (l, l));
+    // The corrected loss comes from the gradient pass, the baseline from the forward pass:
+    // the same DAG with other multiply-add fusions, equal to rounding.
+    assert_eq!(same.corrected, l);
+    assert!((same.baseline - l).abs() <= 4.0 * f64::EPSILON * l);
+    assert!((same.ratio - 1.0).abs() <= 4.0 * f64::EPSILON);
     assert!(rel_max(&same.grad, &g.mapv(|v| v / l)) < 1e-15);
     // A smoother "corrected" state: the ratio of the two losses.
     let mut smooth = boxes.clone();
@@ -455,15 +458,15 @@ fn normalised_loss_is_the_ratio_with_its_gradient() {
     let lc = opts.report(&smooth, DX).unwrap().total.loss;
     let r = opts.normalised(&smooth, &boxes, DX).unwrap();
     assert!(((r.ratio - lc / l) / r.ratio).abs() < 1e-15);
-    // Flat space: L is rounding only (the stencil weights of a constant do not cancel exactly
-    // in floating point).
+    // Flat space: L is exactly 0 (the stencils sum differences from the centre value, which
+    // vanish for a constant).
     let mut flat = Boxes::zeros_ccz4(1, 8);
     for name in ["chi", "h11", "h22", "h33", "lapse"] {
         let v = flat.var_index(name).unwrap();
         flat.data.slice_mut(s![.., v, .., .., ..]).fill(1.0);
     }
     let lf = opts.report(&flat, DX).unwrap().total.loss;
-    assert!(lf < 1e-20, "{lf}");
+    assert_eq!(lf, 0.0);
     // A zero baseline loss (both weights 0) has no ratio.
     let e = opts
         .clone()

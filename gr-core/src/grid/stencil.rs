@@ -91,13 +91,13 @@ const DISSIPATION: (&[(i32, i32)], i32) = (
 );
 
 /// The same 1-D stencils in the folded form the CPU executor evaluates: `d1` weights `w_k`
-/// of `f[+k] − f[−k]` for k = 1..=P, and for the pure second derivative the centre weight
-/// and the weights of `f[+k] + f[−k]` (P = ghost width). The mixed derivative is the first
+/// of `f[+k] − f[−k]` for k = 1..=P, and for the pure second derivative the weights of
+/// `(f[+k] − f[0]) + (f[−k] − f[0])` (P = ghost width; the centre's weight is minus their
+/// sum, so it is not needed). The mixed derivative is the first
 /// one applied along both axes. Each weight is the correctly rounded value of its fraction,
 /// as in the tap lists.
 pub(crate) struct Folded<const P: usize> {
     pub d1: [f64; P],
-    pub d2_centre: f64,
     pub d2: [f64; P],
 }
 
@@ -116,7 +116,6 @@ impl<const P: usize> Folded<P> {
         };
         Folded {
             d1: std::array::from_fn(|k| at(d1, k as i32 + 1, den1)),
-            d2_centre: at(d2, 0, den2),
             d2: std::array::from_fn(|k| at(d2, k as i32 + 1, den2)),
         }
     }
@@ -303,7 +302,10 @@ impl Stencil {
     ///
     /// `f` is a full array, `out` its interior (shape of `f` minus `2g` on each axis); `out` is
     /// overwritten. This is the reference implementation (one point at a time), not the fused
-    /// executor.
+    /// executor. The weights of a derivative sum to 0, so the sum is taken as
+    /// `Σ w · (f[i + g + offset] − f[i + g])`, as the executor takes its second derivatives:
+    /// the differences of nearby values are exact, and a field near a large constant (χ ≈ 1)
+    /// loses no digits to the cancellation of terms of order `1/dx²`.
     ///
     /// # Errors
     /// [`GrError::Shape`] if `f` has no interior or `out` does not have the interior's shape.
@@ -318,6 +320,7 @@ impl Stencil {
         }
         let g = self.ghost() as isize;
         for ((i, j, k), o) in out.indexed_iter_mut() {
+            let centre = f[[i + g as usize, j + g as usize, k + g as usize]];
             let mut acc = 0.0;
             for &(off, w) in &self.taps {
                 let p = [
@@ -325,7 +328,7 @@ impl Stencil {
                     (j as isize + g + off[1] as isize) as usize,
                     (k as isize + g + off[2] as isize) as usize,
                 ];
-                acc += w * f[p];
+                acc += w * (f[p] - centre);
             }
             *o = self.scale * acc;
         }

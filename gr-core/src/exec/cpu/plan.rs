@@ -318,10 +318,18 @@ impl Plan {
             let v = match slot.kind {
                 SlotKind::D1(s) => d1(c, s),
                 SlotKind::Pure(s) => {
-                    let mut acc = ld(c) * S::from_f64(w.d2_centre);
+                    // Differences from the centre (exact for nearby values) instead of the
+                    // centre tap: the weights sum to 0, and a field near 1 (χ, h_ii, α)
+                    // with a small variation then loses no digits to the cancellation of
+                    // terms ~ 1/dx², which otherwise is a rounding error of the state's own
+                    // size, the same at every step of a nearly static state (it drove the
+                    // zero mode of Θ in the robust-stability test).
+                    let centre = ld(c);
+                    let mut acc = S::from_f64(0.0);
                     for k in 0..P {
                         let o = (k + 1) * s;
-                        acc = (ld(c + o) + ld(c - o)).mul_add(S::from_f64(w.d2[k]), acc);
+                        acc = ((ld(c + o) - centre) + (ld(c - o) - centre))
+                            .mul_add(S::from_f64(w.d2[k]), acc);
                     }
                     acc
                 }
