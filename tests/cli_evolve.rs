@@ -354,7 +354,7 @@ fn max_difference(
     max
 }
 
-/// `refine::interpolated` puts each interpolated value at the right fine cell: a gauge wave
+/// `refine::refined` by interpolation puts each interpolated value at the right fine cell: a gauge wave
 /// on 32 and 64 cells per wavelength, prolonged to 64 and 128, differs from the wave sampled
 /// on the fine grid by the interpolation's error, which falls at 4th order.
 #[test]
@@ -363,7 +363,7 @@ fn interpolation_onto_the_fine_grid_converges() {
     use gr::core::evolve::{Boundaries, Evolution, Fixes, Setup, UniformGrid};
     use gr::core::initial_data::{Gauge, GaugeWave, MetricInitialData};
     use gr::core::interp::{Interp, Method, Weights};
-    use gr::examples::evolve::refine::{finer_grid, interpolated};
+    use gr::examples::evolve::refine::{finer_grid, refined, Refinement};
     let wave = MetricInitialData::new(
         GaugeWave {
             amplitude: 0.01,
@@ -394,7 +394,8 @@ fn interpolation_onto_the_fine_grid_converges() {
             let coarse = Evolution::from_initial_data(setup(grid), &wave).unwrap();
             let fine_setup = setup(finer_grid(&grid).unwrap());
             let exact = Evolution::from_initial_data(fine_setup.clone(), &wave).unwrap();
-            let refined = interpolated(&coarse, fine_setup, &interp).unwrap();
+            let refined =
+                refined(&coarse, fine_setup, &Refinement::Interpolation(&interp)).unwrap();
             max_difference(&refined, &exact, None)
         })
         .collect();
@@ -406,22 +407,113 @@ fn interpolation_onto_the_fine_grid_converges() {
     );
 }
 
-/// Super-resolution meets evolution, the interpolation baseline (an experiment, reported in
-/// docs/evolution.md): the regression binary run on 32 × 32 × 16 cells to t0 = 0.25,
-/// interpolated onto 64 × 64 × 32 and evolved there to t = 0.5, against the run that was
-/// fine all along: the largest difference in χ and the L2 norm of H of both.
+/// L2 norm of H over the valid cells of `e`, over all of them and over those where `mask`'s
+/// χ is at least 0.3 (away from the punctures).
+fn l2_ham(e: &gr::core::evolve::Evolution, mask: &gr::core::evolve::Evolution) -> (f64, f64) {
+    let h = gr::core::ccz4::constraints(
+        &e.state_with_ghosts().unwrap(),
+        e.setup().grid.dx,
+        gr::core::ccz4::Ricci::Metric,
+        0.0,
+    )
+    .unwrap();
+    let m = e.setup().grid.box_cells;
+    let (mut all, mut away) = ((0.0, 0usize), (0.0, 0usize));
+    for b in 0..h.shape()[0] {
+        for (i, j, k) in cells(m) {
+            let x = h[[b, 0, i + 1, j + 1, k + 1]];
+            all = (all.0 + x * x, all.1 + 1);
+            if away_from_punctures(mask, b, [i, j, k]) {
+                away = (away.0 + x * x, away.1 + 1);
+            }
+        }
+    }
+    (
+        (all.0 / all.1 as f64).sqrt(),
+        (away.0 / away.1 as f64).sqrt(),
+    )
+}
+
+/// Whether valid cell `c` of box `b` of `mask` has χ ≥ 0.3.
+fn away_from_punctures(mask: &gr::core::evolve::Evolution, b: usize, c: [usize; 3]) -> bool {
+    let g = mask.ghost();
+    let chi = mask.state().var_index("chi").unwrap();
+    mask.state().data[[b, chi, c[0] + g, c[1] + g, c[2] + g]] >= 0.3
+}
+
+/// The RMS of `e − fine` over all variables and the valid cells away from the punctures
+/// (χ of `fine` ≥ 0.3).
+fn rms_difference(e: &gr::core::evolve::Evolution, fine: &gr::core::evolve::Evolution) -> f64 {
+    let (g, m) = (fine.ghost(), fine.setup().grid.box_cells);
+    let (a, f) = (e.state(), fine.state());
+    let (mut sum, mut n) = (0.0, 0usize);
+    for b in 0..f.n_boxes() {
+        for (i, j, k) in cells(m) {
+            if away_from_punctures(fine, b, [i, j, k]) {
+                for v in 0..f.vars.len() {
+                    let d =
+                        a.data[[b, v, i + g, j + g, k + g]] - f.data[[b, v, i + g, j + g, k + g]];
+                    sum += d * d;
+                    n += 1;
+                }
+            }
+        }
+    }
+    (sum / n as f64).sqrt()
+}
+
+/// The cells `(i, j, k)` of an `m³` box.
+fn cells(m: usize) -> impl Iterator<Item = (usize, usize, usize)> {
+    (0..m).flat_map(move |i| (0..m).flat_map(move |j| (0..m).map(move |k| (i, j, k))))
+}
+
+/// Super-resolution meets evolution (an experiment, reported in docs/evolution.md and the
+/// README): the regression binary run on 32 × 32 × 16 cells to t0 = 0.25, brought onto
+/// 64 × 64 × 32 by interpolation, by the model of `configs/sr-bbh-amr.toml` (trained on
+/// GRTeclyn's evolved binary, `GR_SR_MODEL=DIR` reuses a trained run, else it is trained
+/// here, about 3 min) and by the model with 10 projection iterations, and each evolved
+/// there to t = 0.5 next to the run that was fine all along: L2(H) (all cells, and away
+/// from the punctures) and the distance to the fine run (χ's largest, and the RMS of all
+/// variables away from the punctures) at every step; the plot of L2(H)
+/// away from the punctures is written to the target's temporary folder.
 #[test]
-#[ignore = "an experiment (17 s): docs/evolution.md reports it"]
-fn interpolated_coarse_state_evolved_on_the_fine_grid() {
+#[ignore = "an experiment (about 5 min): docs/evolution.md reports it"]
+fn super_resolved_coarse_state_evolved_on_the_fine_grid() {
     use gr::core::evolve::Evolution;
-    use gr::core::interp::{Interp, Method, Weights};
     use gr::core::parmparse::ParmParse;
-    use gr::examples::evolve::refine::{finer_grid, interpolated};
+    use gr::examples::evolve::refine::{finer_grid, refined, Refinement, Trained};
     use gr::examples::evolve::EvolveConfig;
+    use gr::examples::sr::plot::{training_curves, Series};
+    use gr::examples::sr::train::load_run;
+    let model_dir = match std::env::var_os("GR_SR_MODEL") {
+        Some(d) => PathBuf::from(d),
+        None => {
+            let d = scratch("sr-model");
+            let o = gr(&[
+                "sr",
+                "train",
+                "--config",
+                "configs/sr-bbh-amr.toml",
+                "--out",
+                d.to_str().unwrap(),
+            ]);
+            assert!(o.status.success(), "{}", stderr(&o));
+            println!("{}", stdout(&o));
+            d
+        }
+    };
+    let (config, model, params) = load_run(&model_dir).unwrap();
+    let physics = config.data.physics().unwrap();
+    let trained = Trained {
+        model: &model,
+        params: &params,
+        physics: &physics,
+    };
+
     let pp = ParmParse::read(&regression().join("params_test.txt")).unwrap();
-    let config = EvolveConfig::from_params(&pp, true).unwrap();
-    let binary = config.binary.as_ref().unwrap();
-    let coarse_setup = config.setup().unwrap();
+    let evolve_config = EvolveConfig::from_params(&pp, true).unwrap();
+    let binary = evolve_config.binary.as_ref().unwrap();
+    let coarse_setup = evolve_config.setup().unwrap();
     let mut fine_setup = coarse_setup.clone();
     fine_setup.grid = finer_grid(&coarse_setup.grid).unwrap();
     let mut coarse = Evolution::from_initial_data(coarse_setup, binary).unwrap();
@@ -432,40 +524,63 @@ fn interpolated_coarse_state_evolved_on_the_fine_grid() {
     for _ in 0..8 {
         fine.step().unwrap();
     }
-    let interp = Interp::new(
-        Method::LeastSquares {
-            weights: Weights::Exact,
-        },
-        2,
+    let ways = [
+        Refinement::Interpolation(model.interp().unwrap()),
+        Refinement::Model(trained),
+        Refinement::Projected(trained, 10),
+    ];
+    let mut runs: Vec<Evolution> = ways
+        .iter()
+        .map(|how| refined(&coarse, fine_setup.clone(), how).unwrap())
+        .collect();
+    let mut series: Vec<Series> = ways
+        .iter()
+        .map(|w| Series {
+            label: w.name().into(),
+            points: Vec::new(),
+        })
+        .chain([Series {
+            label: "fine run".into(),
+            points: Vec::new(),
+        }])
+        .collect();
+    println!("| t | refinement | L2(H) | L2(H), χ ≥ 0.3 | max \\|χ − χ_fine\\| | RMS(u − u_fine), χ ≥ 0.3 |");
+    for step in 0..=8 {
+        if step > 0 {
+            runs.iter_mut().for_each(|r| r.step().unwrap());
+            fine.step().unwrap();
+        }
+        for (k, (run, how)) in runs.iter().zip(&ways).enumerate() {
+            let (all, away) = l2_ham(run, &fine);
+            series[k].points.push((run.time(), away));
+            if step % 4 == 0 {
+                println!(
+                    "| {} | {} | {all:.4e} | {away:.4e} | {:.3e} | {:.3e} |",
+                    run.time(),
+                    how.name(),
+                    max_difference(run, &fine, Some("chi")),
+                    rms_difference(run, &fine)
+                );
+            }
+        }
+        let (all, away) = l2_ham(&fine, &fine);
+        series[3].points.push((fine.time(), away));
+        if step % 4 == 0 {
+            println!(
+                "| {} | fine run | {all:.4e} | {away:.4e} | | |",
+                fine.time()
+            );
+        }
+    }
+    let png = Path::new(env!("CARGO_TARGET_TMPDIR")).join("sr_evolution.png");
+    training_curves(
+        &png,
+        "Super-resolved data evolved on the fine grid",
+        "t",
+        "L2(H), chi >= 0.3",
+        &series,
         false,
     )
     .unwrap();
-    let mut refined = interpolated(&coarse, fine_setup, &interp).unwrap();
-    let report = |refined: &Evolution, fine: &Evolution| {
-        let d = max_difference(refined, fine, Some("chi"));
-        let l2h = |e: &Evolution| {
-            let h = gr::core::ccz4::constraints(
-                &e.state_with_ghosts().unwrap(),
-                e.setup().grid.dx,
-                gr::core::ccz4::Ricci::Metric,
-                0.0,
-            )
-            .unwrap();
-            let m = e.setup().grid.box_cells;
-            let h = h.slice(ndarray::s![.., 0, 1..=m, 1..=m, 1..=m]);
-            (h.iter().map(|x| x * x).sum::<f64>() / h.len() as f64).sqrt()
-        };
-        println!(
-            "t = {}: max |chi_interpolated - chi_fine| = {d:.3e}, L2(H) interpolated {:.4e}, fine {:.4e}",
-            refined.time(),
-            l2h(refined),
-            l2h(fine)
-        );
-    };
-    report(&refined, &fine);
-    for _ in 0..8 {
-        refined.step().unwrap();
-        fine.step().unwrap();
-    }
-    report(&refined, &fine);
+    println!("wrote {}", png.display());
 }

@@ -119,7 +119,7 @@ fn fix<S: Real>(u: &mut State<S>) {
     let a: Vec<usize> = comps.iter().map(|c| var(&format!("A{c}"))).collect();
     let full =
         |v: &[S]| -> [[S; 3]; 3] { [[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]] };
-    for i in 0..n_cells() {
+    (0..n_cells()).for_each(|i| {
         let hv: Vec<S> = h.iter().map(|&k| u[k][i]).collect();
         let m = full(&hv);
         let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
@@ -138,15 +138,15 @@ fn fix<S: Real>(u: &mut State<S>) {
             m[r1][c1] * m[r2][c2] - m[r1][c2] * m[r2][c1]
         };
         let mut trace = S::from_f64(0.0);
-        for r in 0..3 {
-            for c in 0..3 {
-                trace += cof(c, r) * am[r][c];
+        for (r, row) in am.iter().enumerate() {
+            for (c, &x) in row.iter().enumerate() {
+                trace += cof(c, r) * x;
             }
         }
         for (&ak, &hk) in a.iter().zip(&hv) {
             u[ak][i] -= hk * trace * S::from_f64(1.0 / 3.0);
         }
-    }
+    });
 }
 
 /// `steps` RK4 steps of the reference (the stages of GRTeclyn's RK4, the fixes before every

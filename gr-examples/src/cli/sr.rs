@@ -1,7 +1,7 @@
 //! `gr sr`: the super-resolution example ([`crate::sr`]): train, evaluate, apply.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 use gr_core::{grtl, Boxes, GrError};
@@ -14,7 +14,7 @@ use crate::sr::eval::{self, EvalSetup, FileEvalSetup};
 use crate::sr::levels::{self, Source};
 use crate::sr::model::SrModel;
 use crate::sr::physics::Physics;
-use crate::sr::train::Trainer;
+use crate::sr::train::{load_run, Trainer};
 use crate::sr::SrError;
 
 /// The subcommands of `gr sr`.
@@ -216,17 +216,8 @@ fn run_eval(
 }
 
 /// The configuration and parameters of a trained model in `dir`.
-fn load_model(dir: &Path) -> Result<(RunConfig, SrModel, Params)> {
-    let mut config = RunConfig::load(&dir.join("config.toml"))?;
-    config.out_dir = dir.to_path_buf();
-    let model = SrModel::new(config.model.clone(), &config.data.physics()?)?;
-    let params = Params::load(&dir.join("model.safetensors")).map_err(crate::sr::SrError::from)?;
-    model.check_params(&params)?;
-    Ok((config, model, params))
-}
-
 fn evaluate(a: &EvalArgs, out: &mut dyn Write) -> Result<()> {
-    let (config, model, params) = load_model(&a.model)?;
+    let (config, model, params) = load_run(&a.model)?;
     let k = a
         .projection_iterations
         .unwrap_or(config.eval.projection_iterations);
@@ -235,7 +226,7 @@ fn evaluate(a: &EvalArgs, out: &mut dyn Write) -> Result<()> {
 }
 
 fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
-    let (config, model, params) = load_model(&a.model)?;
+    let (config, model, params) = load_run(&a.model)?;
     let physics = config.data.physics()?;
     match Format::resolve(a.format, &a.input) {
         Format::Dat => apply_boxes(a, &model, &params, &physics, out),

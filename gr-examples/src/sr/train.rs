@@ -539,6 +539,20 @@ fn lbfgs_config(iterations: usize) -> LbfgsConfig {
     }
 }
 
+/// The trained run in `dir` (its `config.toml` and `model.safetensors`, as `gr sr train`
+/// writes them): the configuration (with `out_dir` = `dir`), the model and its parameters.
+///
+/// # Errors
+/// [`SrError`] if a file cannot be read or the parameters are not the model's.
+pub fn load_run(dir: &Path) -> Result<(RunConfig, SrModel, Params)> {
+    let mut config = RunConfig::load(&dir.join("config.toml"))?;
+    config.out_dir = dir.to_path_buf();
+    let model = SrModel::new(config.model.clone(), &config.data.physics()?)?;
+    let params = Params::load(&dir.join("model.safetensors")).map_err(SrError::from)?;
+    model.check_params(&params)?;
+    Ok((config, model, params))
+}
+
 /// The boxes `idx` of `b`.
 ///
 /// # Errors

@@ -197,12 +197,14 @@ fn tap(t: u32, axis: u32) -> i32 {{
     return bitcast<i32>(imeta[{tt}u + 3u * t + axis]);
 }}
 
-// Derivative slot `s` at the point whose value of the slot's input is data[pc].
+// Derivative slot `s` at the point whose value of the slot's input is data[pc], summed as
+// differences from that value (the weights sum to 0; nearby values differ exactly).
 fn slot_sum(s: u32, pc: u32, n: i32) -> {t} {{
+    let centre = data[pc];
     var acc = {zero};
     for (var t = imeta[{tb}u + s]; t < imeta[{tb}u + s + 1u]; t = t + 1u) {{
         let o = (tap(t, 0u) * n + tap(t, 1u)) * n + tap(t, 2u);
-        acc = fma(fmeta[{fw}u + t], data[u32(i32(pc) + o)], acc);
+        acc = fma(fmeta[{fw}u + t], data[u32(i32(pc) + o)] - centre, acc);
     }}
     return acc * fmeta[{sc}u + s];
 }}
