@@ -134,6 +134,63 @@ fn regression_test_from_its_initial_plotfile() {
     assert_fcompare(&dir.join("plt00008"), &regression().join("plt00008"));
 }
 
+/// `--from STATE.dat`: the evolution's own boxes in a GRTL box file (here the initial data's,
+/// written by the library) give the regression test's `plt00008`; a file of other boxes is an
+/// error that names the grid and the boxes it needs.
+#[test]
+fn regression_test_from_a_grtl_box_file() {
+    use gr::core::evolve::Evolution;
+    use gr::core::parmparse::ParmParse;
+    use gr::examples::evolve::EvolveConfig;
+    let dir = scratch("evolve_from_dat");
+    let pp = ParmParse::read(&regression().join("params_test.txt")).unwrap();
+    let config = EvolveConfig::from_params(&pp, true).unwrap();
+    let e = Evolution::from_initial_data(config.setup().unwrap(), config.binary.as_ref().unwrap())
+        .unwrap();
+    let state = e.state();
+    let order: Vec<usize> = CCZ4_VARS
+        .iter()
+        .map(|v| state.var_index(v).unwrap())
+        .collect();
+    let boxes = gr::core::Boxes::new(
+        state.data.select(ndarray::Axis(1), &order),
+        CCZ4_VARS.iter().map(|v| v.to_string()).collect(),
+    )
+    .unwrap();
+    let dat = dir.join("state.dat");
+    gr::core::grtl::write(&dat, &boxes).unwrap();
+    let o = evolve(&[
+        s(&regression().join("params_test.txt")),
+        "--from",
+        s(&dat),
+        "-o",
+        s(&dir),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_fcompare(&dir.join("plt00008"), &regression().join("plt00008"));
+
+    let one = gr::core::Boxes::new(
+        boxes.data.select(ndarray::Axis(0), &[0]),
+        boxes.vars.clone(),
+    )
+    .unwrap();
+    let short = dir.join("short.dat");
+    gr::core::grtl::write(&short, &one).unwrap();
+    let o = evolve(&[
+        s(&regression().join("params_test.txt")),
+        "--from",
+        s(&short),
+        "-o",
+        s(&dir.join("short")),
+    ]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("short.dat") && err.contains("4 boxes of 22³ points"),
+        "{err}"
+    );
+}
+
 #[test]
 fn resume_is_bit_identical() {
     let whole = scratch("evolve_whole");

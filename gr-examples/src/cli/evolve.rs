@@ -39,8 +39,10 @@ pub struct EvolveArgs {
     #[arg(value_name = "PARAMS")]
     pub params: PathBuf,
     /// Start from level 0 of this plotfile or Chombo HDF5 file (.h5, .hdf5; its time and step)
-    /// instead of the initial data.
-    #[arg(long, value_name = "PLOTFILE", conflicts_with = "resume")]
+    /// instead of the initial data, or from the evolution's own boxes in a GRTL box file
+    /// (.dat: the grid's boxes in order, box_cells + 6 points per edge, the 25 CCZ4
+    /// variables; t = 0).
+    #[arg(long, value_name = "FILE", conflicts_with = "resume")]
     pub from: Option<PathBuf>,
     /// Continue from the newest checkpoint in the output folder (bit-identical to a run that
     /// was never interrupted).

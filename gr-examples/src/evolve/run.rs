@@ -26,7 +26,8 @@ pub const NORMS_PNG: &str = "constraint_norms.png";
 pub enum Start {
     /// The parameter file's initial data (`BinaryBH`).
     InitialData,
-    /// Level 0 of a plotfile or a Chombo HDF5 file (`.h5`, `.hdf5`; its time and step too).
+    /// Level 0 of a plotfile or a Chombo HDF5 file (`.h5`, `.hdf5`; its time and step too),
+    /// or the evolution's own boxes in a GRTL box file (`.dat`, [`state_from_dat`]; at t = 0).
     From(PathBuf),
     /// The newest checkpoint of the output folder.
     Resume,
@@ -223,10 +224,10 @@ pub fn run(
             path: path.to_path_buf(),
             source: e,
         };
-        let format = match Format::of_path(path) {
-            Format::Dat => Format::Plotfile,
-            f => f,
-        };
+        let format = Format::of_path(path);
+        if format == Format::Dat {
+            return state_from_dat(path, setup.clone()).map_err(read);
+        }
         let h = read_levels_file(path, format).map_err(read)?;
         let boxes = config
             .grid
@@ -402,4 +403,45 @@ pub fn run(
         last: norms.last().copied(),
         written,
     })
+}
+
+/// The evolution of `setup` from a GRTL box file (`.dat`) of its own boxes, at t = 0, step 0:
+/// the grid's boxes in its order (x slowest), each of `box_cells + 2·ghost` points per edge
+/// with the 25 CCZ4 variables in GRTeclyn's order (the ghost values are read and refilled).
+/// A `.dat` has no geometry: its points are taken as the grid's cells.
+///
+/// # Errors
+/// [`GrError::Shape`] naming the file, the grid and the boxes it needs if the file holds
+/// another number or size of boxes; those of [`grtl::read_with_vars`] and
+/// [`Evolution::new`].
+pub fn state_from_dat(path: &Path, setup: gr_core::evolve::Setup) -> Result<Evolution, GrError> {
+    let grid = setup.grid;
+    let ghost = setup.rhs.kernel().info().ghost();
+    let n = grid.box_cells + 2 * ghost;
+    let bytes = std::fs::metadata(path)
+        .map_err(|e| GrError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?
+        .len();
+    let per_box = (n * n * n * CCZ4_VARS.len() * 8) as u64;
+    if bytes != per_box * grid.n_boxes() as u64 {
+        return Err(GrError::Shape {
+            what: format!(
+                "GRTL box file {} as the state of a grid of {:?} cells in boxes of {}³ with {ghost} ghost cells",
+                path.display(),
+                grid.cells,
+                grid.box_cells
+            ),
+            expected: format!(
+                "{} boxes of {n}³ points × {} variables ({} bytes)",
+                grid.n_boxes(),
+                CCZ4_VARS.len(),
+                per_box * grid.n_boxes() as u64
+            ),
+            got: format!("{bytes} bytes"),
+        });
+    }
+    let boxes = grtl::read_with_vars(path, n, &CCZ4_VARS)?;
+    Evolution::new(setup, boxes, 0.0, 0)
 }
