@@ -247,7 +247,7 @@ fn noise_on_minkowski_grows_at_most_linearly() {
 }
 
 #[test]
-#[ignore = "24 min on one core (docs/evolution.md reports the run)"]
+#[ignore = "about 30 min on one core (docs/evolution.md reports the run)"]
 fn noise_on_minkowski_for_1000_crossing_times() {
     let times = [0.0, 10.0, 100.0, 250.0, 500.0, 1000.0];
     let d = noisy_minkowski(48, 1e-10, &times, call(&[]));
