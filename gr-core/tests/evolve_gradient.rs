@@ -191,3 +191,37 @@ fn checkpointing_does_not_change_the_gradient() {
         );
     }
 }
+
+#[test]
+fn the_objective_cotangent_may_have_any_layout_but_not_another_shape() {
+    let (u0, w) = (state(6), weights());
+    let (_, a) = gradient(&u0, 2, None, &w);
+    // The same cotangent stored with the box axis fastest (Fortran order).
+    let mut f = ndarray::Array5::zeros(ndarray::ShapeBuilder::f(w.data.raw_dim()));
+    f.assign(&w.data);
+    assert!(!f.is_standard_layout());
+    let w_f = Boxes {
+        data: f,
+        vars: w.vars.clone(),
+    };
+    let mut e = Evolution::new(setup(), u0.clone(), 0.0, 0).unwrap();
+    let (_, b) = e
+        .gradient(2, None, |e| Ok((objective(e, &w), w_f.clone())))
+        .unwrap();
+    assert!(a
+        .data
+        .iter()
+        .zip(b.data.iter())
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
+    // A cotangent of one box too few is an error naming it.
+    let short = Boxes {
+        data: w.data.slice(ndarray::s![1.., .., .., .., ..]).to_owned(),
+        vars: w.vars.clone(),
+    };
+    let mut e = Evolution::new(setup(), u0, 0.0, 0).unwrap();
+    let err = e
+        .gradient(2, None, |e| Ok((objective(e, &w), short.clone())))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cotangent the objective returned"), "{err}");
+}

@@ -86,9 +86,16 @@ impl Evolution {
     /// [`GrError::Shape`] if `bar` is not shaped as the state; the errors of the step and of
     /// the kernel's adjoint.
     pub fn step_adjoint(&self, bar: &Boxes) -> Result<Boxes> {
+        self.check_cotangent(bar, "cotangent of the state after a step")?;
+        let rec = self.clone().recorded_step()?;
+        self.step_adjoint_of(&rec, bar)
+    }
+
+    /// Checks that `bar` is shaped as the state, with its variables.
+    fn check_cotangent(&self, bar: &Boxes, what: &str) -> Result<()> {
         if bar.data.shape() != self.state.data.shape() || bar.vars != self.state.vars {
             return Err(GrError::Shape {
-                what: "cotangent of the state after a step".into(),
+                what: what.into(),
                 expected: format!(
                     "{:?} with the variables {:?}",
                     self.state.data.shape(),
@@ -97,8 +104,7 @@ impl Evolution {
                 got: format!("{:?} with the variables {:?}", bar.data.shape(), bar.vars),
             });
         }
-        let rec = self.clone().recorded_step()?;
-        self.step_adjoint_of(&rec, bar)
+        Ok(())
     }
 
     /// [`Evolution::step_adjoint`] of the step that `rec` recorded.
@@ -107,8 +113,12 @@ impl Evolution {
         let (fixes, g) = (self.setup.fixes, self.ghost);
         let tensors = fixes.tensors_only();
 
-        // The final fixes and the last update's tensor fixes.
-        let mut v_bar = bar.clone();
+        // The final fixes and the last update's tensor fixes (on a copy in standard layout,
+        // whatever the layout of `bar`).
+        let mut v_bar = Boxes {
+            data: bar.data.as_standard_layout().into_owned(),
+            vars: bar.vars.clone(),
+        };
         self.fill.zero_ghosts(&mut v_bar)?;
         let w4 = self.tensor_fixed(&rec.updated[3]);
         fixes.apply_adjoint(&w4, &mut v_bar, &self.fix_vars, g);
@@ -178,6 +188,7 @@ impl Evolution {
             self.step()?;
         }
         let (value, mut bar) = objective(self)?;
+        self.check_cotangent(&bar, "cotangent the objective returned")?;
         let mut replay = self.clone();
         for rec in records.iter().rev() {
             bar = replay.step_adjoint_of(rec, &bar)?;

@@ -192,7 +192,7 @@ impl Fixes {
         let n3 = n * n * n;
         let box_len = x.vars.len() * n3;
         let (Some(xs), Some(bs)) = (x.data.as_slice(), bar.data.as_slice_mut()) else {
-            return;
+            unreachable!("the evolution keeps its states and cotangents in standard layout");
         };
         let comps: [usize; 12] =
             std::array::from_fn(|c| if c < 6 { vars.h[c] } else { vars.a[c - 6] } * n3);
@@ -236,8 +236,7 @@ impl Fixes {
         let n3 = n * n * n;
         let box_len = boxes.vars.len() * n3;
         let Some(data) = boxes.data.as_slice_mut() else {
-            // `Boxes` keep their data in standard layout.
-            return;
+            unreachable!("the evolution keeps its states in standard layout");
         };
         let comps: [usize; 12] =
             std::array::from_fn(|c| if c < 6 { vars.h[c] } else { vars.a[c - 6] } * n3);

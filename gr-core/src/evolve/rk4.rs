@@ -103,7 +103,11 @@ impl Evolution {
                 })
             })
             .collect::<Result<_>>()?;
-        let data = state.data.select(Axis(1), &inputs);
+        // In standard layout, which the fixes and the boundary conditions walk as slices.
+        let mut data = state.data.select(Axis(1), &inputs);
+        if !data.is_standard_layout() {
+            data = data.as_standard_layout().into_owned();
+        }
         let state = Boxes::new(data, info.inputs.iter().map(|s| s.to_string()).collect())?;
         let evolved =
             info.outputs
