@@ -147,16 +147,7 @@ fn regression_test_from_a_grtl_box_file() {
     let config = EvolveConfig::from_params(&pp, true).unwrap();
     let e = Evolution::from_initial_data(config.setup().unwrap(), config.binary.as_ref().unwrap())
         .unwrap();
-    let state = e.state();
-    let order: Vec<usize> = CCZ4_VARS
-        .iter()
-        .map(|v| state.var_index(v).unwrap())
-        .collect();
-    let boxes = gr::core::Boxes::new(
-        state.data.select(ndarray::Axis(1), &order),
-        CCZ4_VARS.iter().map(|v| v.to_string()).collect(),
-    )
-    .unwrap();
+    let boxes = e.state().select_vars(&CCZ4_VARS, "the box file").unwrap();
     let dat = dir.join("state.dat");
     gr::core::grtl::write(&dat, &boxes).unwrap();
     let o = evolve(&[

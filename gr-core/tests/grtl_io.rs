@@ -712,3 +712,21 @@ fn npy_writers_put_the_variable_axis_last_in_c_order() {
         "{e}"
     );
 }
+
+#[test]
+fn select_vars_reorders_and_names_what_is_missing() {
+    let data = Array5::from_shape_fn((2, 3, 2, 2, 2).f(), |(b, v, i, j, k)| {
+        (100 * b + 10 * v + 4 * i + 2 * j + k) as f64
+    });
+    let boxes = Boxes::new(data, ["a", "b", "c"].map(String::from).to_vec()).unwrap();
+    let picked = boxes.select_vars(&["c", "a"], "the test").unwrap();
+    assert_eq!(picked.vars, ["c", "a"]);
+    assert!(picked.data.is_standard_layout());
+    assert_eq!(picked.data[[1, 0, 1, 0, 1]], boxes.data[[1, 2, 1, 0, 1]]);
+    assert_eq!(picked.data[[0, 1, 0, 1, 1]], boxes.data[[0, 0, 0, 1, 1]]);
+    let err = boxes.select_vars(&["a", "chi"], "the test").unwrap_err();
+    assert!(
+        matches!(&err, GrError::MissingField { kernel, field, .. } if kernel == "the test" && field == "chi"),
+        "{err}"
+    );
+}

@@ -92,23 +92,8 @@ impl Evolution {
                 got: format!("{} boxes of {}^3 points", state.n_boxes(), state.n()),
             });
         }
-        let inputs: Vec<usize> = info
-            .inputs
-            .iter()
-            .map(|name| {
-                state.var_index(name).ok_or_else(|| GrError::MissingField {
-                    kernel: info.name.into(),
-                    field: (*name).into(),
-                    available: state.vars.join(", "),
-                })
-            })
-            .collect::<Result<_>>()?;
         // In standard layout, which the fixes and the boundary conditions walk as slices.
-        let mut data = state.data.select(Axis(1), &inputs);
-        if !data.is_standard_layout() {
-            data = data.as_standard_layout().into_owned();
-        }
-        let state = Boxes::new(data, info.inputs.iter().map(|s| s.to_string()).collect())?;
+        let state = state.select_vars(info.inputs, info.name)?;
         let evolved =
             info.outputs
                 .iter()

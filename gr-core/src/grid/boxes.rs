@@ -75,6 +75,30 @@ impl Boxes {
         self.vars.iter().position(|v| v == name)
     }
 
+    /// The variables `names` of these boxes, in that order, in standard layout. `reader` names
+    /// what needs them, for the error.
+    ///
+    /// # Errors
+    /// [`GrError::MissingField`] naming `reader`, the first missing variable and the
+    /// variables the boxes have.
+    pub fn select_vars(&self, names: &[&str], reader: &str) -> Result<Boxes> {
+        let idx = names
+            .iter()
+            .map(|name| {
+                self.var_index(name).ok_or_else(|| GrError::MissingField {
+                    kernel: reader.into(),
+                    field: (*name).into(),
+                    available: self.vars.join(", "),
+                })
+            })
+            .collect::<Result<Vec<usize>>>()?;
+        let mut data = self.data.select(Axis(1), &idx);
+        if !data.is_standard_layout() {
+            data = data.as_standard_layout().into_owned();
+        }
+        Boxes::new(data, names.iter().map(|s| s.to_string()).collect())
+    }
+
     /// Sets the named variables `names` to `values` (axes (box, variable, x, y, z), one entry
     /// of the variable axis per name, the boxes' other axes): a variable the boxes hold is
     /// overwritten in place, the others are added after the existing variables, in the order

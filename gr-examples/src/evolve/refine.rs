@@ -12,7 +12,7 @@ use gr_core::evolve::{Evolution, Setup, UniformGrid};
 use gr_core::interp::Interp;
 use gr_core::{Boxes, GrError};
 use gr_nn::Params;
-use ndarray::{s, Axis};
+use ndarray::s;
 
 use crate::sr::eval::{project, projection_start};
 use crate::sr::model::SrModel;
@@ -69,9 +69,8 @@ impl Refinement<'_> {
             Refinement::Model(t) => (t, 0),
             Refinement::Projected(t, k) => (t, k),
         };
-        let (y, x) = t
-            .model
-            .apply(t.params, &select(coarse, &t.physics.vars())?)?;
+        let inputs = coarse.select_vars(&t.physics.vars(), "the super-resolution model")?;
+        let (y, x) = t.model.apply(t.params, &inputs)?;
         let y = if iterations == 0 {
             y
         } else {
@@ -81,26 +80,8 @@ impl Refinement<'_> {
             project(start, dx, t.physics, l_x, iterations)?
         };
         let names: Vec<&str> = coarse.vars.iter().map(String::as_str).collect();
-        Ok(select(&y, &names)?)
+        Ok(y.select_vars(&names, "the refined evolution")?)
     }
-}
-
-/// The variables `names` of `boxes`, in that order.
-fn select(boxes: &Boxes, names: &[&str]) -> gr_core::Result<Boxes> {
-    let vars = names
-        .iter()
-        .map(|name| {
-            boxes.var_index(name).ok_or_else(|| GrError::MissingField {
-                kernel: "super-resolution of an evolution".into(),
-                field: (*name).into(),
-                available: boxes.vars.join(", "),
-            })
-        })
-        .collect::<gr_core::Result<Vec<usize>>>()?;
-    Boxes::new(
-        boxes.data.select(Axis(1), &vars),
-        names.iter().map(|s| s.to_string()).collect(),
-    )
 }
 
 /// The grid twice as fine as `grid` over the same domain, boxes of twice the edge.
