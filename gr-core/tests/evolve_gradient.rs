@@ -22,10 +22,7 @@ fn setup() -> Setup {
             lo: [s, Boundary::Reflective, Boundary::Periodic],
             hi: [s, s, Boundary::Periodic],
             center: [0.6, 0.0, 0.6],
-            asymptotic: ["chi", "h11", "h22", "h33", "lapse"]
-                .iter()
-                .map(|v| (v.to_string(), 1.0))
-                .collect(),
+            asymptotic: Boundaries::flat_space_asymptotics(),
         },
         fixes: Fixes::default(),
         rhs,

@@ -28,10 +28,7 @@ fn boosted_hole(eta: f64) -> (Evolution, [f64; 3]) {
             lo: [s; 3],
             hi: [s; 3],
             center: [L / 2.0; 3],
-            asymptotic: ["chi", "h11", "h22", "h33", "lapse"]
-                .iter()
-                .map(|v| (v.to_string(), 1.0))
-                .collect(),
+            asymptotic: Boundaries::flat_space_asymptotics(),
         },
         fixes: Fixes::default(),
         rhs,

@@ -26,10 +26,7 @@ fn setup() -> Setup {
         lo: [s, s, Boundary::Reflective],
         hi: [s, s, s],
         center: [4.0, 4.0, 0.0],
-        asymptotic: ["chi", "h11", "h22", "h33", "lapse"]
-            .iter()
-            .map(|v| (v.to_string(), 1.0))
-            .collect(),
+        asymptotic: Boundaries::flat_space_asymptotics(),
     };
     let mut rhs = rhs_kernel(Formulation::Ccz4).call();
     for (name, value) in [

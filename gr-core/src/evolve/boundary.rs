@@ -111,6 +111,16 @@ impl Boundaries {
         }
     }
 
+    /// The asymptotic values of flat space that are not 0: χ, h11, h22, h33 and α tend to 1
+    /// (the `nonzero_asymptotic_vars` of GRTeclyn's binary-black-hole parameter files).
+    #[must_use]
+    pub fn flat_space_asymptotics() -> Vec<(String, f64)> {
+        ["chi", "h11", "h22", "h33", "lapse"]
+            .iter()
+            .map(|v| (v.to_string(), 1.0))
+            .collect()
+    }
+
     /// Checks that an axis is periodic on both faces or neither.
     ///
     /// # Errors

@@ -4,8 +4,8 @@
 
 use rayon::prelude::*;
 
-use crate::boxes::Boxes;
-use crate::error::{GrError, Result};
+use crate::boxes::{var_indices, Boxes};
+use crate::error::Result;
 
 /// Which fixes to apply; the default is GRTeclyn's `BinaryBH` example (trace-free `A_ij`,
 /// floors `χ, α ≥ 10⁻⁴`, no determinant projection).
@@ -68,12 +68,8 @@ pub(crate) struct FixVars {
 impl FixVars {
     /// Looks the variables up in `boxes`.
     pub(crate) fn find(boxes: &Boxes) -> Result<Self> {
-        let find = |name: &str| {
-            boxes.var_index(name).ok_or_else(|| GrError::MissingField {
-                kernel: "the evolution's fixes".into(),
-                field: name.into(),
-                available: boxes.vars.join(", "),
-            })
+        let find = |name: &str| -> Result<usize> {
+            Ok(var_indices(&boxes.vars, &[name], "the evolution's fixes")?[0])
         };
         let sym = |t: &str| -> Result<[usize; 6]> {
             let mut out = [0; 6];

@@ -2,7 +2,7 @@
 //! runs on (AMReX's level 0 with a `max_grid_size` that divides the domain).
 
 use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
-use crate::boxes::Boxes;
+use crate::boxes::{var_indices, Boxes};
 use crate::error::{GrError, Result};
 use crate::initial_data::BoxLayout;
 
@@ -182,16 +182,7 @@ impl UniformGrid {
                 format!("domain {} with dx = {}", lev.domain, lev.dx),
             ));
         }
-        let idx = vars
-            .iter()
-            .map(|v| {
-                h.var_index(v).ok_or_else(|| GrError::MissingField {
-                    kernel: "the evolution".into(),
-                    field: (*v).into(),
-                    available: h.vars.join(", "),
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let idx = var_indices(&h.vars, vars, "the evolution")?;
         let n = self.box_cells + 2 * ghost;
         let mut boxes = Boxes::new(
             ndarray::Array5::zeros((self.n_boxes(), vars.len(), n, n, n)),

@@ -6,7 +6,7 @@
 //! metadata ([`KernelInfo`]) that tells an executor which derivatives to compute with which
 //! stencil. The executors own the stencils; the pointwise code never sees the grid.
 
-use crate::boxes::Boxes;
+use crate::boxes::{var_indices, Boxes};
 use crate::error::{GrError, Result};
 use crate::real::Real;
 use crate::stencil::check_dx;
@@ -194,16 +194,7 @@ pub(crate) fn check_boxes(info: &KernelInfo, boxes: &Boxes) -> Result<Vec<usize>
             got: format!("{s:?}"),
         });
     }
-    info.inputs
-        .iter()
-        .map(|name| {
-            boxes.var_index(name).ok_or_else(|| GrError::MissingField {
-                kernel: info.name.into(),
-                field: (*name).into(),
-                available: boxes.vars.join(", "),
-            })
-        })
-        .collect()
+    var_indices(&boxes.vars, info.inputs, info.name)
 }
 
 /// Checks the arguments every executor of `K` takes: `dx` finite and > 0, one parameter per

@@ -6,6 +6,7 @@
 use std::time::{Duration, Instant};
 
 use crate::amr::{Hierarchy, Level};
+use crate::boxes::var_indices;
 use crate::error::{GrError, Result};
 use crate::handle::Call;
 use crate::tiles::{self, Fill, LevelBoxes};
@@ -77,13 +78,7 @@ impl Call {
     ) -> Result<LevelOutputs> {
         let info = self.kernel().info();
         let ratios = h.ratios_between(levels)?;
-        if let Some(field) = info.inputs.iter().find(|n| h.var_index(n).is_none()) {
-            return Err(GrError::MissingField {
-                kernel: info.name.into(),
-                field: (*field).into(),
-                available: h.vars.join(", "),
-            });
-        }
+        var_indices(&h.vars, info.inputs, info.name)?;
         let g = info.ghost();
         let mut out_levels = Vec::with_capacity(levels.len());
         let mut runs = Vec::with_capacity(levels.len());

@@ -12,6 +12,7 @@
 
 use ndarray::Array4;
 
+use crate::boxes::var_indices;
 use crate::error::{GrError, Result};
 
 /// Where the values of a level sit.
@@ -248,16 +249,7 @@ impl Hierarchy {
     /// [`GrError::MissingField`] naming the first variable the hierarchy lacks (`what` says
     /// who needs it) and the variables it has.
     pub fn select(&self, names: &[&str], what: &str) -> Result<Hierarchy> {
-        let idx = names
-            .iter()
-            .map(|n| {
-                self.var_index(n).ok_or_else(|| GrError::MissingField {
-                    kernel: what.into(),
-                    field: (*n).into(),
-                    available: self.vars.join(", "),
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let idx = var_indices(&self.vars, names, what)?;
         let levels = self
             .levels
             .iter()

@@ -25,6 +25,26 @@ pub struct Boxes {
     pub vars: Vec<String>,
 }
 
+/// The index in `vars` of each of `names`, in that order.
+///
+/// # Errors
+/// [`GrError::MissingField`] naming `reader` (what needs the variables), the first name that
+/// `vars` lacks, and `vars`.
+pub(crate) fn var_indices(vars: &[String], names: &[&str], reader: &str) -> Result<Vec<usize>> {
+    names
+        .iter()
+        .map(|name| {
+            vars.iter()
+                .position(|v| v == name)
+                .ok_or_else(|| GrError::MissingField {
+                    kernel: reader.into(),
+                    field: (*name).into(),
+                    available: vars.join(", "),
+                })
+        })
+        .collect()
+}
+
 impl Boxes {
     /// Wraps an array with axes (box, variable, x, y, z); the box must be cubic and `vars`
     /// must name every entry of the variable axis.
@@ -82,16 +102,7 @@ impl Boxes {
     /// [`GrError::MissingField`] naming `reader`, the first missing variable and the
     /// variables the boxes have.
     pub fn select_vars(&self, names: &[&str], reader: &str) -> Result<Boxes> {
-        let idx = names
-            .iter()
-            .map(|name| {
-                self.var_index(name).ok_or_else(|| GrError::MissingField {
-                    kernel: reader.into(),
-                    field: (*name).into(),
-                    available: self.vars.join(", "),
-                })
-            })
-            .collect::<Result<Vec<usize>>>()?;
+        let idx = var_indices(&self.vars, names, reader)?;
         let mut data = self.data.select(Axis(1), &idx);
         if !data.is_standard_layout() {
             data = data.as_standard_layout().into_owned();

@@ -21,7 +21,7 @@ use ndarray::{s, Array3, Array4, Array5, ArrayView5, Axis, Slice};
 use rayon::prelude::*;
 
 use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
-use crate::boxes::Boxes;
+use crate::boxes::{var_indices, Boxes};
 use crate::error::{GrError, Result};
 use crate::interp::Interp;
 
@@ -303,16 +303,7 @@ pub fn extract(
     // The variables copied, as indices of the hierarchy's.
     let picked: Vec<usize> = match vars {
         None => (0..h.vars.len()).collect(),
-        Some(names) => names
-            .iter()
-            .map(|n| {
-                h.var_index(n).ok_or_else(|| GrError::MissingField {
-                    kernel: format!("boxes of level {level}"),
-                    field: (*n).into(),
-                    available: h.vars.join(", "),
-                })
-            })
-            .collect::<Result<_>>()?,
+        Some(names) => var_indices(&h.vars, names, &format!("boxes of level {level}"))?,
     };
     let index = LevelIndex::new(lev).ok_or_else(|| GrError::InvalidParameter {
         name: format!("level {level}"),

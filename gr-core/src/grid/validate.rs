@@ -10,7 +10,7 @@ use std::ops::Range;
 use ndarray::{CowArray, Ix5};
 use rayon::prelude::*;
 
-use crate::boxes::Boxes;
+use crate::boxes::{var_indices, Boxes};
 use crate::error::{GrError, Result};
 
 /// Kernel name used in [`GrError::MissingField`] by [`check_constraint_inputs`].
@@ -110,14 +110,7 @@ fn check_finite_vars(boxes: &Boxes, vars: &[usize], origin: &str) -> Result<()> 
 ///   not in `boxes.vars`;
 /// * [`GrError::BadState`] at the first point where χ ≤ 0 or h is not positive definite.
 pub fn check_constraint_inputs(boxes: &Boxes, origin: &str) -> Result<()> {
-    let mut idx = [0_usize; 7];
-    for (slot, name) in idx.iter_mut().zip(CONSTRAINT_CHECK_VARS) {
-        *slot = boxes.var_index(name).ok_or_else(|| GrError::MissingField {
-            kernel: CCZ4_CONSTRAINTS_KERNEL.into(),
-            field: name.into(),
-            available: boxes.vars.join(", "),
-        })?;
-    }
+    let idx = var_indices(&boxes.vars, &CONSTRAINT_CHECK_VARS, CCZ4_CONSTRAINTS_KERNEL)?;
     let data = boxes.data.as_standard_layout();
     let values = slice_of(&data, origin)?;
     let s = data.shape();
