@@ -313,16 +313,33 @@ fn the_constraints_of_boxes_split_over_ranks_are_those_of_one_rank() {
 
 #[test]
 fn uneven_shards_of_a_larger_grid_give_the_same_bits() {
-    // 64 x 64 x 32 cells in 32 boxes of 16³: 11, 11 and 10 boxes on 3 ranks (a deeper tree
-    // of norms, ranges that end inside a row of boxes).
+    // 112 x 32 x 32 cells in 28 boxes of 16³ (7 along x): 10, 9 and 9 boxes on 3 ranks (a
+    // deeper tree of norms, ranges that end inside a layer of boxes), and boxes whose ghost
+    // cells are all on their rank, computed while the others' are exchanged.
     let dir = scratch("evolve_uneven");
-    let p = regression_params(
-        &dir,
-        "N_full = 64\nL_full = 32\nmax_steps = 2\namr.plot_int = 2\nplot_interval = 2\namr.check_int = 0\ncheckpoint_interval = 0",
-    );
+    let text =
+        std::fs::read_to_string(data_dir().join("grteclyn/regression/params_test.txt")).unwrap();
+    let text = text
+        .replace("N_full = 32", "N1_full = 112\nN2_full = 32\nN3_full = 64")
+        .replace("L_full = 8", "L_full = 56");
+    let p = dir.join("params.txt");
+    std::fs::write(
+        &p,
+        format!("{text}\nmax_steps = 2\namr.plot_int = 2\nplot_interval = 2\n"),
+    )
+    .unwrap();
     let (one, three) = (dir.join("one"), dir.join("three"));
     assert_success(&mpirun(1, &["evolve", "-q", s(&p), "-o", s(&one)]));
-    assert_success(&mpirun(3, &["evolve", "-q", s(&p), "-o", s(&three)]));
+    let o = mpirun(3, &["evolve", "-q", s(&p), "-o", s(&three)]);
+    assert!(
+        report(&o).contains(
+            "3 ranks: boxes per rank 10 9 9, of which with ghost cells from other ranks 6 9 5"
+        ),
+        "{}",
+        stdout(&o)
+    );
+    // The parameter file's warnings once, not once per rank.
+    assert_eq!(stderr(&o).matches("verbosity: ignored").count(), 1);
     assert_same_values(&one.join("plt00002"), &three.join("plt00002"));
     assert_eq!(
         bytes(&one.join("constraint_norms.csv")),

@@ -6,7 +6,7 @@ use gr_core::cpu;
 use gr_core::{
     Boxes, D1Kind, D1Slot, D2Slot, GrError, KernelInfo, PointKernel, Real, Stencil, StencilOrder,
 };
-use ndarray::{s, Array3, Array5, ArrayView5, ShapeBuilder};
+use ndarray::{s, Array3, Array5, ArrayView5, Axis, ShapeBuilder};
 use num_dual::Dual64;
 
 // ---------------------------------------------------------------------------------------------
@@ -974,6 +974,40 @@ fn non_standard_layouts_give_the_same_results() {
         cpu::adjoint::<Toy4>(&boxes_f, dx, &P, w_f.view()).unwrap(),
         g
     );
+}
+
+/// The forward pass of some of the boxes writes those boxes' values of the whole pass, bit
+/// for bit, leaves the other boxes of the output as they were, and refuses repeated or
+/// missing boxes and an output of the wrong shape.
+#[test]
+fn forward_of_some_boxes_equals_the_whole_pass() {
+    let mut rng = Rng(8);
+    let (n, dx) = (12, 0.2);
+    let boxes = toy_boxes(&mut rng, 5, n);
+    let whole = cpu::forward::<Toy4>(&boxes, dx, &P).unwrap();
+    let mut out = Array5::from_elem(whole.raw_dim(), f64::NAN);
+    cpu::forward_into::<Toy4>(&boxes, &[3, 0], dx, &P, out.view_mut()).unwrap();
+    for b in 0..5 {
+        let (got, want) = (out.index_axis(Axis(0), b), whole.index_axis(Axis(0), b));
+        if b == 0 || b == 3 {
+            assert_eq!(got, want, "box {b}");
+        } else {
+            assert!(got.iter().all(|v| v.is_nan()), "box {b} was written");
+        }
+    }
+    cpu::forward_into::<Toy4>(&boxes, &[1, 2, 4], dx, &P, out.view_mut()).unwrap();
+    assert_eq!(out, whole);
+
+    for (which, says) in [
+        (&[1, 1][..], "box 1 is listed twice"),
+        (&[5], "box 5 is out of range"),
+    ] {
+        let e = cpu::forward_into::<Toy4>(&boxes, which, dx, &P, out.view_mut()).unwrap_err();
+        assert!(e.to_string().contains(says), "{e}");
+    }
+    let mut small = Array5::zeros((4, 2, 8, 8, 8));
+    let e = cpu::forward_into::<Toy4>(&boxes, &[0], dx, &P, small.view_mut()).unwrap_err();
+    assert!(e.to_string().contains("[5, 2, 8, 8, 8]"), "{e}");
 }
 
 // ---------------------------------------------------------------------------------------------

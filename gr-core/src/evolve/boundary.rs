@@ -187,6 +187,10 @@ pub struct GhostFill {
     per_source: Vec<Vec<GhostCopy>>,
     /// The ghost cells filled from other ranks' boxes.
     halo: Option<Halo>,
+    /// The boxes with no ghost cell from another rank ([`GhostFill::boxes_without_halo`]).
+    without_halo: Vec<usize>,
+    /// The others ([`GhostFill::boxes_with_halo`]).
+    with_halo: Vec<usize>,
 }
 
 /// The sources of the ghost cells of box `b` of `grid` (boxes with `ghost` ghost layers),
@@ -288,6 +292,8 @@ impl GhostFill {
         Ok(GhostFill {
             ghost,
             n: grid.box_cells + 2 * ghost,
+            without_halo: (0..per_box.len()).collect(),
+            with_halo: Vec::new(),
             per_box,
             per_source,
             halo: None,
@@ -296,7 +302,8 @@ impl GhostFill {
 
     /// The ghost fill of the boxes rank `comm.rank()` holds, [`Comm::shard`] of the grid's
     /// boxes: sources on the rank are copied, the others come from their ranks through
-    /// non-blocking messages, sent and received while the local copies are made. The values
+    /// non-blocking messages, sent and received while the local copies are made (and what
+    /// [`GhostFill::fill_overlapped`] is given runs). The values
     /// are those of [`GhostFill::new`] on one rank, bit for bit. Its [`GhostFill::fill`] is
     /// collective.
     ///
@@ -314,12 +321,18 @@ impl GhostFill {
             .map(|b| ghost_sources(grid, boundaries, ghost, b))
             .collect();
         let (per_box, halo) = Halo::split(&all, comm);
+        let with_halo = halo.receiving_boxes();
+        let without_halo = (0..per_box.len())
+            .filter(|b| with_halo.binary_search(b).is_err())
+            .collect();
         Ok(GhostFill {
             ghost,
             n: grid.box_cells + 2 * ghost,
             per_source: Vec::new(),
             per_box,
             halo: Some(halo),
+            without_halo,
+            with_halo,
         })
     }
 
@@ -366,18 +379,68 @@ impl GhostFill {
     /// # Errors
     /// [`GrError::Shape`] if `boxes` is not shaped as the grid's boxes (those of the rank).
     pub fn fill(&self, boxes: &mut Boxes) -> Result<()> {
+        self.fill_overlapped(boxes, |_, _| ())
+    }
+
+    /// [`GhostFill::fill`] that runs `interior` on the boxes while the ghost cells from other
+    /// ranks are in flight: when it runs, the boxes of [`GhostFill::boxes_without_halo`] have
+    /// every ghost cell filled, the others those from the rank's own boxes. `interior` is
+    /// given a function to call between pieces of its work (on its own thread) so that the
+    /// messages move meanwhile ([`Comm::exchange`]). Returns what `interior` returns. On one
+    /// rank it runs after the fill.
+    ///
+    /// # Errors
+    /// As [`GhostFill::fill`].
+    pub fn fill_overlapped<R>(
+        &self,
+        boxes: &mut Boxes,
+        interior: impl FnOnce(&Boxes, &dyn Fn()) -> R,
+    ) -> Result<R> {
+        let what = "boxes to fill the ghosts of";
+        let Some(halo) = &self.halo else {
+            self.fill_held(boxes, what)?;
+            return Ok(interior(boxes, &|| ()));
+        };
         let Layout {
             data,
             signs,
             box_len,
             var_len,
-        } = self.layout(boxes, "boxes to fill the ghosts of")?;
-        match &self.halo {
-            None => self.fill_local(data, &signs, box_len, var_len),
-            Some(halo) => halo.exchange(data, &signs, box_len, var_len, |data| {
-                self.fill_local(data, &signs, box_len, var_len);
-            }),
-        }
+        } = self.layout(boxes, what)?;
+        let (sends, mut recvs) = halo.messages(data, signs.len(), box_len, var_len);
+        let r = halo.comm().exchange(&sends, &mut recvs, |progress| {
+            self.fill_held(boxes, what)
+                .map(|()| interior(boxes, progress))
+        })?;
+        let Layout { data, .. } = self.layout(boxes, what)?;
+        halo.unpack(&recvs, data, &signs, box_len, var_len);
+        Ok(r)
+    }
+
+    /// The boxes held (counted from the first) whose ghost cells all have their sources on
+    /// this rank, ascending: complete when [`GhostFill::fill_overlapped`] runs its closure.
+    /// The others are [`GhostFill::boxes_with_halo`].
+    #[must_use]
+    pub fn boxes_without_halo(&self) -> &[usize] {
+        &self.without_halo
+    }
+
+    /// The boxes held with a ghost cell from another rank, ascending (none on one rank).
+    #[must_use]
+    pub fn boxes_with_halo(&self) -> &[usize] {
+        &self.with_halo
+    }
+
+    /// The copies of [`GhostFill::fill`] whose sources are held, after checking the shape
+    /// of `boxes` (`what` names them).
+    fn fill_held(&self, boxes: &mut Boxes, what: &str) -> Result<()> {
+        let Layout {
+            data,
+            signs,
+            box_len,
+            var_len,
+        } = self.layout(boxes, what)?;
+        self.fill_local(data, &signs, box_len, var_len);
         Ok(())
     }
 

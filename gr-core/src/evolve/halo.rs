@@ -1,6 +1,5 @@
 //! The ghost cells of a rank's boxes whose sources are other ranks' valid cells: which
-//! values each pair of ranks exchanges, and the exchange itself (non-blocking messages, sent
-//! and received while the rank's own copies are made).
+//! values each pair of ranks exchanges, their messages, and the received values' place.
 
 use crate::parallel::{owner, Comm};
 
@@ -21,6 +20,9 @@ struct Outgoing {
     local_box: u32,
     src: u32,
 }
+
+/// The values sent to, or received from, one rank (the rank first).
+pub(super) type Message = (usize, Vec<f64>);
 
 /// The exchange of one rank's ghost cells with the other ranks (module documentation).
 #[derive(Clone, Debug)]
@@ -95,21 +97,35 @@ impl Halo {
         )
     }
 
-    /// Sends the valid cells the other ranks need, receives this rank's ghost cells from
-    /// theirs, runs `local` (the rank's own copies) while the messages are in flight, then
-    /// writes the received values (with their parity signs) into the ghost cells. `data`:
-    /// the rank's boxes, `box_len` values per box, `var_len` per variable of a box, `signs`
-    /// per variable and mirror mask. Collective.
-    pub(super) fn exchange(
+    /// The communicator of the exchange.
+    pub(super) fn comm(&self) -> &Comm {
+        &self.comm
+    }
+
+    /// The boxes (counted from the rank's first box) with a ghost cell filled from another
+    /// rank, ascending.
+    pub(super) fn receiving_boxes(&self) -> Vec<usize> {
+        let mut boxes: Vec<usize> = self
+            .incoming
+            .iter()
+            .flat_map(|(_, cells)| cells.iter().map(|c| c.local_box as usize))
+            .collect();
+        boxes.sort_unstable();
+        boxes.dedup();
+        boxes
+    }
+
+    /// The messages to the other ranks: per rank, the values of the cells it needs of the
+    /// rank's boxes `data` (`nv` variables, `box_len` values per box, `var_len` per
+    /// variable of a box), and buffers for the messages from the others.
+    pub(super) fn messages(
         &self,
-        data: &mut [f64],
-        signs: &[[f64; 8]],
+        data: &[f64],
+        nv: usize,
         box_len: usize,
         var_len: usize,
-        local: impl FnOnce(&mut [f64]),
-    ) {
-        let nv = signs.len();
-        let sends: Vec<(usize, Vec<f64>)> = self
+    ) -> (Vec<Message>, Vec<Message>) {
+        let sends = self
             .outgoing
             .iter()
             .map(|(q, cells)| {
@@ -121,13 +137,27 @@ impl Halo {
                 (*q, buf)
             })
             .collect();
-        let mut recvs: Vec<(usize, Vec<f64>)> = self
+        let recvs = self
             .incoming
             .iter()
             .map(|(q, cells)| (*q, vec![0.0; cells.len() * nv]))
             .collect();
-        self.comm.exchange(&sends, &mut recvs, || local(data));
-        for ((_, cells), (_, buf)) in self.incoming.iter().zip(&recvs) {
+        (sends, recvs)
+    }
+
+    /// Writes the received values `recvs` (of [`Halo::messages`], after the exchange) into
+    /// the ghost cells of `data`, with their parity signs (`signs` per variable and mirror
+    /// mask).
+    pub(super) fn unpack(
+        &self,
+        recvs: &[Message],
+        data: &mut [f64],
+        signs: &[[f64; 8]],
+        box_len: usize,
+        var_len: usize,
+    ) {
+        let nv = signs.len();
+        for ((_, cells), (_, buf)) in self.incoming.iter().zip(recvs) {
             for (c, values) in cells.iter().zip(buf.chunks_exact(nv.max(1))) {
                 let at = c.local_box as usize * box_len + c.dst as usize;
                 for (v, (&x, s)) in values.iter().zip(signs).enumerate() {

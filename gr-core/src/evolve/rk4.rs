@@ -11,6 +11,10 @@
 //!    `u⁰ + dt/6 (k¹ + 2k² + 2k³ + k⁴)`; each followed by the tensor fixes (trace-free `A_ij`);
 //! 2. the fixes (trace removal and floors) on the new state.
 //!
+//! On several ranks, the right-hand side of the boxes whose ghost cells all come from the
+//! rank's own boxes is evaluated while the other ghost cells are exchanged
+//! ([`GhostFill::fill_overlapped`]); each box's values are the same either way.
+//!
 //! GRTeclyn applies the stage fixes to the ghost cells too, after filling them; here they are
 //! applied to the valid cells before the fill, which gives the same ghosts (the fill copies or
 //! mirrors values, and the fixes commute with both). Memory: the state with its ghosts, a copy
@@ -26,6 +30,7 @@ use super::boundary::{Boundaries, GhostFill, Sommerfeld};
 use super::fixes::{FixVars, Fixes};
 use super::uniform_grid::UniformGrid;
 use crate::boxes::{Boxes, CCZ4_VARS};
+use crate::device::Device;
 use crate::error::{GrError, Result};
 use crate::handle::Call;
 use crate::initial_data::{sample_boxes, BoxLayout, Excision, InitialData};
@@ -192,6 +197,13 @@ impl Evolution {
         self.fill.is_distributed()
     }
 
+    /// How many of the boxes held have a ghost cell from another rank: the others' right-hand
+    /// side is computed while the ghost exchange is in flight ([`GhostFill::fill_overlapped`]).
+    #[must_use]
+    pub fn boxes_with_halo(&self) -> usize {
+        self.fill.boxes_with_halo().len()
+    }
+
     /// An evolution from initial data at `t = 0`, evaluated at every cell centre (ghosts
     /// included, as GRTeclyn does; the evolution refills them). The kernel's inputs must be
     /// the 25 CCZ4 variables.
@@ -346,21 +358,41 @@ impl Evolution {
             .data
             .slice(s![.., .., valid.clone(), valid.clone(), valid.clone()])
             .to_owned();
-        let mut acc: Option<Array5<f64>> = None;
+        // The right-hand side of a stage, axes (box, output, x, y, z) over the valid cells,
+        // and the sum of the stages' right-hand sides.
+        let mut k = Array5::zeros((stage.n_boxes(), self.evolved.len(), m, m, m));
+        let mut acc = k.clone();
+        let (rhs, dx) = (&self.setup.rhs, self.setup.grid.dx);
         for s_idx in 0..4 {
             if s_idx > 0 {
                 fixes.apply(stage, &self.fix_vars, g);
             }
             // The right-hand side of the stage state, its ghosts filled, with the Sommerfeld
-            // condition: axes (box, output, x, y, z) over the valid cells.
-            self.fill.fill(stage)?;
+            // condition. On the CPU, that of the boxes with no ghost cell from another rank
+            // is computed while those of the others are in flight, a box per thread at a
+            // time, letting MPI progress in between.
+            if rhs.on() == Device::Cpu {
+                let early = self.fill.boxes_without_halo();
+                self.fill.fill_overlapped(stage, |stage, progress| {
+                    for part in early.chunks(rayon::current_num_threads()) {
+                        rhs.forward_into(stage, part, dx, k.view_mut())?;
+                        progress();
+                    }
+                    Ok::<(), GrError>(())
+                })??;
+                let late = self.fill.boxes_with_halo();
+                if !late.is_empty() {
+                    rhs.forward_into(stage, late, dx, k.view_mut())?;
+                }
+            } else {
+                self.fill.fill(stage)?;
+                k = rhs.forward(stage, dx)?;
+            }
             if let Some(r) = record.as_deref_mut() {
                 r.filled.push(stage.clone());
             }
-            let mut k = self.setup.rhs.forward(stage, self.setup.grid.dx)?;
             self.sommerfeld.apply(stage, &self.evolved, k.view_mut())?;
             let (c, w) = [(0.5, 1.0), (0.5, 2.0), (1.0, 2.0), (1.0 / 6.0, 1.0)][s_idx];
-            let acc = acc.get_or_insert_with(|| Array5::zeros(k.raw_dim()));
             let last = s_idx == 3;
             stage
                 .data

@@ -9,7 +9,7 @@
 //!
 //! There is never a silent fallback: without an adapter, without `f64` on it when `f64` was
 //! asked for, or in a build without the `gpu` feature, the GPU device gives a
-//! [`GrError::Gpu`](crate::GrError::Gpu) that says what is missing and how to get it.
+//! [`Gpu` error](crate::GrError::Gpu) that says what is missing and how to get it.
 //!
 //! ```no_run
 //! use gr_core::ccz4::Ccz4Metric;
@@ -58,8 +58,8 @@ impl Device {
     /// name, backend, device type and `f64` support).
     ///
     /// # Errors
-    /// [`GrError::Simd`](crate::GrError::Simd) for the CPU if `GR_SIMD` names a path this CPU lacks;
-    /// [`GrError::Gpu`](crate::GrError::Gpu): no adapter, no `f64` when `f64` was asked for,
+    /// [`Simd` error](crate::GrError::Simd) for the CPU if `GR_SIMD` names a path this CPU lacks;
+    /// [`Gpu` error](crate::GrError::Gpu): no adapter, no `f64` when `f64` was asked for,
     /// or a build without the `gpu` feature.
     pub fn open(self) -> Result<String> {
         match self {
@@ -80,7 +80,7 @@ impl Device {
     /// device, with the same arguments, result and errors.
     ///
     /// # Errors
-    /// As [`cpu::forward`], and for the GPU [`GrError::Gpu`](crate::GrError::Gpu) (see
+    /// As [`cpu::forward`], and for the GPU a [`Gpu` error](crate::GrError::Gpu) (see
     /// [`Device::open`]; a kernel without shaders of the precision; a device failure).
     pub fn forward<K: PointKernel>(
         self,

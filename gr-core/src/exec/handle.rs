@@ -28,7 +28,7 @@
 
 use std::fmt;
 
-use ndarray::{Array2, Array5, ArrayView5};
+use ndarray::{Array2, Array5, ArrayView5, ArrayViewMut5};
 
 use crate::boxes::Boxes;
 use crate::cpu;
@@ -39,6 +39,7 @@ use crate::tape::{Tape, Var};
 use crate::validate;
 
 type ForwardFn = fn(Device, &Boxes, f64, &[f64]) -> Result<Array5<f64>>;
+type ForwardIntoFn = fn(&Boxes, &[usize], f64, &[f64], ArrayViewMut5<'_, f64>) -> Result<()>;
 type AdjointFn = fn(Device, &Boxes, f64, &[f64], ArrayView5<'_, f64>) -> Result<Array5<f64>>;
 type SquaresFn = fn(&Boxes, f64, &[f64], &[f64]) -> Result<(Array2<f64>, Array5<f64>)>;
 type TapeFn = fn(&mut Tape, Device, Var, f64, &[f64]) -> Result<Var>;
@@ -47,6 +48,7 @@ type TapeFn = fn(&mut Tape, Device, Var, f64, &[f64]) -> Result<Var>;
 struct Table {
     info: KernelInfo,
     forward: ForwardFn,
+    forward_into: ForwardIntoFn,
     adjoint: AdjointFn,
     squares_and_gradient: SquaresFn,
     on_tape: TapeFn,
@@ -59,6 +61,7 @@ impl<K: PointKernel> TableOf<K> {
     const TABLE: Table = Table {
         info: K::INFO,
         forward: |device, boxes, dx, p| device.forward::<K>(boxes, dx, p),
+        forward_into: cpu::forward_into::<K>,
         adjoint: |device, boxes, dx, p, out_bar| device.adjoint::<K>(boxes, dx, p, out_bar),
         squares_and_gradient: cpu::squares_and_gradient::<K>,
         on_tape: |tape, device, boxes, dx, p| tape.constraint_on::<K>(device, boxes, dx, p),
@@ -332,6 +335,35 @@ impl Call {
     pub fn forward(&self, boxes: &Boxes, dx: f64) -> Result<Array5<f64>> {
         self.validate(boxes)?;
         (self.kernel.table.forward)(self.device, boxes, dx, self.params.values())
+    }
+
+    /// [`Call::forward`] of the boxes `which` only, into those boxes of `out` (shaped as
+    /// [`Call::forward`]'s result for every box; the others are left as they are), on the
+    /// CPU: [`cpu::forward_into`]. The boxes are validated as a whole (unless
+    /// [`Call::unchecked`]).
+    ///
+    /// # Errors
+    /// As [`Call::forward`] and [`cpu::forward_into`]; [`GrError::InvalidParameter`] if the
+    /// call is on the GPU.
+    pub fn forward_into(
+        &self,
+        boxes: &Boxes,
+        which: &[usize],
+        dx: f64,
+        out: ArrayViewMut5<f64>,
+    ) -> Result<()> {
+        if self.device != Device::Cpu {
+            return Err(GrError::InvalidParameter {
+                name: "device".into(),
+                why: format!(
+                    "the outputs of some of the boxes are computed on the CPU only, not on the \
+                     {}: use Call::forward",
+                    self.device
+                ),
+            });
+        }
+        self.validate(boxes)?;
+        (self.kernel.table.forward_into)(boxes, which, dx, self.params.values(), out)
     }
 
     /// Reverse mode of [`Call::forward`]: the gradient of `Σ out_bar · forward(boxes)` with

@@ -172,16 +172,20 @@ impl Comm {
     /// `(rank, buffer)` of `recvs` (buffers sized by the caller to what that rank sends), all
     /// non-blocking, and runs `overlap` while the messages are in flight. At most one message
     /// per pair and direction; a rank never sends to itself.
+    ///
+    /// `overlap` is given a function to call now and then (on the thread that called
+    /// `exchange`: it is not `Send`): it lets MPI move the messages along while `overlap`
+    /// works (most MPI libraries progress large messages only inside MPI calls).
     pub fn exchange<R>(
         &self,
         sends: &[(usize, Vec<f64>)],
         recvs: &mut [(usize, Vec<f64>)],
-        overlap: impl FnOnce() -> R,
+        overlap: impl FnOnce(&dyn Fn()) -> R,
     ) -> R {
         match &self.mpi {
             None => {
                 debug_assert!(sends.is_empty() && recvs.is_empty());
-                overlap()
+                overlap(&|| ())
             }
             #[cfg(feature = "mpi")]
             Some(w) => w.exchange(sends, recvs, overlap),
@@ -342,7 +346,7 @@ mod mpi_world {
             &self,
             sends: &[(usize, Vec<f64>)],
             recvs: &mut [(usize, Vec<f64>)],
-            overlap: impl FnOnce() -> R,
+            overlap: impl FnOnce(&dyn Fn()) -> R,
         ) -> R {
             let _g = self.guard();
             let world = self.universe.world();
@@ -363,7 +367,10 @@ mod mpi_world {
                             .immediate_receive_into(scope, &mut buffer[..]),
                     );
                 }
-                let r = overlap();
+                // A probe enters MPI's progress engine (this thread holds the lock).
+                let r = overlap(&|| {
+                    let _ = world.any_process().immediate_probe();
+                });
                 for q in received {
                     q.wait();
                 }
@@ -424,6 +431,6 @@ mod tests {
         let c = Comm::single();
         assert_eq!((c.rank(), c.size(), c.is_root()), (0, 1, true));
         assert_eq!(c.all_gather(&[1.0, 2.0]), vec![vec![1.0, 2.0]]);
-        assert_eq!(c.exchange(&[], &mut [], || 7), 7);
+        assert_eq!(c.exchange(&[], &mut [], |_| 7), 7);
     }
 }

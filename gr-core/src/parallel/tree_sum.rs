@@ -102,7 +102,7 @@ impl Transport for Comm {
         Comm::size(self)
     }
     fn exchange(&self, sends: &[(usize, Vec<f64>)], recvs: &mut [(usize, Vec<f64>)]) {
-        Comm::exchange(self, sends, recvs, || ());
+        Comm::exchange(self, sends, recvs, |_| ());
     }
     fn broadcast(&self, root: usize, values: &mut Vec<f64>) {
         Comm::broadcast(self, root, values);

@@ -82,7 +82,8 @@ pub fn run(args: &EvolveArgs, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     if let Some(n) = args.max_steps {
         config.max_steps = n;
     }
-    for w in &config.warnings {
+    // Every rank reads the same file: rank 0 says what it ignores.
+    for w in config.warnings.iter().filter(|_| comm.is_root()) {
         eprintln!("warning: {}: {w}", args.params.display());
     }
     let dir = args

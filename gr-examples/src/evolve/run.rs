@@ -291,6 +291,28 @@ pub fn run(
             (e, norms)
         }
     };
+    if comm.is_parallel() {
+        let mine = [
+            evolution.boxes().len() as f64,
+            evolution.boxes_with_halo() as f64,
+        ];
+        let all = comm.all_gather(&mine);
+        let column = |i: usize| {
+            all.iter()
+                .map(|r| format!("{}", r[i]))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        writeln!(
+            report,
+            "{} ranks: boxes per rank {}, of which with ghost cells from other ranks {} (the \
+             others' right-hand side is computed while those are exchanged)",
+            comm.size(),
+            column(0),
+            column(1)
+        )
+        .map_err(EvolveError::Report)?;
+    }
     let max_steps = u64::try_from(config.max_steps).unwrap_or(u64::MAX);
     let stop_time = if config.stop_time < 0.0 {
         f64::INFINITY

@@ -700,9 +700,11 @@ mod tests {
         let plan = Plan::new::<Mix<SIXTH>>(boxes, 0.3, &[]).unwrap();
         let data = boxes.data.as_slice().unwrap();
         let mut out = vec![0.0; w.len()];
+        let all: Vec<usize> = (0..boxes.n_boxes()).collect();
         crate::exec::cpu::forward::Forward::<Mix<SIXTH>> {
             plan: &plan,
             data,
+            boxes: &all,
             params: &[],
             out: SharedOut(out.as_mut_ptr(), out.len()),
             kernel: std::marker::PhantomData,

@@ -18,11 +18,13 @@ use super::shared::SharedOut;
 /// moves (on one 64³ box this is ~1.4× faster than one task per x-plane).
 const Y_BLOCK: usize = 4;
 
-/// The forward pass of `K` over every box of `data` into `out` (axes box, output, x, y, z
-/// over the interior), on the lanes it is run on.
+/// The forward pass of `K` over the boxes `boxes` of `data` (distinct indices) into those
+/// boxes of `out` (axes box, output, x, y, z over the interior, every box of `data`), on the
+/// lanes it is run on.
 pub(super) struct Forward<'a, K> {
     pub(super) plan: &'a Plan,
     pub(super) data: &'a [f64],
+    pub(super) boxes: &'a [usize],
     pub(super) params: &'a [f64],
     pub(super) out: SharedOut,
     pub(super) kernel: PhantomData<fn() -> K>,
@@ -33,12 +35,13 @@ impl<K: PointKernel> OnLanes for Forward<'_, K> {
 
     fn run<S: Chunk>(self) {
         let (plan, ni) = (self.plan, self.plan.ni);
-        let box_out = plan.n_out * ni * ni * ni;
         // Tasks: (box, block of y rows). Each task writes the rows (o, x, y, ·) of its block
-        // only.
+        // of its box only.
         let blocks = ni.div_ceil(Y_BLOCK);
-        let tasks: Vec<(usize, usize)> = (0..self.out.1 / box_out)
-            .flat_map(|b| (0..blocks).map(move |k| (b, k)))
+        let tasks: Vec<(usize, usize)> = self
+            .boxes
+            .iter()
+            .flat_map(|&b| (0..blocks).map(move |k| (b, k)))
             .collect();
         let this = &self;
         tasks.into_par_iter().for_each_init(
@@ -88,8 +91,9 @@ impl<K: PointKernel, S: Chunk> OnChunk<S> for Block<'_, '_, K, S> {
                     });
                     for (o, v) in out.iter().enumerate() {
                         let at = b * box_out + ((o * ni + xi) * ni + yi) * ni + zs;
-                        // SAFETY: rows (o, xi, yi) with yi in this task's block belong to
-                        // this task alone, and `at + W <= len` (zs + W <= ni).
+                        // SAFETY: rows (o, xi, yi) of box b with yi in this task's block
+                        // belong to this task alone (the boxes are distinct), and `at + W
+                        // <= len` (zs + W <= ni).
                         v.store(unsafe { out_ptr.row(at, S::W) });
                     }
                 }

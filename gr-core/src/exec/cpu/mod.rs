@@ -103,21 +103,95 @@ fn into_array5(shape: [usize; 5], v: Vec<f64>, what: &str) -> Result<Array5<f64>
 /// - [`GrError::Shape`] if the boxes are not cubic or have no interior (`N <= 2g`).
 pub fn forward<K: PointKernel>(boxes: &Boxes, dx: f64, params: &[f64]) -> Result<Array5<f64>> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
+    let shape = forward_shape(&plan, boxes);
+    let mut out = vec![0.0; shape.iter().product()];
+    let all: Vec<usize> = (0..boxes.n_boxes()).collect();
+    forward_run::<K>(&plan, boxes, &all, params, &mut out)?;
+    into_array5(shape, out, "forward output (box, output, x, y, z)")
+}
+
+/// [`forward`] of the boxes `which` only (distinct indices into `boxes`, in any order),
+/// written into those boxes of `out`, which has the shape of [`forward`]'s result for every
+/// box; the other boxes of `out` are left as they are. The values are those of [`forward`],
+/// bit for bit: each box is computed on its own.
+///
+/// An evolution on several ranks evaluates the boxes whose ghost cells are all filled while
+/// the ghost cells of the others are still in flight.
+///
+/// # Errors
+/// As [`forward`]; [`GrError::Shape`] if `out` is not shaped as [`forward`]'s result or not
+/// in standard layout; [`GrError::InvalidParameter`] if an index of `which` is out of range
+/// or repeated.
+pub fn forward_into<K: PointKernel>(
+    boxes: &Boxes,
+    which: &[usize],
+    dx: f64,
+    params: &[f64],
+    mut out: ArrayViewMut5<f64>,
+) -> Result<()> {
+    let plan = Plan::new::<K>(boxes, dx, params)?;
+    let shape = forward_shape(&plan, boxes);
+    let what = "forward output (box, output, x, y, z)";
+    if out.shape() != shape {
+        return Err(GrError::Shape {
+            what: what.into(),
+            expected: format!("{shape:?}"),
+            got: format!("{:?}", out.shape()),
+        });
+    }
+    let mut seen = vec![false; boxes.n_boxes()];
+    for &b in which {
+        if b >= seen.len() || std::mem::replace(&mut seen[b], true) {
+            return Err(GrError::InvalidParameter {
+                name: "boxes to evaluate".into(),
+                why: format!(
+                    "box {b} is {} (the boxes are 0..{})",
+                    if b >= seen.len() {
+                        "out of range"
+                    } else {
+                        "listed twice"
+                    },
+                    seen.len()
+                ),
+            });
+        }
+    }
+    let out = out.as_slice_mut().ok_or_else(|| GrError::Shape {
+        what: what.into(),
+        expected: "a contiguous array in standard layout".into(),
+        got: "a non-contiguous array".into(),
+    })?;
+    forward_run::<K>(&plan, boxes, which, params, out)
+}
+
+/// The shape of [`forward`]'s result.
+fn forward_shape(plan: &Plan, boxes: &Boxes) -> [usize; 5] {
+    let ni = plan.ni;
+    [boxes.n_boxes(), plan.n_out, ni, ni, ni]
+}
+
+/// The forward pass of the checked `plan` over the distinct boxes `which` into `out` (the
+/// forward output of every box).
+fn forward_run<K: PointKernel>(
+    plan: &Plan,
+    boxes: &Boxes,
+    which: &[usize],
+    params: &[f64],
+    out: &mut [f64],
+) -> Result<()> {
     let data = boxes.data.as_standard_layout();
     let data = contiguous(data.as_slice(), "box data")?;
-    let (nb, ni) = (boxes.n_boxes(), plan.ni);
-    let shape = [nb, plan.n_out, ni, ni, ni];
-    let mut out = vec![0.0; shape.iter().product()];
     if !out.is_empty() {
         plan.dispatch(Forward::<K> {
-            plan: &plan,
+            plan,
             data,
+            boxes: which,
             params,
             out: SharedOut(out.as_mut_ptr(), out.len()),
             kernel: std::marker::PhantomData,
         });
     }
-    into_array5(shape, out, "forward output (box, output, x, y, z)")
+    Ok(())
 }
 
 /// Reverse mode of [`forward`]: the gradient of `Σ out_bar · forward(boxes)` with respect to
