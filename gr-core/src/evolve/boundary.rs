@@ -26,6 +26,8 @@
 //! reflective. [`Boundary::Static`] is GRTeclyn's `STATIC_BC` (0): the ghosts as above and no
 //! replacement (GRChombo's static condition instead sets the right-hand side to 0 there).
 
+use std::ops::Range;
+
 use rayon::prelude::*;
 
 use super::halo::Halo;
@@ -250,6 +252,33 @@ pub(super) fn ghost_sources(
     copies
 }
 
+/// The boxes of `grid` (ascending) whose ghost cells, `ghost` layers of them, can have a
+/// source in `boxes`: those within `⌈ghost / box_cells⌉` boxes of one of them along every
+/// axis, counted around each axis (a periodic face joins its ends; a reflective or extrapolated
+/// face takes its sources from the boxes at the face, which are as near). A superset of the
+/// boxes that need `boxes`, found without the sources of every box of the grid.
+fn boxes_near(grid: &UniformGrid, boxes: Range<usize>, ghost: usize) -> Vec<usize> {
+    let n = grid.boxes_per_axis();
+    let reach = ghost.div_ceil(grid.box_cells) as i64;
+    let mut near = Vec::new();
+    for b in boxes {
+        let at = grid.box_lo(b).map(|c| (c / grid.box_cells) as i64);
+        for dx in -reach..=reach {
+            for dy in -reach..=reach {
+                for dz in -reach..=reach {
+                    let q = [dx, dy, dz];
+                    let c: [usize; 3] =
+                        std::array::from_fn(|d| (at[d] + q[d]).rem_euclid(n[d] as i64) as usize);
+                    near.push((c[0] * n[1] + c[1]) * n[2] + c[2]);
+                }
+            }
+        }
+    }
+    near.sort_unstable();
+    near.dedup();
+    near
+}
+
 /// Checks the boundaries and that the ghosts reach across no more than a whole axis.
 fn check_ghosts(grid: &UniformGrid, boundaries: &Boundaries, ghost: usize) -> Result<()> {
     boundaries.check()?;
@@ -316,11 +345,15 @@ impl GhostFill {
         comm: &Comm,
     ) -> Result<Self> {
         check_ghosts(grid, boundaries, ghost)?;
-        let all: Vec<Vec<GhostCopy>> = (0..grid.n_boxes())
+        let sources = |b: usize| ghost_sources(grid, boundaries, ghost, b);
+        let mine = comm.shard(grid.n_boxes());
+        let own: Vec<Vec<GhostCopy>> = mine.clone().into_par_iter().map(sources).collect();
+        let others: Vec<(usize, Vec<GhostCopy>)> = boxes_near(grid, mine.clone(), ghost)
             .into_par_iter()
-            .map(|b| ghost_sources(grid, boundaries, ghost, b))
+            .filter(|b| !mine.contains(b))
+            .map(|b| (b, sources(b)))
             .collect();
-        let (per_box, halo) = Halo::split(&all, comm);
+        let (per_box, halo) = Halo::split(&own, &others, grid.n_boxes(), comm);
         let with_halo = halo.receiving_boxes();
         let without_halo = (0..per_box.len())
             .filter(|b| with_halo.binary_search(b).is_err())
@@ -838,5 +871,57 @@ impl Sommerfeld {
                 }
             });
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every box that takes a ghost cell from box `p` is among `boxes_near(p)`: on grids with
+    /// one, two and more boxes per axis, boxes smaller than the ghosts, and every kind of face.
+    #[test]
+    fn the_boxes_near_a_box_include_every_box_that_needs_it() {
+        use Boundary::{Periodic as P, Reflective as R, Sommerfeld as S, Static as T};
+        let faces = [
+            ([P, P, P], [P, P, P]),
+            ([R, S, T], [S, R, T]),
+            ([P, R, S], [P, T, R]),
+            ([S, S, S], [R, R, R]),
+        ];
+        let mut checked = 0;
+        for (cells, box_cells, ghost) in [
+            ([8, 8, 8], 4, 3),
+            ([12, 4, 8], 4, 3),
+            ([8, 8, 4], 2, 3),
+            ([6, 6, 6], 2, 2),
+            ([16, 8, 8], 8, 1),
+        ] {
+            let grid = UniformGrid::new(cells, 0.5, [0.0; 3], box_cells).unwrap();
+            for (lo, hi) in faces {
+                let boundaries = Boundaries {
+                    lo,
+                    hi,
+                    ..Boundaries::periodic()
+                };
+                boundaries.check().unwrap();
+                let near: Vec<Vec<usize>> = (0..grid.n_boxes())
+                    .map(|p| boxes_near(&grid, p..p + 1, ghost))
+                    .collect();
+                for q in 0..grid.n_boxes() {
+                    for c in ghost_sources(&grid, &boundaries, ghost, q) {
+                        let p = c.src_box as usize;
+                        assert!(
+                            near[p].binary_search(&q).is_ok(),
+                            "{cells:?} boxes of {box_cells}, {ghost} ghosts, {boundaries:?}: box \
+                             {q} takes from box {p}, not among its near boxes {:?}",
+                            near[p]
+                        );
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 10_000, "{checked}");
     }
 }

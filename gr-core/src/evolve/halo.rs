@@ -35,16 +35,23 @@ pub(super) struct Halo {
 }
 
 impl Halo {
-    /// From the ghost sources `all` of every box of the grid: the copies of this rank's
-    /// boxes ([`Comm::shard`]) whose sources it holds (`src_box` counted from its first box),
-    /// and the halo exchange of the others. Both sides of a pair list their cells in the
-    /// same order: by the receiving rank's boxes, then by source.
-    pub(super) fn split(all: &[Vec<GhostCopy>], comm: &Comm) -> (Vec<Vec<GhostCopy>>, Halo) {
-        let (nb, size) = (all.len(), comm.size());
+    /// From the ghost sources of the boxes rank `comm.rank()` holds (`own`, its
+    /// [`Comm::shard`] of the grid's `nb` boxes, in order) and of every other box that may
+    /// need one of them (`others`, ascending): the copies of this rank's boxes whose sources
+    /// it holds (`src_box` counted from its first box), and the halo exchange of the others.
+    /// Both sides of a pair list their cells in the same order: by the receiving rank's
+    /// boxes, then by source.
+    pub(super) fn split(
+        own: &[Vec<GhostCopy>],
+        others: &[(usize, Vec<GhostCopy>)],
+        nb: usize,
+        comm: &Comm,
+    ) -> (Vec<Vec<GhostCopy>>, Halo) {
+        let size = comm.size();
         let mine = comm.shard(nb);
         let first = mine.start as u32;
         let mut incoming: Vec<Vec<Incoming>> = vec![Vec::new(); size];
-        let per_box = all[mine.clone()]
+        let per_box = own
             .iter()
             .enumerate()
             .map(|(b, copies)| {
@@ -66,22 +73,23 @@ impl Halo {
                 local
             })
             .collect();
-        let outgoing = (0..size)
-            .filter(|&q| q != comm.rank())
-            .map(|q| {
-                let cells = all[crate::parallel::shard(nb, q, size)]
-                    .iter()
-                    .flatten()
-                    .filter(|c| mine.contains(&(c.src_box as usize)))
-                    .map(|c| Outgoing {
-                        local_box: c.src_box - first,
-                        src: c.src,
-                    })
-                    .collect::<Vec<_>>();
-                (q, cells)
-            })
-            .filter(|(_, cells)| !cells.is_empty())
-            .collect();
+        // The boxes of `others` are ascending, so each rank's are consecutive.
+        let mut outgoing: Vec<(usize, Vec<Outgoing>)> = Vec::new();
+        for (q, copies) in others {
+            let to = owner(*q, nb, size);
+            let cells = copies
+                .iter()
+                .filter(|c| mine.contains(&(c.src_box as usize)))
+                .map(|c| Outgoing {
+                    local_box: c.src_box - first,
+                    src: c.src,
+                });
+            match outgoing.last_mut() {
+                Some((r, out)) if *r == to => out.extend(cells),
+                _ => outgoing.push((to, cells.collect())),
+            }
+        }
+        outgoing.retain(|(_, cells)| !cells.is_empty());
         let incoming = incoming
             .into_iter()
             .enumerate()
