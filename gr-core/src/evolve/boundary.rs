@@ -154,13 +154,6 @@ impl Boundaries {
         }
         Ok(())
     }
-
-    fn has_sommerfeld(&self) -> bool {
-        self.lo
-            .iter()
-            .chain(&self.hi)
-            .any(|b| *b == Boundary::Sommerfeld)
-    }
 }
 
 /// One ghost cell's source: its offset in its box, the source box and offset, and the axes
@@ -664,15 +657,31 @@ pub struct Sommerfeld {
 
 impl Sommerfeld {
     /// The cells within `layers` of a Sommerfeld face (`layers` = the ghost width, as in
-    /// GRTeclyn), for the boxes of `grid` with `ghost` ghost cells.
+    /// GRTeclyn), for the boxes `boxes` of `grid` (all of them, or those a rank holds) with
+    /// `ghost` ghost cells.
     #[must_use]
-    pub fn new(grid: &UniformGrid, boundaries: &Boundaries, layers: usize, ghost: usize) -> Self {
-        let cells = if boundaries.has_sommerfeld() {
-            (0..grid.n_boxes())
-                .map(|b| {
-                    let lo = grid.box_lo(b);
-                    let (n, m) = (grid.box_cells + 2 * ghost, grid.box_cells);
-                    let mut v = Vec::new();
+    pub fn new(
+        grid: &UniformGrid,
+        boundaries: &Boundaries,
+        layers: usize,
+        ghost: usize,
+        boxes: Range<usize>,
+    ) -> Self {
+        let (n, m) = (grid.box_cells + 2 * ghost, grid.box_cells);
+        // Whether a box reaches within `layers` of a Sommerfeld face.
+        let touches = |lo: [usize; 3]| {
+            (0..3).any(|d| {
+                (boundaries.lo[d] == Boundary::Sommerfeld && lo[d] < layers)
+                    || (boundaries.hi[d] == Boundary::Sommerfeld
+                        && lo[d] + m + layers > grid.cells[d])
+            })
+        };
+        let cells = boxes
+            .into_par_iter()
+            .map(|b| {
+                let lo = grid.box_lo(b);
+                let mut v = Vec::new();
+                if touches(lo) {
                     for i in 0..m {
                         for j in 0..m {
                             for k in 0..m {
@@ -712,12 +721,10 @@ impl Sommerfeld {
                             }
                         }
                     }
-                    v
-                })
-                .collect()
-        } else {
-            vec![Vec::new(); grid.n_boxes()]
-        };
+                }
+                v
+            })
+            .collect();
         Sommerfeld {
             dx: grid.dx,
             n: grid.box_cells + 2 * ghost,
@@ -725,13 +732,6 @@ impl Sommerfeld {
             asymptotic: boundaries.asymptotic.clone(),
             cells,
         }
-    }
-
-    /// The condition of the boxes `boxes` of the grid only (those a rank holds).
-    #[must_use]
-    pub fn keep_boxes(mut self, boxes: std::ops::Range<usize>) -> Self {
-        self.cells = self.cells.drain(boxes).collect();
-        self
     }
 
     /// Checks that `state` and `rhs` are shaped as the grid's boxes and their right-hand

@@ -139,8 +139,7 @@ impl Evolution {
         } else {
             GhostFill::new(&grid, &setup.boundaries, ghost)?
         };
-        let sommerfeld =
-            Sommerfeld::new(&grid, &setup.boundaries, ghost, ghost).keep_boxes(boxes.clone());
+        let sommerfeld = Sommerfeld::new(&grid, &setup.boundaries, ghost, ghost, boxes.clone());
         let fix_vars = FixVars::find(&state)?;
         let setup = Setup {
             rhs: setup.rhs.clone().unchecked(),
