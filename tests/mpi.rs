@@ -247,7 +247,7 @@ fn report(o: &Output) -> String {
     stdout(o)
         .lines()
         .filter(|l| {
-            !["time:", "threads:", "device:", "kernel:", "wrote "]
+            !["time:", "threads:", "device:", "kernel:", "wrote ", "read:"]
                 .iter()
                 .any(|p| l.starts_with(p))
         })
@@ -309,6 +309,38 @@ fn the_loss_and_its_gradient_of_boxes_split_over_ranks_are_those_of_one_rank() {
 fn the_constraints_of_boxes_split_over_ranks_are_those_of_one_rank() {
     let one = assert_split_is_one_rank("constraints", "constraints", "-o");
     assert!(one.contains("all"), "{one}");
+}
+
+/// `gr constraints -o` and `gr loss` on GRTeclyn's two-level regression plotfile, each
+/// level's boxes split over 2 and 4 ranks: the reports and the written levels are those of
+/// one rank.
+#[test]
+fn constraints_and_loss_on_levels_split_over_ranks_are_those_of_one_rank() {
+    let dir = scratch("levels");
+    let input = data_dir().join("grteclyn/regression_amr/plt00008");
+    let constraints = |ranks: usize| {
+        let out = dir.join(format!("constraints{ranks}"));
+        let args = ["constraints", s(&input), "-o", s(&out)];
+        let o = if ranks == 0 {
+            gr(&args)
+        } else {
+            mpirun(ranks, &args)
+        };
+        (report(&o), out)
+    };
+    let (one, one_out) = constraints(0);
+    assert!(one.contains("2 level(s)"), "{one}");
+    for r in [2, 4] {
+        let (text, out) = constraints(r);
+        assert_eq!(text, one, "{r} ranks");
+        assert_same_values(&one_out, &out);
+    }
+    let args = ["loss", s(&input), "--box-size", "8", "--fill-from-coarse"];
+    let one = report(&gr(&args));
+    assert!(one.contains("156 of 320"), "{one}");
+    for r in [2, 4] {
+        assert_eq!(report(&mpirun(r, &args)), one, "{r} ranks");
+    }
 }
 
 #[test]

@@ -61,13 +61,16 @@ pub fn assert_failure(o: &Output, must_contain: &[&str]) {
     }
 }
 
-/// Every value of two plotfiles, bit for bit, whatever FAB files hold them.
+/// Every value of two plotfiles, bit for bit, on every level, whatever FAB files hold them.
 pub fn assert_same_values(a: &Path, b: &Path) {
     let (x, y): (Hierarchy, Hierarchy) = (plotfile::read(a).unwrap(), plotfile::read(b).unwrap());
     assert_eq!(x.vars, y.vars);
     assert_eq!(x.time.to_bits(), y.time.to_bits());
-    assert_eq!(x.levels[0].patches.len(), y.levels[0].patches.len());
-    for (p, q) in x.levels[0].patches.iter().zip(&y.levels[0].patches) {
+    assert_eq!(x.levels.len(), y.levels.len());
+    let xp: Vec<_> = x.levels.iter().flat_map(|l| &l.patches).collect();
+    let yp: Vec<_> = y.levels.iter().flat_map(|l| &l.patches).collect();
+    assert_eq!(xp.len(), yp.len());
+    for (p, q) in xp.into_iter().zip(yp) {
         assert_eq!(p.bx, q.bx);
         assert!(
             p.data

@@ -1,7 +1,8 @@
 //! A kernel on levels of mesh refinement: [`Call::forward_levels`] cuts each level into
 //! boxes ([`crate::tiles::cut`]), validates them where the call is checked, runs the kernel,
 //! and puts its outputs back on the level's patches, NaN at the cells whose stencil reaches
-//! beyond the level's data.
+//! beyond the level's data. On several ranks ([`Call::forward_levels_on`]) the boxes are
+//! split over them.
 
 use std::time::{Duration, Instant};
 
@@ -9,6 +10,7 @@ use crate::amr::{Hierarchy, Level};
 use crate::boxes::var_indices;
 use crate::error::{GrError, Result};
 use crate::handle::Call;
+use crate::parallel::{gather_boxes, local_boxes, Comm};
 use crate::tiles::{self, Fill, LevelBoxes};
 
 /// How [`Call::forward_levels`] cuts the levels into boxes.
@@ -76,6 +78,25 @@ impl Call {
         opts: LevelOptions,
         origin: &str,
     ) -> Result<LevelOutputs> {
+        self.forward_levels_on(h, levels, opts, origin, &Comm::single())
+    }
+
+    /// [`Call::forward_levels`] on the ranks of `comm`, each holding the whole of `h`: each
+    /// level's boxes are split over the ranks ([`Comm::shard`]), each rank runs the kernel on
+    /// its own, and the outputs are gathered, so that every rank returns the outputs of one
+    /// rank, bit for bit (each box's values are computed on their own). Collective.
+    ///
+    /// # Errors
+    /// As [`Call::forward_levels`] (every rank validates every box, so all of them fail
+    /// alike).
+    pub fn forward_levels_on(
+        &self,
+        h: &Hierarchy,
+        levels: &[usize],
+        opts: LevelOptions,
+        origin: &str,
+        comm: &Comm,
+    ) -> Result<LevelOutputs> {
         let info = self.kernel().info();
         let ratios = h.ratios_between(levels)?;
         var_indices(&h.vars, info.inputs, info.name)?;
@@ -89,7 +110,11 @@ impl Call {
                 .map_err(|e| locate(e, &lb, &h.levels[l], l, origin))?;
             let cut_time = start.elapsed();
             let start = Instant::now();
-            let values = self.clone().unchecked().forward(&lb.boxes, lb.dx)?;
+            let mine = self
+                .clone()
+                .unchecked()
+                .forward(&local_boxes(comm, &lb.boxes), lb.dx)?;
+            let values = gather_boxes(comm, mine, "the outputs gathered from the ranks")?;
             let kernel_time = start.elapsed();
             let valid = lb.valid_interior(g);
             let patches = tiles::paste(&lb, &h.levels[l], values.view(), &valid)?;

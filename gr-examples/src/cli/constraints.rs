@@ -544,13 +544,12 @@ pub fn read_state_vars(path: &Path, n: usize, vars: &[&str]) -> Result<Boxes> {
 ///
 /// # Errors
 /// Those of [`run_boxes`] and [`run_levels`].
-/// On several ranks (`comm`) the boxes of a GRTL box file are split over them, with the
-/// same report and `.npy` file as on one rank; levels run on one rank only ([`super::run`]
-/// refuses them on several).
+/// On several ranks (`comm`) the boxes of a GRTL box file, or those each level is cut
+/// into, are split over them, with the same report and output file as on one rank.
 pub fn run(args: &ConstraintsArgs, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     match args.state.format() {
         Format::Dat => run_boxes(args, comm, out).map(drop),
-        Format::Plotfile | Format::Hdf5 => run_levels(args, out).map(drop),
+        Format::Plotfile | Format::Hdf5 => run_levels(args, comm, out).map(drop),
     }
 }
 
@@ -765,14 +764,18 @@ fn agreement(input: &Hierarchy, levels: &[usize], ours: &Hierarchy) -> Vec<Optio
 }
 
 /// `gr constraints` on the levels of a plotfile or HDF5 file: reads the file, computes H and
-/// M_i on every selected level ([`Call::forward_levels`]), compares them with the file's own
-/// where it has them, writes them as a plotfile or HDF5 file if asked, and writes the summary
-/// to `out`.
+/// M_i on every selected level ([`Call::forward_levels_on`]: on several ranks, each its
+/// share of the boxes), compares them with the file's own where it has them, writes them as
+/// a plotfile or HDF5 file if asked (rank 0), and writes the summary to `out`.
 ///
 /// # Errors
 /// [`CliError::Read`], [`CliError::Compute`] (including a state that fails validation, named
 /// by level, patch and cell), [`CliError::Write`] or [`CliError::Report`].
-pub fn run_levels(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<LevelsReport> {
+pub fn run_levels(
+    args: &ConstraintsArgs,
+    comm: &Comm,
+    out: &mut dyn Write,
+) -> Result<LevelsReport> {
     let (device, device_line) = args.state.open_device()?;
     let start = Instant::now();
     let (h, levels) = args.state.read_levels()?;
@@ -780,12 +783,12 @@ pub fn run_levels(args: &ConstraintsArgs, out: &mut dyn Write) -> Result<LevelsR
     let call = args.state.call(device, true)?;
     let origin = args.state.input.display().to_string();
     let result = call
-        .forward_levels(&h, &levels, args.state.level_options(&call), &origin)
+        .forward_levels_on(&h, &levels, args.state.level_options(&call), &origin, comm)
         .map_err(|source| CliError::Compute {
             path: args.state.input.clone(),
             source,
         })?;
-    if let Some(path) = &args.output {
+    if let Some(path) = args.output.as_ref().filter(|_| comm.is_root()) {
         write_hierarchy(path, Format::of_levels_output(path), &result.outputs)?;
     }
     let report = LevelsReport {

@@ -142,14 +142,13 @@ impl fmt::Display for LossCliReport {
 /// [`CliError::Read`], [`CliError::InvalidState`], [`CliError::Compute`],
 /// [`CliError::Write`] (the `.npy` file) or [`CliError::Report`] (writing to `out`).
 ///
-/// On several ranks (`comm`) the boxes of a GRTL box file are split over them and the report
-/// and gradient are the same as on one rank ([`Loss::report_distributed`],
-/// [`Loss::with_gradient_distributed`]); levels run on one rank only ([`super::run`] refuses
-/// them on several).
+/// On several ranks (`comm`) the boxes of a GRTL box file, or those each level is cut into,
+/// are split over them and the report and gradient are the same as on one rank
+/// ([`Loss::report_distributed`], [`Loss::with_gradient_distributed`]).
 pub fn run(args: &LossArgs, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     match args.state.format() {
         Format::Dat => run_boxes(args, comm, out).map(drop),
-        Format::Plotfile | Format::Hdf5 => run_levels(args, out),
+        Format::Plotfile | Format::Hdf5 => run_levels(args, comm, out),
     }
 }
 
@@ -210,7 +209,7 @@ pub fn run_boxes(args: &LossArgs, comm: &Comm, out: &mut dyn Write) -> Result<Lo
 /// # Errors
 /// As [`run`], and [`CliError::Compute`] for `--grad-out` (the gradient is written for GRTL
 /// box files only) or a level with no such box.
-pub fn run_levels(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
+pub fn run_levels(args: &LossArgs, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     let (device, device_line) = args.state.open_device()?;
     let compute_err = |source| CliError::Compute {
         path: args.state.input.clone(),
@@ -260,7 +259,9 @@ pub fn run_levels(args: &LossArgs, out: &mut dyn Write) -> Result<()> {
         }
         let boxes = Boxes::new(lb.boxes.data.select(Axis(0), &keep), lb.boxes.vars.clone())
             .map_err(compute_err)?;
-        let r = loss.report(&boxes, lb.dx).map_err(compute_err)?;
+        let r = loss
+            .report_distributed(&local_boxes(comm, &boxes), lb.dx, comm)
+            .map_err(compute_err)?;
         let t = r.total;
         writeln!(
             out,

@@ -247,17 +247,15 @@ impl Command {
         }
     }
 
-    /// Whether the subcommand splits its work over the ranks of an MPI job (`gr constraints`
-    /// and `gr loss` only on GRTL box files).
+    /// Whether the subcommand splits its work over the ranks of an MPI job.
     fn runs_on_ranks(&self) -> bool {
-        match self {
-            Command::Sr(sr::SrCommand::Train(_) | sr::SrCommand::Eval(_)) | Command::Evolve(_) => {
-                true
-            }
-            Command::Constraints(a) => a.state.format() == files::Format::Dat,
-            Command::Loss(a) => a.state.format() == files::Format::Dat,
-            _ => false,
-        }
+        matches!(
+            self,
+            Command::Sr(sr::SrCommand::Train(_) | sr::SrCommand::Eval(_))
+                | Command::Evolve(_)
+                | Command::Constraints(_)
+                | Command::Loss(_)
+        )
     }
 }
 
@@ -271,8 +269,7 @@ pub fn run(cli: &Cli, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     if comm.is_parallel() && !cli.command.runs_on_ranks() {
         return Err(CliError::Usage(format!(
             "`gr {}` runs on one rank here, not on the {} of this MPI job (on several ranks: gr sr \
-             train|eval, gr evolve, and gr constraints|loss on GRTL box files): run it without \
-             mpirun",
+             train|eval, gr evolve, gr constraints, gr loss): run it without mpirun",
             cli.command.name(),
             comm.size()
         )));
