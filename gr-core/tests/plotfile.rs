@@ -351,6 +351,75 @@ fn a_subset_of_levels_reads() {
     assert_eq!(h.levels[1].cell_path, "Level_1/Cell");
 }
 
+/// The patches that meet some index boxes read alone, equal to those of the whole file; a
+/// grid's boxes taken from them equal those taken from the whole level, and boxes they do
+/// not cover are an error naming a cell of them.
+#[test]
+fn the_patches_covering_some_boxes_read_alone() {
+    use gr_core::evolve::UniformGrid;
+    let dir = data("bbh_amr/m0.4884/plt00032");
+    let all = plotfile::read_levels(&dir, &[0]).unwrap();
+    let level = &all.levels[0];
+    assert!(level.patches.len() > 2, "{}", level.patches.len());
+    let meets = |cover: &[IndexBox]| -> Vec<Patch> {
+        level
+            .patches
+            .iter()
+            .filter(|p| cover.iter().any(|c| c.intersect(&p.bx).is_some()))
+            .cloned()
+            .collect()
+    };
+    // One cell of the first patch, a box across its high corner, two patches, a box outside
+    // the domain.
+    let (first, second) = (level.patches[0].bx, level.patches[1].bx);
+    let covers = [
+        vec![IndexBox::new(first.lo, first.lo).unwrap()],
+        vec![IndexBox::new(first.hi, first.hi.map(|v| v + 1)).unwrap()],
+        vec![first, second],
+        vec![IndexBox::new([-10; 3], [-5; 3]).unwrap()],
+    ];
+    for cover in &covers {
+        let part = plotfile::read_levels_covering(&dir, &[0], cover).unwrap();
+        assert_eq!(part.levels[0].patches, meets(cover), "{cover:?}");
+        assert_eq!((part.time, part.levels[0].dx), (all.time, level.dx));
+    }
+    assert!(plotfile::read_levels_covering(&dir, &[0], &covers[3])
+        .unwrap()
+        .levels[0]
+        .patches
+        .is_empty());
+
+    // The boxes of a grid on level 0, a part of them from the patches that meet them.
+    let cells = level.domain.hi.map(|h| h as usize + 1);
+    let grid = UniformGrid::new(cells, level.dx, all.prob_lo, 8).unwrap();
+    let n = grid.n_boxes();
+    let whole = grid.boxes_from_level(&all, 0, 3, &["chi", "K"]).unwrap();
+    let range = n / 3..n / 3 + 5;
+    let cover: Vec<IndexBox> = range.clone().map(|b| grid.index_box(b)).collect();
+    let part = plotfile::read_levels_covering(&dir, &[0], &cover).unwrap();
+    assert!(part.levels[0].patches.len() < level.patches.len());
+    let some = grid
+        .boxes_from_level_in(&part, 0, 3, &["chi", "K"], range.clone())
+        .unwrap();
+    assert_eq!(some, whole.boxes_in(range));
+    let far = (0..n)
+        .find(|&b| {
+            let bx = grid.index_box(b);
+            part.levels[0]
+                .patches
+                .iter()
+                .all(|p| p.bx.intersect(&bx).is_none())
+        })
+        .unwrap();
+    let e = grid
+        .boxes_from_level_in(&part, 0, 3, &["chi", "K"], far..far + 1)
+        .unwrap_err()
+        .to_string();
+    let lo = grid.box_lo(far);
+    let cell = format!("no patch holds cell ({}, {}, {})", lo[0], lo[1], lo[2]);
+    assert!(e.contains(&cell), "{e}");
+}
+
 /// Writes by hand a one-level plotfile of 2 variables on 2 boxes whose FABs are in `format`
 /// (`(bytes, little_endian)`) with ghost width `g`; value `c·1000 + i + 10 j + 100 k + 0.5` at
 /// index (i, j, k) of variable `c` (exact in `f32`), ghosts `-1`.

@@ -1,6 +1,8 @@
 //! A uniform, cell-centred grid cut into cubic boxes of one size: the layout an evolution
 //! runs on (AMReX's level 0 with a `max_grid_size` that divides the domain).
 
+use std::ops::Range;
+
 use crate::amr::{Centering, Hierarchy, IndexBox, Level, Patch};
 use crate::boxes::{var_indices, Boxes};
 use crate::error::{GrError, Result};
@@ -162,6 +164,34 @@ impl UniformGrid {
         ghost: usize,
         vars: &[&str],
     ) -> Result<Boxes> {
+        self.boxes_from_level_in(h, level, ghost, vars, 0..self.n_boxes())
+    }
+
+    /// The cells of box `b` as an index box.
+    #[must_use]
+    pub fn index_box(&self, b: usize) -> IndexBox {
+        let lo = self.box_lo(b).map(|c| c as i64);
+        IndexBox {
+            lo,
+            hi: lo.map(|c| c + self.box_cells as i64 - 1),
+        }
+    }
+
+    /// [`UniformGrid::boxes_from_level`] of the boxes `boxes` of the grid only (a rank's),
+    /// from a level whose patches cover them (e.g. read by
+    /// [`plotfile::read_levels_covering`](crate::plotfile::read_levels_covering)).
+    ///
+    /// # Errors
+    /// As [`UniformGrid::boxes_from_level`], for the cells of `boxes`; [`GrError::Shape`] if
+    /// `boxes` are not boxes of the grid.
+    pub fn boxes_from_level_in(
+        &self,
+        h: &Hierarchy,
+        level: usize,
+        ghost: usize,
+        vars: &[&str],
+        boxes: Range<usize>,
+    ) -> Result<Boxes> {
         let shape_err = |what: String, expected: String, got: String| GrError::Shape {
             what,
             expected,
@@ -182,13 +212,21 @@ impl UniformGrid {
                 format!("domain {} with dx = {}", lev.domain, lev.dx),
             ));
         }
+        if boxes.end > self.n_boxes() {
+            return Err(shape_err(
+                "boxes to take from the level".into(),
+                format!("boxes of 0..{}", self.n_boxes()),
+                format!("{boxes:?}"),
+            ));
+        }
         let idx = var_indices(&h.vars, vars, "the evolution")?;
-        let n = self.box_cells + 2 * ghost;
-        let mut boxes = Boxes::new(
-            ndarray::Array5::zeros((self.n_boxes(), vars.len(), n, n, n)),
+        let (n, m) = (self.box_cells + 2 * ghost, self.box_cells);
+        let mut out = Boxes::new(
+            ndarray::Array5::zeros((boxes.len(), vars.len(), n, n, n)),
             vars.iter().map(|v| v.to_string()).collect(),
         )?;
-        let mut covered = vec![false; self.n_cells()];
+        // Per box taken, which of its cells a patch has set (x, y, z, z fastest).
+        let mut covered = vec![false; boxes.len() * m * m * m];
         for patch in &lev.patches {
             let Some(part) = patch.bx.intersect(&domain) else {
                 continue;
@@ -198,32 +236,35 @@ impl UniformGrid {
                     for k in part.lo[2]..=part.hi[2] {
                         let c = [i, j, k].map(|v| v as usize);
                         let (b, l) = self.locate(c);
+                        if !boxes.contains(&b) {
+                            continue;
+                        }
+                        let ob = b - boxes.start;
                         let q: [usize; 3] = std::array::from_fn(|d| c[d] - patch.bx.lo[d] as usize);
                         for (v, &src) in idx.iter().enumerate() {
-                            boxes.data[[b, v, l[0] + ghost, l[1] + ghost, l[2] + ghost]] =
+                            out.data[[ob, v, l[0] + ghost, l[1] + ghost, l[2] + ghost]] =
                                 patch.data[[src, q[0], q[1], q[2]]];
                         }
-                        covered[(c[0] * self.cells[1] + c[1]) * self.cells[2] + c[2]] = true;
+                        covered[((ob * m + l[0]) * m + l[1]) * m + l[2]] = true;
                     }
                 }
             }
         }
         if let Some(miss) = covered.iter().position(|c| !c) {
-            let (c0, rest) = (
-                miss / (self.cells[1] * self.cells[2]),
-                miss % (self.cells[1] * self.cells[2]),
-            );
+            let (ob, rest) = (miss / (m * m * m), miss % (m * m * m));
+            let lo = self.box_lo(boxes.start + ob);
             return Err(shape_err(
                 format!("level {level} of the file"),
                 "patches that cover the whole domain".into(),
                 format!(
-                    "no patch holds cell ({c0}, {}, {})",
-                    rest / self.cells[2],
-                    rest % self.cells[2]
+                    "no patch holds cell ({}, {}, {})",
+                    lo[0] + rest / (m * m),
+                    lo[1] + rest / m % m,
+                    lo[2] + rest % m
                 ),
             ));
         }
-        Ok(boxes)
+        Ok(out)
     }
 
     /// The valid cells of `boxes` (the grid's boxes from box `first`, with `ghost` ghost

@@ -928,7 +928,7 @@ pub fn read_header(dir: &Path) -> Result<Header> {
 pub fn read(dir: &Path) -> Result<Hierarchy> {
     let h = read_header(dir)?;
     let all: Vec<usize> = (0..h.levels.len()).collect();
-    levels_of(dir, h, &all)
+    levels_of(dir, h, &all, None)
 }
 
 /// Reads the levels `levels` (strictly increasing indices, coarsest first) of the plotfile in
@@ -946,11 +946,28 @@ pub fn read(dir: &Path) -> Result<Hierarchy> {
 ///   differs between axes, a domain that does not start at index 0.
 pub fn read_levels(dir: &Path, levels: &[usize]) -> Result<Hierarchy> {
     let h = read_header(dir)?;
-    levels_of(dir, h, levels)
+    levels_of(dir, h, levels, None)
 }
 
-/// The hierarchy of the levels `sel` of the plotfile in `dir` with Header `h`.
-fn levels_of(dir: &Path, h: Header, sel: &[usize]) -> Result<Hierarchy> {
+/// [`read_levels`] of the patches that meet one of the index boxes `cover` only (in the
+/// index space of each level read; the FAB data of the others is not read): a rank's part
+/// of a file whose whole would not fit one node. A level can then have no patch.
+///
+/// # Errors
+/// As [`read_levels`].
+pub fn read_levels_covering(dir: &Path, levels: &[usize], cover: &[IndexBox]) -> Result<Hierarchy> {
+    let h = read_header(dir)?;
+    levels_of(dir, h, levels, Some(cover))
+}
+
+/// The hierarchy of the levels `sel` of the plotfile in `dir` with Header `h`: of the
+/// patches that meet one of `cover` if given.
+fn levels_of(
+    dir: &Path,
+    h: Header,
+    sel: &[usize],
+    cover: Option<&[IndexBox]>,
+) -> Result<Hierarchy> {
     let n = h.levels.len();
     if sel.is_empty() || sel.windows(2).any(|w| w[0] >= w[1]) || sel.iter().any(|&l| l >= n) {
         return Err(GrError::InvalidParameter {
@@ -997,7 +1014,7 @@ fn levels_of(dir: &Path, h: Header, sel: &[usize]) -> Result<Hierarchy> {
                 ),
             ));
         }
-        levels.push(read_level(dir, &h, l, dx)?);
+        levels.push(read_level(dir, &h, l, dx, cover)?);
     }
     Ok(Hierarchy {
         vars: h.vars,
@@ -1010,8 +1027,15 @@ fn levels_of(dir: &Path, h: Header, sel: &[usize]) -> Result<Hierarchy> {
     })
 }
 
-/// Reads level `l` of the plotfile in `dir` with Header `h`.
-fn read_level(dir: &Path, h: &Header, l: usize, dx: f64) -> Result<Level> {
+/// Reads level `l` of the plotfile in `dir` with Header `h`: the patches that meet one of
+/// `cover` if given.
+fn read_level(
+    dir: &Path,
+    h: &Header,
+    l: usize,
+    dx: f64,
+    cover: Option<&[IndexBox]>,
+) -> Result<Level> {
     let lh = &h.levels[l];
     let cell_h_path = dir.join(format!("{}_H", lh.cell_path));
     let text = read_text(&cell_h_path, Some(l))?;
@@ -1061,7 +1085,10 @@ fn read_level(dir: &Path, h: &Header, l: usize, dx: f64) -> Result<Level> {
         }
     }
     let level_dir = cell_h_path.parent().unwrap_or(dir);
-    let patches: Vec<Result<Patch>> = (0..ch.boxes.len())
+    let wanted: Vec<usize> = (0..ch.boxes.len())
+        .filter(|&b| cover.is_none_or(|c| c.iter().any(|x| x.intersect(&ch.boxes[b]).is_some())))
+        .collect();
+    let patches: Vec<Result<Patch>> = wanted
         .into_par_iter()
         .map(|b| {
             let path = level_dir.join(&ch.fabs[b].file);

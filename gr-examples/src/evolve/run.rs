@@ -13,7 +13,7 @@ use std::time::Instant;
 use gr_core::ccz4::{self, Ricci, CONSTRAINT_NAMES};
 use gr_core::evolve::Evolution;
 use gr_core::parallel::{tree_sum, Comm};
-use gr_core::{grtl, plotfile, GrError, Hierarchy, CCZ4_VARS};
+use gr_core::{grtl, plotfile, GrError, Hierarchy, IndexBox, CCZ4_VARS};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use ndarray::{s, Axis};
 
@@ -255,9 +255,20 @@ pub fn run(
                 .and_then(|e| e.distribute(comm))
                 .map_err(read);
         }
+        let grid = &config.grid;
+        if format == Format::Plotfile && comm.is_parallel() {
+            // Each rank reads the FABs of the patches that meet its boxes only.
+            let mine = comm.shard(grid.n_boxes());
+            let cover: Vec<IndexBox> = mine.clone().map(|b| grid.index_box(b)).collect();
+            let h = plotfile::read_levels_covering(path, &[0], &cover).map_err(read)?;
+            let boxes = grid
+                .boxes_from_level_in(&h, 0, ghost, &CCZ4_VARS, mine)
+                .map_err(read)?;
+            return Evolution::new_on(setup.clone(), boxes, h.time, h.levels[0].step, comm)
+                .map_err(read);
+        }
         let h = read_levels_file(path, format).map_err(read)?;
-        let boxes = config
-            .grid
+        let boxes = grid
             .boxes_from_level(&h, 0, ghost, &CCZ4_VARS)
             .map_err(read)?;
         Evolution::new(setup.clone(), boxes, h.time, h.levels[0].step)
