@@ -427,19 +427,12 @@ impl GhostFill {
             self.fill_held(boxes, what)?;
             return Ok(interior(boxes, &|| ()));
         };
-        let Layout {
-            data,
-            signs,
-            box_len,
-            var_len,
-        } = self.layout(boxes, what)?;
-        let (sends, mut recvs) = halo.messages(data, signs.len(), box_len, var_len);
+        let (sends, mut recvs) = halo.messages(&self.layout(boxes, what)?);
         let r = halo.comm().exchange(&sends, &mut recvs, |progress| {
             self.fill_held(boxes, what)
                 .map(|()| interior(boxes, progress))
         })?;
-        let Layout { data, .. } = self.layout(boxes, what)?;
-        halo.unpack(&recvs, data, &signs, box_len, var_len);
+        halo.unpack(&recvs, self.layout(boxes, what)?);
         Ok(r)
     }
 
@@ -466,12 +459,6 @@ impl GhostFill {
             box_len,
             var_len,
         } = self.layout(boxes, what)?;
-        self.fill_local(data, &signs, box_len, var_len);
-        Ok(())
-    }
-
-    /// The copies of [`GhostFill::fill`] whose sources are held.
-    fn fill_local(&self, data: &mut [f64], signs: &[[f64; 8]], box_len: usize, var_len: usize) {
         let base = SharedBoxes(data.as_mut_ptr());
         self.per_box.par_iter().enumerate().for_each(|(b, copies)| {
             let base = &base;
@@ -491,6 +478,7 @@ impl GhostFill {
                 }
             }
         });
+        Ok(())
     }
 }
 
@@ -594,15 +582,15 @@ fn not_contiguous(what: &str) -> GrError {
 }
 
 /// The values of a grid's boxes as [`GhostFill`] walks them.
-struct Layout<'a> {
+pub(super) struct Layout<'a> {
     /// All values, box after box.
-    data: &'a mut [f64],
+    pub(super) data: &'a mut [f64],
     /// Per variable, the sign of a copy mirrored on the axes of each bit mask.
-    signs: Vec<[f64; 8]>,
+    pub(super) signs: Vec<[f64; 8]>,
     /// Values per box.
-    box_len: usize,
+    pub(super) box_len: usize,
     /// Values per variable of a box.
-    var_len: usize,
+    pub(super) var_len: usize,
 }
 
 /// The data of all boxes, shared by the tasks of [`GhostFill::fill`] (see its safety note).

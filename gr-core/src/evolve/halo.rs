@@ -3,7 +3,7 @@
 
 use crate::parallel::{owner, Comm};
 
-use super::boundary::GhostCopy;
+use super::boundary::{GhostCopy, Layout};
 
 /// A ghost cell filled from another rank: its box (counted from the rank's first box), its
 /// offset in the box and the axes on which its source is mirrored.
@@ -124,15 +124,9 @@ impl Halo {
     }
 
     /// The messages to the other ranks: per rank, the values of the cells it needs of the
-    /// rank's boxes `data` (`nv` variables, `box_len` values per box, `var_len` per
-    /// variable of a box), and buffers for the messages from the others.
-    pub(super) fn messages(
-        &self,
-        data: &[f64],
-        nv: usize,
-        box_len: usize,
-        var_len: usize,
-    ) -> (Vec<Message>, Vec<Message>) {
+    /// rank's boxes `boxes`, and buffers for the messages from the others.
+    pub(super) fn messages(&self, boxes: &Layout) -> (Vec<Message>, Vec<Message>) {
+        let (nv, box_len, var_len) = (boxes.signs.len(), boxes.box_len, boxes.var_len);
         let sends = self
             .outgoing
             .iter()
@@ -140,7 +134,7 @@ impl Halo {
                 let mut buf = Vec::with_capacity(cells.len() * nv);
                 for c in cells {
                     let at = c.local_box as usize * box_len + c.src as usize;
-                    buf.extend((0..nv).map(|v| data[at + v * var_len]));
+                    buf.extend((0..nv).map(|v| boxes.data[at + v * var_len]));
                 }
                 (*q, buf)
             })
@@ -154,21 +148,19 @@ impl Halo {
     }
 
     /// Writes the received values `recvs` (of [`Halo::messages`], after the exchange) into
-    /// the ghost cells of `data`, with their parity signs (`signs` per variable and mirror
-    /// mask).
-    pub(super) fn unpack(
-        &self,
-        recvs: &[Message],
-        data: &mut [f64],
-        signs: &[[f64; 8]],
-        box_len: usize,
-        var_len: usize,
-    ) {
+    /// the ghost cells of `boxes`, with their parity signs.
+    pub(super) fn unpack(&self, recvs: &[Message], boxes: Layout) {
+        let Layout {
+            data,
+            signs,
+            box_len,
+            var_len,
+        } = boxes;
         let nv = signs.len();
         for ((_, cells), (_, buf)) in self.incoming.iter().zip(recvs) {
             for (c, values) in cells.iter().zip(buf.chunks_exact(nv.max(1))) {
                 let at = c.local_box as usize * box_len + c.dst as usize;
-                for (v, (&x, s)) in values.iter().zip(signs).enumerate() {
+                for (v, (&x, s)) in values.iter().zip(&signs).enumerate() {
                     data[at + v * var_len] = s[c.mirrored as usize] * x;
                 }
             }

@@ -71,13 +71,35 @@ use forward::Forward;
 use plan::Plan;
 use shared::SharedOut;
 
-/// The slice of a standard-layout array (always `Some`; an error rather than a panic if not).
-fn contiguous<'a>(s: Option<&'a [f64]>, what: &str) -> Result<&'a [f64]> {
-    s.ok_or_else(|| GrError::Shape {
+/// The error for an array `what` that is not contiguous in standard layout.
+fn not_contiguous(what: &str) -> GrError {
+    GrError::Shape {
         what: what.into(),
         expected: "a contiguous array in standard layout".into(),
         got: "a non-contiguous array".into(),
-    })
+    }
+}
+
+/// The slice of a standard-layout array (always `Some`; an error rather than a panic if not).
+fn contiguous<'a>(s: Option<&'a [f64]>, what: &str) -> Result<&'a [f64]> {
+    s.ok_or_else(|| not_contiguous(what))
+}
+
+/// The values of `out`, an output array `what` of the caller's, after checking that it has
+/// `shape` and is in standard layout.
+fn output_slice<'a>(
+    out: &'a mut ArrayViewMut5<f64>,
+    shape: [usize; 5],
+    what: &str,
+) -> Result<&'a mut [f64]> {
+    if out.shape() != shape {
+        return Err(GrError::Shape {
+            what: what.into(),
+            expected: format!("{shape:?}"),
+            got: format!("{:?}", out.shape()),
+        });
+    }
+    out.as_slice_mut().ok_or_else(|| not_contiguous(what))
 }
 
 /// `v` as an array of `shape` (an error rather than a panic if the lengths differ).
@@ -131,14 +153,7 @@ pub fn forward_into<K: PointKernel>(
 ) -> Result<()> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
     let shape = forward_shape(&plan, boxes);
-    let what = "forward output (box, output, x, y, z)";
-    if out.shape() != shape {
-        return Err(GrError::Shape {
-            what: what.into(),
-            expected: format!("{shape:?}"),
-            got: format!("{:?}", out.shape()),
-        });
-    }
+    let out = output_slice(&mut out, shape, "forward output (box, output, x, y, z)")?;
     let mut seen = vec![false; boxes.n_boxes()];
     for &b in which {
         if b >= seen.len() || std::mem::replace(&mut seen[b], true) {
@@ -156,11 +171,6 @@ pub fn forward_into<K: PointKernel>(
             });
         }
     }
-    let out = out.as_slice_mut().ok_or_else(|| GrError::Shape {
-        what: what.into(),
-        expected: "a contiguous array in standard layout".into(),
-        got: "a non-contiguous array".into(),
-    })?;
     forward_run::<K>(&plan, boxes, which, params, out)
 }
 
@@ -260,19 +270,7 @@ pub fn squares_and_gradient_into<K: PointKernel>(
 ) -> Result<Array2<f64>> {
     let plan = Plan::new::<K>(boxes, dx, params)?;
     let shape = gradient_shape(&plan, boxes);
-    let what = "gradient (box, var, x, y, z)";
-    if grad.shape() != shape {
-        return Err(GrError::Shape {
-            what: what.into(),
-            expected: format!("{shape:?}"),
-            got: format!("{:?}", grad.shape()),
-        });
-    }
-    let g = grad.as_slice_mut().ok_or_else(|| GrError::Shape {
-        what: what.into(),
-        expected: "a contiguous array in standard layout".into(),
-        got: "a non-contiguous array".into(),
-    })?;
+    let g = output_slice(&mut grad, shape, "gradient (box, var, x, y, z)")?;
     squares_run::<K>(
         &plan,
         boxes,
