@@ -126,6 +126,43 @@ fn training_gives_the_same_bits_on_1_2_and_4_ranks() {
         bytes(&runs[0].join("eval.csv")),
         bytes(&again.join("eval.csv"))
     );
+    // `gr sr apply` of it to the 2 boxes of the shared random state, split over 2 and 4
+    // ranks (two without a box): the report and the corrected file of one rank.
+    let input = random_state();
+    let apply = |ranks: usize, project: &str| {
+        let file = dir.join(format!("applied{ranks}.dat"));
+        let args = [
+            "sr",
+            "apply",
+            "--model",
+            s(&runs[0]),
+            s(&input),
+            "--dx",
+            "0.0625",
+            "-o",
+            s(&file),
+            "--project",
+            project,
+        ];
+        let o = if ranks == 0 {
+            gr(&args)
+        } else {
+            mpirun(ranks, &args)
+        };
+        (o, file)
+    };
+    let (one, one_file) = apply(0, "0");
+    let one = report(&one);
+    assert!(one.contains("L_GR: interpolation"), "{one}");
+    for r in [2, 4] {
+        let (o, file) = apply(r, "0");
+        assert_eq!(report(&o), one, "{r} ranks");
+        assert!(bytes(&file) == bytes(&one_file), "{r} ranks");
+    }
+    // Its projection is one L-BFGS over all boxes: one rank only.
+    let (o, _) = apply(2, "2");
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("runs on one rank"), "{}", stderr(&o));
 }
 
 #[test]

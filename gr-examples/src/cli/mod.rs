@@ -251,10 +251,7 @@ impl Command {
     fn runs_on_ranks(&self) -> bool {
         matches!(
             self,
-            Command::Sr(sr::SrCommand::Train(_) | sr::SrCommand::Eval(_))
-                | Command::Evolve(_)
-                | Command::Constraints(_)
-                | Command::Loss(_)
+            Command::Sr(_) | Command::Evolve(_) | Command::Constraints(_) | Command::Loss(_)
         )
     }
 }
@@ -269,7 +266,7 @@ pub fn run(cli: &Cli, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     if comm.is_parallel() && !cli.command.runs_on_ranks() {
         return Err(CliError::Usage(format!(
             "`gr {}` runs on one rank here, not on the {} of this MPI job (on several ranks: gr sr \
-             train|eval, gr evolve, gr constraints, gr loss): run it without mpirun",
+             train|eval|apply, gr evolve, gr constraints, gr loss): run it without mpirun",
             cli.command.name(),
             comm.size()
         )));

@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
-use gr_core::parallel::Comm;
+use gr_core::parallel::{gather_boxes, local_boxes, Comm};
 use gr_core::{grtl, Boxes, GrError};
 use gr_nn::Params;
 
@@ -97,7 +97,8 @@ pub struct ApplyArgs {
     /// level, a plotfile folder (or an HDF5 file: .h5, .hdf5).
     #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
-    /// L-BFGS iterations of test-time constraint projection after the model (0: none).
+    /// L-BFGS iterations of test-time constraint projection after the model (0: none; not
+    /// under mpirun with several ranks).
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub project: usize,
 }
@@ -110,7 +111,7 @@ pub fn run(cmd: &SrCommand, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     match cmd {
         SrCommand::Train(a) => train(a, comm, out),
         SrCommand::Eval(a) => evaluate(a, comm, out),
-        SrCommand::Apply(a) => apply(a, out),
+        SrCommand::Apply(a) => apply(a, comm, out),
     }
 }
 
@@ -231,140 +232,151 @@ fn evaluate(a: &EvalArgs, comm: &Comm, out: &mut dyn Write) -> Result<()> {
     report(out, &table)
 }
 
-fn apply(a: &ApplyArgs, out: &mut dyn Write) -> Result<()> {
+/// `gr sr apply`: on several ranks each corrects its share of the boxes, rank 0 writes.
+fn apply(a: &ApplyArgs, comm: &Comm, out: &mut dyn Write) -> Result<()> {
+    if comm.is_parallel() && a.project > 0 {
+        return Err(CliError::Usage(format!(
+            "`gr sr apply --project {}` runs on one rank (the projection is one L-BFGS over all \
+             the boxes): run it without mpirun, or without --project",
+            a.project
+        )));
+    }
     let (config, model, params) = load_run(&a.model)?;
     let physics = config.data.physics()?;
+    let run = Apply {
+        args: a,
+        model: &model,
+        params: &params,
+        physics: &physics,
+        comm,
+    };
     match Format::resolve(a.format, &a.input) {
-        Format::Dat => apply_boxes(a, &model, &params, &physics, out),
-        format => apply_level(a, format, &config, &model, &params, &physics, out),
+        Format::Dat => run.boxes(out),
+        format => run.level(format, &config, out),
     }
 }
 
-/// `gr sr apply` on a GRTL box file.
-fn apply_boxes(
-    a: &ApplyArgs,
-    model: &SrModel,
-    params: &Params,
-    physics: &Physics,
-    out: &mut dyn Write,
-) -> Result<()> {
-    let read_err = |source: GrError| CliError::Read {
-        path: a.input.clone(),
-        source,
-    };
-    let Some(dx) = a.dx else {
-        return Err(read_err(GrError::InvalidParameter {
-            name: "--dx".into(),
-            why: "a GRTL box file needs its grid spacing (--dx DX)".into(),
-        }));
-    };
-    let coarse = grtl::read_with_vars(&a.input, a.box_size, &physics.vars()).map_err(read_err)?;
-    let dx = model.output_dx(dx);
-    let (y, mut text) = correct(a, model, params, physics, &coarse, dx)?;
-    grtl::write(&a.output, &y).map_err(|source| CliError::Write {
-        path: a.output.clone(),
-        source,
-    })?;
-    text.push_str(&format!(
-        "wrote {} boxes of {}^3 at dx = {dx} to {}\n",
-        y.n_boxes(),
-        y.n(),
-        a.output.display()
-    ));
-    report(out, &text)
+/// What `gr sr apply` works with.
+struct Apply<'a> {
+    args: &'a ApplyArgs,
+    model: &'a SrModel,
+    params: &'a Params,
+    physics: &'a Physics,
+    comm: &'a Comm,
 }
 
-/// `gr sr apply` on a level of a plotfile or an HDF5 file.
-fn apply_level(
-    a: &ApplyArgs,
-    format: Format,
-    config: &RunConfig,
-    model: &SrModel,
-    params: &Params,
-    physics: &Physics,
-    out: &mut dyn Write,
-) -> Result<()> {
-    let mut data = config.data.clone();
-    data.source = if format == Format::Hdf5 {
-        Source::Hdf5
-    } else {
-        Source::Plotfile
-    };
-    let interp = levels::need_interp(model.interp())?;
-    let prepared = levels::prepare(&a.input, &data, physics)?;
-    let cut = levels::cut(&prepared, &data, interp, data.excise_chi, data.mass)?;
-    let (y, mut text) = correct(
-        a,
-        model,
-        params,
-        physics,
-        &cut.sample.coarse,
-        cut.sample.fine_dx,
-    )?;
-    let h = levels::corrected(&prepared, data.level, &cut.fine_boxes, &y)?;
-    let fine = &h.levels[data.level];
-    let total = fine.n_points();
-    let set = fine
-        .patches
-        .iter()
-        .map(|p| {
-            p.data
-                .index_axis(ndarray::Axis(0), 0)
-                .iter()
-                .filter(|v| !v.is_nan())
-                .count()
-        })
-        .sum::<usize>();
-    write_hierarchy(&a.output, Format::of_path(&a.output), &h)?;
-    text.push_str(&format!(
-        "{} level {}: {}\nwrote levels 0 to {} to {}: level {} corrected at {set} of its {total} cells (NaN at the others)\n",
-        a.input.display(),
-        data.level,
-        cut.counts,
-        data.level,
-        a.output.display(),
-        data.level
-    ));
-    report(out, &text)
-}
-
-/// The model's correction of `coarse` (output spacing `dx`), with the projection of
-/// `--project`, and the report of its constraint losses.
-fn correct(
-    a: &ApplyArgs,
-    model: &SrModel,
-    params: &Params,
-    physics: &Physics,
-    coarse: &Boxes,
-    dx: f64,
-) -> Result<(Boxes, String)> {
-    let (mut y, x) = model.apply(params, coarse)?;
-    let loss = |b: &Boxes| match physics.report(b, dx) {
-        Ok(r) => Ok(r.total.loss),
-        Err(SrError::Core(source)) => Err(CliError::Compute {
+impl Apply<'_> {
+    /// `gr sr apply` on a GRTL box file.
+    fn boxes(&self, out: &mut dyn Write) -> Result<()> {
+        let a = self.args;
+        let read_err = |source: GrError| CliError::Read {
             path: a.input.clone(),
             source,
-        }),
-        Err(e) => Err(e.into()),
-    };
-    let base = loss(&x)?;
-    let l_model = loss(&y)?;
-    let mut text = format!(
-        "L_GR: interpolation {base:.4e}, model {l_model:.4e} (x {:.3e})\n",
-        l_model / base
-    );
-    if a.project > 0 {
-        let (start, from_model) = eval::projection_start(&y, &x, l_model, base);
-        if !from_model {
-            text.push_str("the projection starts from the interpolation (lower L_GR)\n");
+        };
+        let Some(dx) = a.dx else {
+            return Err(read_err(GrError::InvalidParameter {
+                name: "--dx".into(),
+                why: "a GRTL box file needs its grid spacing (--dx DX)".into(),
+            }));
+        };
+        let coarse =
+            grtl::read_with_vars(&a.input, a.box_size, &self.physics.vars()).map_err(read_err)?;
+        let dx = self.model.output_dx(dx);
+        let (y, mut text) = self.correct(&coarse, dx)?;
+        if self.comm.is_root() {
+            grtl::write(&a.output, &y).map_err(|source| CliError::Write {
+                path: a.output.clone(),
+                source,
+            })?;
         }
-        y = eval::project(start, dx, physics, base, a.project)?;
-        let l = loss(&y)?;
         text.push_str(&format!(
-            "after {} projection iterations: {l:.4e} (x {:.3e})\n",
-            a.project,
-            l / base
+            "wrote {} boxes of {}^3 at dx = {dx} to {}\n",
+            y.n_boxes(),
+            y.n(),
+            a.output.display()
         ));
+        report(out, &text)
     }
-    Ok((y, text))
+
+    /// `gr sr apply` on a level of a plotfile or an HDF5 file.
+    fn level(&self, format: Format, config: &RunConfig, out: &mut dyn Write) -> Result<()> {
+        let a = self.args;
+        let mut data = config.data.clone();
+        data.source = if format == Format::Hdf5 {
+            Source::Hdf5
+        } else {
+            Source::Plotfile
+        };
+        let interp = levels::need_interp(self.model.interp())?;
+        let prepared = levels::prepare(&a.input, &data, self.physics)?;
+        let cut = levels::cut(&prepared, &data, interp, data.excise_chi, data.mass)?;
+        let (y, mut text) = self.correct(&cut.sample.coarse, cut.sample.fine_dx)?;
+        let h = levels::corrected(&prepared, data.level, &cut.fine_boxes, &y)?;
+        let fine = &h.levels[data.level];
+        let total = fine.n_points();
+        let set = fine
+            .patches
+            .iter()
+            .map(|p| {
+                p.data
+                    .index_axis(ndarray::Axis(0), 0)
+                    .iter()
+                    .filter(|v| !v.is_nan())
+                    .count()
+            })
+            .sum::<usize>();
+        if self.comm.is_root() {
+            write_hierarchy(&a.output, Format::of_path(&a.output), &h)?;
+        }
+        text.push_str(&format!(
+            "{} level {}: {}\nwrote levels 0 to {} to {}: level {} corrected at {set} of its {total} cells (NaN at the others)\n",
+            a.input.display(),
+            data.level,
+            cut.counts,
+            data.level,
+            a.output.display(),
+            data.level
+        ));
+        report(out, &text)
+    }
+
+    /// The model's correction of `coarse` (output spacing `dx`), with the projection of
+    /// `--project`, and the report of its constraint losses. On several ranks each corrects
+    /// its [`Comm::shard`] of the boxes and every rank gets all of them (no projection).
+    fn correct(&self, coarse: &Boxes, dx: f64) -> Result<(Boxes, String)> {
+        let (a, comm) = (self.args, self.comm);
+        let compute = |source| CliError::Compute {
+            path: a.input.clone(),
+            source,
+        };
+        let (y, x) = self.model.apply(self.params, &local_boxes(comm, coarse))?;
+        let loss = |b: &Boxes| match self.physics.report_distributed(b, dx, comm) {
+            Ok(r) => Ok(r.total.loss),
+            Err(SrError::Core(source)) => Err(compute(source)),
+            Err(e) => Err(e.into()),
+        };
+        let base = loss(&x)?;
+        let l_model = loss(&y)?;
+        let mut text = format!(
+            "L_GR: interpolation {base:.4e}, model {l_model:.4e} (x {:.3e})\n",
+            l_model / base
+        );
+        let data = gather_boxes(comm, y.data, "the corrected boxes gathered from the ranks")
+            .map_err(compute)?;
+        let mut y = Boxes::new(data, y.vars).map_err(compute)?;
+        if a.project > 0 {
+            let (start, from_model) = eval::projection_start(&y, &x, l_model, base);
+            if !from_model {
+                text.push_str("the projection starts from the interpolation (lower L_GR)\n");
+            }
+            y = eval::project(start, dx, self.physics, base, a.project)?;
+            let l = loss(&y)?;
+            text.push_str(&format!(
+                "after {} projection iterations: {l:.4e} (x {:.3e})\n",
+                a.project,
+                l / base
+            ));
+        }
+        Ok((y, text))
+    }
 }

@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 
 use gr_core::ccz4::Ricci;
 use gr_core::loss::{Loss, LossReport, Reduction};
+use gr_core::parallel::Comm;
 use gr_core::tape::{Tape, Var};
 use gr_core::Boxes;
 use ndarray::Array5;
@@ -92,6 +93,15 @@ impl Physics {
     /// The errors of [`Loss::report`] (variables missing, boxes too small).
     pub fn report(&self, boxes: &Boxes, dx: f64) -> Result<LossReport> {
         Ok(self.loss.report(boxes, dx)?)
+    }
+
+    /// [`Physics::report`] of every rank's boxes `local` together, the same on every rank:
+    /// [`Loss::report_distributed`]. Collective.
+    ///
+    /// # Errors
+    /// As [`Physics::report`].
+    pub fn report_distributed(&self, local: &Boxes, dx: f64, comm: &Comm) -> Result<LossReport> {
+        Ok(self.loss.report_distributed(local, dx, comm)?)
     }
 
     /// `L_GR` and its gradient with respect to every value of `boxes`.
