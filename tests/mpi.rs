@@ -255,18 +255,34 @@ fn evolution_gives_the_same_bits_on_1_2_and_4_ranks() {
             bytes(&run.join("constraint_norms.csv"))
         );
     }
-    // A start from GRTeclyn's plotfile, each of 4 ranks reading the patches of its boxes.
-    let from = data_dir().join("grteclyn/regression/plt00000");
-    let started: Vec<PathBuf> = [1, 4]
-        .iter()
-        .map(|&r| {
-            let out = dir.join(format!("from{r}"));
-            let args = ["evolve", "-q", s(&p), "--from", s(&from), "-o", s(&out)];
-            assert_success(&mpirun(r, &args));
-            out
-        })
-        .collect();
-    assert_same_values(&started[0].join("plt00008"), &started[1].join("plt00008"));
+    // A start from GRTeclyn's plotfile and from its HDF5 file, each of 4 ranks reading the
+    // patches of its boxes.
+    for (name, from) in [
+        ("plt", "regression/plt00000"),
+        ("h5", "chombo_hdf5/binarybh_amr_plt00008.h5"),
+    ] {
+        let from = data_dir().join("grteclyn").join(from);
+        let started: Vec<PathBuf> = [1, 4]
+            .iter()
+            .map(|&r| {
+                let out = dir.join(format!("from_{name}{r}"));
+                let args = [
+                    "evolve",
+                    "-q",
+                    s(&p),
+                    "--from",
+                    s(&from),
+                    "--max-steps",
+                    "10",
+                    "-o",
+                    s(&out),
+                ];
+                assert_success(&mpirun(r, &args));
+                out
+            })
+            .collect();
+        assert_same_values(&started[0].join("plt00010"), &started[1].join("plt00010"));
+    }
     // A checkpoint of 2 ranks resumes on 4 and on 1.
     for r in [4, 1] {
         let resumed = dir.join(format!("resumed{r}"));

@@ -171,6 +171,34 @@ fn reads_amrex_hdf5_plotfile() {
     assert_eq!(at(&h, 1, 1, 0, [0, 24, 0]), 0.5485568129341251);
 }
 
+/// The patches of level 0 that meet some index boxes read alone, equal to those of the whole
+/// file; the finer level has none; a cover outside the domain reads no patch.
+#[test]
+fn the_patches_covering_some_boxes_read_alone() {
+    let path = data("chombo_hdf5/binarybh_amr_plt00008.h5");
+    let (all, meta) = chombo::read(&path).unwrap();
+    let level = &all.levels[0];
+    assert!(level.patches.len() > 1 && all.levels.len() == 2);
+    let first = level.patches[0].bx;
+    for cover in [
+        vec![bx(first.lo, first.lo)],
+        vec![bx(first.hi, first.hi.map(|v| v + 1))],
+        vec![bx([-10; 3], [-5; 3])],
+    ] {
+        let (part, part_meta) = chombo::read_covering(&path, 0, &cover).unwrap();
+        let meets: Vec<Patch> = level
+            .patches
+            .iter()
+            .filter(|p| cover.iter().any(|c| c.intersect(&p.bx).is_some()))
+            .cloned()
+            .collect();
+        assert_eq!(part.levels[0].patches, meets, "{cover:?}");
+        assert!(part.levels[1].patches.is_empty());
+        assert_eq!((part.time, part.levels[0].dx), (all.time, level.dx));
+        assert_eq!(part_meta, meta);
+    }
+}
+
 /// The FABs of one level of an AMReX plotfile, decoded from its `Cell_H` and `Cell_D_*`
 /// files (native AMReX format, independent of HDF5): each FAB's box and its values, in file
 /// order (component slowest, x fastest).

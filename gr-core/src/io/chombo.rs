@@ -128,6 +128,22 @@ impl LevelMeta {
 /// `hi < lo`, offsets that disagree with the boxes, components and ghosts, a repeated
 /// variable name, ….
 pub fn read(path: &Path) -> Result<(Hierarchy, Meta)> {
+    read_inner(path, None)
+}
+
+/// [`read`] of the patches of level `level` (their boxes with the file's ghosts) that meet
+/// one of the index boxes `cover` only, and of no patch of the other levels: the values of
+/// the others are not read (their boxes and offsets are still checked). A rank's part of a
+/// file whose whole would not fit one node.
+///
+/// # Errors
+/// As [`read`].
+pub fn read_covering(path: &Path, level: usize, cover: &[IndexBox]) -> Result<(Hierarchy, Meta)> {
+    read_inner(path, Some((level, cover)))
+}
+
+/// [`read`], of the patches of the level that meet the boxes if given (none of the others).
+fn read_inner(path: &Path, cover: Option<(usize, &[IndexBox])>) -> Result<(Hierarchy, Meta)> {
     // The HDF5 library's message for a missing file is long and unspecific.
     std::fs::metadata(path).map_err(|source| GrError::Io {
         path: path.to_path_buf(),
@@ -202,7 +218,8 @@ pub fn read(path: &Path) -> Result<(Hierarchy, Meta)> {
             dt: a.opt::<f64>("dt")?,
             ..read_ghosts(&g, at, n_vars)?
         };
-        let patches = read_patches(&g, at, n_vars, meta.output_ghost)?;
+        let cover = cover.map(|(level, boxes)| if l == level { boxes } else { &[] });
+        let patches = read_patches(&g, at, n_vars, meta.output_ghost, cover)?;
         levels.push(Level {
             dx,
             domain,
@@ -547,12 +564,14 @@ fn read_ghosts(g: &h5::Group, at: At<'_>, n_vars: usize) -> Result<LevelMeta> {
     })
 }
 
-/// The patches of a level: its boxes grown by `output_ghost`, with their values.
+/// The patches of a level: its boxes grown by `output_ghost`, with their values (those
+/// that meet one of `cover`, if given).
 fn read_patches(
     g: &h5::Group,
     at: At<'_>,
     n_vars: usize,
     output_ghost: [i64; 3],
+    cover: Option<&[IndexBox]>,
 ) -> Result<Vec<Patch>> {
     let boxes = dataset(g, at, "boxes")?
         .read_raw::<H5Box>()
@@ -605,6 +624,9 @@ fn read_patches(
                 "box {b} {valid}: dataset 'data:offsets=0' points past the {n_stored} values \
                  of 'data:datatype=0' (to {end})"
             )));
+        }
+        if cover.is_some_and(|c| c.iter().all(|x| x.intersect(&bx).is_none())) {
+            continue;
         }
         let mut patch = Patch::zeros(bx, n_vars);
         if end > start {

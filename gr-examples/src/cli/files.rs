@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use clap::ValueEnum;
 use gr_core::tiles::Fill;
-use gr_core::{plotfile, GrError, Hierarchy, LevelOptions};
+use gr_core::{plotfile, GrError, Hierarchy, IndexBox, LevelOptions};
 
 use super::{CliError, Result};
 
@@ -105,13 +105,40 @@ pub fn read_levels_file(path: &Path, format: Format) -> gr_core::Result<Hierarch
     }
 }
 
+/// Level 0 of a plotfile or HDF5 file, of the patches that meet the index boxes `cover`
+/// only (the other patches' values are not read; an HDF5 file's finer levels have none).
+///
+/// # Errors
+/// As [`read_levels_file`].
+pub fn read_level0_covering(
+    path: &Path,
+    format: Format,
+    cover: &[IndexBox],
+) -> gr_core::Result<Hierarchy> {
+    match format {
+        Format::Plotfile => plotfile::read_levels_covering(path, &[0], cover),
+        Format::Hdf5 => read_hdf5_covering(path, cover),
+        Format::Dat => read_levels_file(path, format),
+    }
+}
+
 #[cfg(feature = "hdf5")]
 fn read_hdf5(path: &Path) -> gr_core::Result<Hierarchy> {
     gr_core::chombo::read(path).map(|(h, _)| h)
 }
 
+#[cfg(feature = "hdf5")]
+fn read_hdf5_covering(path: &Path, cover: &[IndexBox]) -> gr_core::Result<Hierarchy> {
+    gr_core::chombo::read_covering(path, 0, cover).map(|(h, _)| h)
+}
+
 #[cfg(not(feature = "hdf5"))]
 fn read_hdf5(_: &Path) -> gr_core::Result<Hierarchy> {
+    Err(no_hdf5())
+}
+
+#[cfg(not(feature = "hdf5"))]
+fn read_hdf5_covering(_: &Path, _: &[IndexBox]) -> gr_core::Result<Hierarchy> {
     Err(no_hdf5())
 }
 

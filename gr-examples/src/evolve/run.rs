@@ -19,7 +19,7 @@ use ndarray::{s, Axis};
 
 use super::config::EvolveConfig;
 use super::EvolveError;
-use crate::cli::files::{read_levels_file, Format};
+use crate::cli::files::{read_level0_covering, read_levels_file, Format};
 use crate::sr::plot::{training_curves, Series};
 
 /// The name of the constraint-norm table in the output folder.
@@ -256,11 +256,11 @@ pub fn run(
                 .map_err(read);
         }
         let grid = &config.grid;
-        if format == Format::Plotfile && comm.is_parallel() {
-            // Each rank reads the FABs of the patches that meet its boxes only.
+        if comm.is_parallel() {
+            // Each rank reads the values of the patches that meet its boxes only.
             let mine = comm.shard(grid.n_boxes());
             let cover: Vec<IndexBox> = mine.clone().map(|b| grid.index_box(b)).collect();
-            let h = plotfile::read_levels_covering(path, &[0], &cover).map_err(read)?;
+            let h = read_level0_covering(path, format, &cover).map_err(read)?;
             let boxes = grid
                 .boxes_from_level_in(&h, 0, ghost, &CCZ4_VARS, mine)
                 .map_err(read)?;
