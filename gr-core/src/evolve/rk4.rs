@@ -369,11 +369,16 @@ impl Evolution {
             // The right-hand side of the stage state, its ghosts filled, with the Sommerfeld
             // condition. On the CPU, that of the boxes with no ghost cell from another rank
             // is computed while those of the others are in flight, a box per thread at a
-            // time, letting MPI progress in between.
+            // time, letting MPI progress in between (on one rank, in one pass).
             if rhs.on() == Device::Cpu {
                 let early = self.fill.boxes_without_halo();
+                let part_len = if self.fill.is_distributed() {
+                    rayon::current_num_threads()
+                } else {
+                    early.len().max(1)
+                };
                 self.fill.fill_overlapped(stage, |stage, progress| {
-                    for part in early.chunks(rayon::current_num_threads()) {
+                    for part in early.chunks(part_len) {
                         rhs.forward_into(stage, part, dx, k.view_mut())?;
                         progress();
                     }
